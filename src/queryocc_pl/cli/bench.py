@@ -1,0 +1,39 @@
+"""``queryocc-bench``: speed and memory benchmarks that print one JSON object each.
+
+Subcommands are modules of :mod:`queryocc_pl.bench` (``model``, ``queries``, ``rayiou``), imported
+only when chosen so ``--help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import sys
+
+#: subcommand -> (module, one-line help)
+BENCHMARKS: dict[str, tuple[str, str]] = {
+    "model": ("queryocc_pl.bench.model", "per-stage forward latency and memory of the network"),
+    "queries": ("queryocc_pl.bench.queries", "4D query generation throughput per sample"),
+    "rayiou": ("queryocc_pl.bench.rayiou", "RayIoU evaluation time per sample"),
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    parser = argparse.ArgumentParser(prog="queryocc-bench", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="benchmark", required=True, metavar="BENCHMARK")
+    chosen = argv[0] if argv else None
+    for name, (module_name, help_text) in BENCHMARKS.items():
+        sub_parser = sub.add_parser(name, help=help_text)
+        sub_parser.set_defaults(_module=module_name)
+        if name == chosen:
+            importlib.import_module(module_name).add_arguments(sub_parser)
+    args = parser.parse_args(argv)
+    result = importlib.import_module(args._module).run(args)
+    print(json.dumps(result, indent=2, sort_keys=True))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,296 @@
+"""The unified batch: the contract between every datamodule and the model (DESIGN.md).
+
+A datamodule's ``Dataset`` returns one :class:`QueryOccSample` per item; :func:`collate_samples`
+pads cameras (recording real ones in ``camera_mask``) and stacks the fixed-size query tensors into
+a :class:`QueryOccBatch`. Both validate shapes and dtypes on construction and raise a
+``ValueError`` that names the offending key, so a bad loader fails at its source, not deep inside
+the model.
+
+Dimension names: ``b`` batch, ``n`` cameras, ``h w`` image pixels, ``hf wf`` feature-stride
+pixels, ``q`` queries, ``d`` VFM feature width, ``k`` RayIoU origins, ``x y z`` Occ3D voxels.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, replace
+from typing import Any
+
+import torch
+from torch import Tensor
+
+# key -> (dtype, symbolic shape) of one sample; ``None`` entries of the shape are free.
+_SAMPLE_SPEC: dict[str, tuple[torch.dtype, tuple[str, ...]]] = {
+    "images": (torch.float32, ("n", "3", "h", "w")),
+    "intrinsics": (torch.float32, ("n", "3", "3")),
+    "ego_SE3_cam": (torch.float32, ("n", "4", "4")),
+    "cam_time_s": (torch.float32, ("n",)),
+    "queries": (torch.float32, ("q", "4")),
+    "occ": (torch.float32, ("q",)),
+    "sem": (torch.int64, ("q",)),
+    "depth": (torch.float32, ("n", "hf", "wf")),
+    "vfm": (torch.float32, ("q", "d")),
+    "vfm_mask": (torch.bool, ("q",)),
+    "occ3d_semantics": (torch.uint8, ("200", "200", "16")),
+    "mask_camera": (torch.bool, ("200", "200", "16")),
+    "ray_origins": (torch.float32, ("k", "3")),
+}
+_OPTIONAL_KEYS = ("vfm", "vfm_mask", "occ3d_semantics", "mask_camera", "ray_origins")
+_EVAL_KEYS = ("occ3d_semantics", "mask_camera", "ray_origins")
+
+
+def _check(key: str, value: Tensor, sizes: dict[str, int], leading: tuple[str, ...] = ()) -> None:
+    """Check one tensor against the spec, binding symbolic sizes in ``sizes`` as it goes."""
+    dtype, shape = _SAMPLE_SPEC[key]
+    shape = leading + shape
+    if not isinstance(value, Tensor):
+        raise ValueError(f"batch key {key!r}: expected a torch.Tensor, got {type(value).__name__}")
+    if value.dtype != dtype:
+        raise ValueError(f"batch key {key!r}: expected dtype {dtype}, got {value.dtype}")
+    if value.ndim != len(shape):
+        raise ValueError(
+            f"batch key {key!r}: expected {len(shape)} dims ({', '.join(shape)}), got shape "
+            f"{tuple(value.shape)}"
+        )
+    for name, size in zip(shape, value.shape, strict=False):
+        if name.isdigit():
+            if size != int(name):
+                raise ValueError(
+                    f"batch key {key!r}: expected shape ({', '.join(shape)}), got {tuple(value.shape)}"
+                )
+        elif sizes.setdefault(name, size) != size:
+            raise ValueError(
+                f"batch key {key!r}: dimension {name!r} is {size} but other keys have "
+                f"{sizes[name]} (shape {tuple(value.shape)})"
+            )
+
+
+def _map_tensors(obj: Any, fn: Any) -> Any:
+    """Apply ``fn`` to every tensor field (and tensors inside list fields) of a dataclass."""
+    changes: dict[str, Any] = {}
+    for f in fields(obj):
+        value = getattr(obj, f.name)
+        if isinstance(value, Tensor):
+            changes[f.name] = fn(value)
+        elif isinstance(value, list) and value and isinstance(value[0], Tensor):
+            changes[f.name] = [fn(v) for v in value]
+    return replace(obj, **changes)
+
+
+@dataclass(frozen=True)
+class QueryOccSample:
+    """One training or evaluation sample, all geometry in the ego frame at t0.
+
+    Attributes:
+        images: ``(n, 3, h, w)`` normalised images.
+        intrinsics: ``(n, 3, 3)`` pinhole intrinsics of the resized/cropped images, px.
+        ego_SE3_cam: ``(n, 4, 4)`` camera -> ego(t0).
+        cam_time_s: ``(n,)`` capture time minus t0.
+        queries: ``(q, 4)`` x, y, z in metres (ego t0) and t in seconds.
+        occ: ``(q,)`` 1 occupied, 0 free.
+        sem: ``(q,)`` trained class id 0..14, -1 where unknown or free.
+        depth: ``(n, hf, wf)`` depth target at the feature stride in metres, 0 = none.
+        dataset, token: provenance.
+        vfm, vfm_mask: ``(q, d)`` and ``(q,)`` distillation target and where it is valid.
+        occ3d_semantics, mask_camera: ``(200, 200, 16)`` Occ3D GT (eval only).
+        ray_origins: ``(k, 3)`` RayIoU origins in metres, ego t0 (eval only).
+    """
+
+    images: Tensor
+    intrinsics: Tensor
+    ego_SE3_cam: Tensor
+    cam_time_s: Tensor
+    queries: Tensor
+    occ: Tensor
+    sem: Tensor
+    depth: Tensor
+    dataset: str
+    token: str
+    vfm: Tensor | None = None
+    vfm_mask: Tensor | None = None
+    occ3d_semantics: Tensor | None = None
+    mask_camera: Tensor | None = None
+    ray_origins: Tensor | None = None
+
+    def __post_init__(self) -> None:
+        sizes: dict[str, int] = {}
+        for key in _SAMPLE_SPEC:
+            value = getattr(self, key)
+            if value is None:
+                if key not in _OPTIONAL_KEYS:
+                    raise ValueError(f"batch key {key!r} is required but missing")
+                continue
+            _check(key, value, sizes)
+        if (self.vfm is None) != (self.vfm_mask is None):
+            raise ValueError("batch keys 'vfm' and 'vfm_mask' must be given together")
+        for key in ("dataset", "token"):
+            if not isinstance(getattr(self, key), str):
+                raise ValueError(
+                    f"batch key {key!r}: expected str, got {type(getattr(self, key)).__name__}"
+                )
+
+    @property
+    def num_cameras(self) -> int:
+        return self.images.shape[0]
+
+    def to(self, device: torch.device | str, non_blocking: bool = False) -> QueryOccSample:
+        return _map_tensors(self, lambda t: t.to(device, non_blocking=non_blocking))
+
+
+@dataclass(frozen=True)
+class QueryOccBatch:
+    """A collated batch: the fields of :class:`QueryOccSample` with a leading ``b`` dimension.
+
+    Cameras are padded to the batch's largest rig; ``camera_mask`` ``(b, n)`` marks real ones
+    (padded cameras have zero images, identity extrinsics and intrinsics, zero depth targets).
+    ``ray_origins`` stays a list of ``(k_i, 3)`` tensors because ``k`` differs per sample.
+    """
+
+    images: Tensor
+    camera_mask: Tensor
+    intrinsics: Tensor
+    ego_SE3_cam: Tensor
+    cam_time_s: Tensor
+    queries: Tensor
+    occ: Tensor
+    sem: Tensor
+    depth: Tensor
+    dataset: list[str]
+    token: list[str]
+    vfm: Tensor | None = None
+    vfm_mask: Tensor | None = None
+    occ3d_semantics: Tensor | None = None
+    mask_camera: Tensor | None = None
+    ray_origins: list[Tensor] | None = None
+
+    def __post_init__(self) -> None:
+        sizes: dict[str, int] = {}
+        for key in _SAMPLE_SPEC:
+            value = getattr(self, key)
+            if value is None:
+                if key not in _OPTIONAL_KEYS:
+                    raise ValueError(f"batch key {key!r} is required but missing")
+                continue
+            if key == "ray_origins":
+                if not isinstance(value, list) or len(value) != sizes["b"]:
+                    raise ValueError(
+                        "batch key 'ray_origins': expected a list with one tensor per sample"
+                    )
+                for origins in value:
+                    _check(key, origins, {})
+                continue
+            _check(key, value, sizes, leading=("b",))
+        if self.camera_mask.dtype != torch.bool or tuple(self.camera_mask.shape) != (
+            sizes["b"],
+            sizes["n"],
+        ):
+            raise ValueError(
+                f"batch key 'camera_mask': expected bool (b, n) = ({sizes['b']}, {sizes['n']}), got "
+                f"{self.camera_mask.dtype} {tuple(self.camera_mask.shape)}"
+            )
+        for key in ("dataset", "token"):
+            if len(getattr(self, key)) != sizes["b"]:
+                raise ValueError(f"batch key {key!r}: expected {sizes['b']} entries")
+
+    @property
+    def batch_size(self) -> int:
+        return self.images.shape[0]
+
+    @property
+    def has_eval_targets(self) -> bool:
+        return self.occ3d_semantics is not None
+
+    def to(self, device: torch.device | str, non_blocking: bool = False) -> QueryOccBatch:
+        """Move every tensor (including the ``ray_origins`` list) to ``device``."""
+        return _map_tensors(self, lambda t: t.to(device, non_blocking=non_blocking))
+
+    def pin_memory(self) -> QueryOccBatch:
+        """Page-lock every tensor; called by ``DataLoader(pin_memory=True)``."""
+        return _map_tensors(self, lambda t: t.pin_memory())
+
+
+def _pad_cameras(values: list[Tensor], n_max: int, fill: Tensor | float) -> Tensor:
+    out = []
+    for value in values:
+        missing = n_max - value.shape[0]
+        if missing:
+            pad = (
+                fill.to(value).expand(missing, *value.shape[1:])
+                if isinstance(fill, Tensor)
+                else value.new_full((missing, *value.shape[1:]), fill)
+            )
+            value = torch.cat([value, pad], dim=0)
+        out.append(value)
+    return torch.stack(out)
+
+
+def collate_samples(samples: list[QueryOccSample]) -> QueryOccBatch:
+    """Collate samples of possibly different camera rigs into one :class:`QueryOccBatch`.
+
+    Raises:
+        ValueError: on an empty list, differing image sizes or query counts (named by key), or
+            evaluation targets present in some samples only.
+    """
+    if not samples:
+        raise ValueError("collate_samples: empty list of samples")
+    for key in ("images", "depth"):
+        shapes = {tuple(s.__getattribute__(key).shape[1:]) for s in samples}
+        if len(shapes) > 1:
+            raise ValueError(
+                f"batch key {key!r}: samples have different per-camera shapes {sorted(shapes)}; "
+                "configure the datamodules to one input size"
+            )
+    for key in ("queries", "occ", "sem"):
+        counts = {s.__getattribute__(key).shape[0] for s in samples}
+        if len(counts) > 1:
+            raise ValueError(
+                f"batch key {key!r}: samples have different query counts {sorted(counts)}"
+            )
+    n_max = max(s.num_cameras for s in samples)
+    eye4 = torch.eye(4)
+    eye3 = torch.eye(3)
+    camera_mask = torch.zeros(len(samples), n_max, dtype=torch.bool)
+    for i, s in enumerate(samples):
+        camera_mask[i, : s.num_cameras] = True
+
+    vfm = vfm_mask = None
+    if any(s.vfm is not None for s in samples):
+        widths = {s.vfm.shape[1] for s in samples if s.vfm is not None}
+        if len(widths) > 1:
+            raise ValueError(
+                f"batch key 'vfm': samples have different feature widths {sorted(widths)}"
+            )
+        (width,) = widths
+        q = samples[0].queries.shape[0]
+        vfm = torch.stack([s.vfm if s.vfm is not None else torch.zeros(q, width) for s in samples])
+        vfm_mask = torch.stack(
+            [
+                s.vfm_mask if s.vfm_mask is not None else torch.zeros(q, dtype=torch.bool)
+                for s in samples
+            ]
+        )
+
+    eval_fields: dict[str, Any] = {}
+    for key in _EVAL_KEYS:
+        present = [getattr(s, key) is not None for s in samples]
+        if any(present) and not all(present):
+            raise ValueError(f"batch key {key!r}: present in some samples of the batch but not all")
+        if all(present):
+            values = [getattr(s, key) for s in samples]
+            eval_fields[key] = values if key == "ray_origins" else torch.stack(values)
+
+    return QueryOccBatch(
+        images=_pad_cameras([s.images for s in samples], n_max, 0.0),
+        camera_mask=camera_mask,
+        intrinsics=_pad_cameras([s.intrinsics for s in samples], n_max, eye3),
+        ego_SE3_cam=_pad_cameras([s.ego_SE3_cam for s in samples], n_max, eye4),
+        cam_time_s=_pad_cameras([s.cam_time_s for s in samples], n_max, 0.0),
+        queries=torch.stack([s.queries for s in samples]),
+        occ=torch.stack([s.occ for s in samples]),
+        sem=torch.stack([s.sem for s in samples]),
+        depth=_pad_cameras([s.depth for s in samples], n_max, 0.0),
+        dataset=[s.dataset for s in samples],
+        token=[s.token for s in samples],
+        vfm=vfm,
+        vfm_mask=vfm_mask,
+        **eval_fields,
+    )

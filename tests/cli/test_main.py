@@ -1,0 +1,23 @@
+import subprocess
+import sys
+
+import pytest
+
+from queryocc_pl.cli.main import cli_main
+
+
+def test_help_lists_the_four_subcommands() -> None:
+    out = subprocess.run(
+        [sys.executable, "-c", "from queryocc_pl.cli.main import cli_main; cli_main()", "--help"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    for sub in ("fit", "validate", "test", "predict"):
+        assert sub in out
+
+
+def test_unknown_config_key_is_rejected_by_jsonargparse(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit):
+        cli_main(["fit", "--trainer.max_epochz=1"])
+    assert "max_epochz" in capsys.readouterr().err
