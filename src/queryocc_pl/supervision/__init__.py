@@ -1,0 +1,47 @@
+"""Self-supervision: point-cloud sources, 4D query generation and the multi-task loss.
+
+Per sample: sources (``pseudo_source``, ``lidar_source``) build each frame's :class:`PointCloud`
+in that frame's ego; ``subsample`` keeps 30k points per frame; ``temporal`` moves the frames to
+ego t0; ``generate_queries`` draws the balanced 4D queries; ``depth_targets`` gives the depth-bin
+targets; :class:`QueryOccLoss` combines the terms.
+"""
+
+from queryocc_pl.supervision.class_weights import class_weights, log_frequency_weights
+from queryocc_pl.supervision.depth_targets import depth_targets, pool_depth_map
+from queryocc_pl.supervision.lidar_source import label_lidar_points, min_depth_visibility
+from queryocc_pl.supervision.losses import LossOutput, QueryOccLoss
+from queryocc_pl.supervision.point_cloud import PointCloud
+from queryocc_pl.supervision.pseudo_source import lift_cameras, lift_depth_map
+from queryocc_pl.supervision.queries import DEFAULT_DELTA_M, QueryTargets, generate_queries
+from queryocc_pl.supervision.subsample import subsample, subsample_indices
+from queryocc_pl.supervision.temporal import (
+    TemporalWindow,
+    assemble_window,
+    move_to_t0,
+    relative_ego_pose,
+    time_offset_s,
+)
+
+__all__ = [
+    "DEFAULT_DELTA_M",
+    "LossOutput",
+    "PointCloud",
+    "QueryOccLoss",
+    "QueryTargets",
+    "TemporalWindow",
+    "assemble_window",
+    "class_weights",
+    "depth_targets",
+    "generate_queries",
+    "label_lidar_points",
+    "lift_cameras",
+    "lift_depth_map",
+    "log_frequency_weights",
+    "min_depth_visibility",
+    "move_to_t0",
+    "pool_depth_map",
+    "relative_ego_pose",
+    "subsample",
+    "subsample_indices",
+    "time_offset_s",
+]

@@ -1,0 +1,122 @@
+"""Per-camera depth targets at the feature stride, for the categorical depth head (supplement).
+
+The depth head predicts one distribution per feature cell (stride 16 of the network input), so
+its target is one depth per cell, 0 where none:
+
+* :func:`depth_targets` projects a point cloud (the frame's lidar, or its pseudo cloud) into the
+  network input cameras and keeps the *nearest* depth per cell (``scatter_reduce("amin")``): the
+  surface the camera sees first is the one the lifted features should land on.
+* :func:`pool_depth_map` pools a dense depth map already aligned with the cells: ``"min"`` (the
+  same rule as above) or ``"median"`` (robust to flying pixels at depth edges, the lower median
+  of the valid pixels). A dense map at another resolution or crop than the network input is
+  best lifted with ``pseudo_source.lift_depth_map`` and projected with :func:`depth_targets`.
+
+Depth is z-depth along the optical axis, like the bins of ``geometry.depth_bins``.
+"""
+
+from __future__ import annotations
+
+from typing import Final, Literal
+
+import torch
+import torch.nn.functional as F
+from jaxtyping import Float
+from torch import Tensor
+
+from queryocc_pl.geometry import in_image, project, se3_apply, se3_inverse
+
+DEFAULT_FEATURE_STRIDE: Final[int] = 16
+#: Points nearer than this to the camera give no target (behind, or on the lens).
+MIN_TARGET_DEPTH_M: Final[float] = 0.1
+
+
+def feature_hw(image_hw: tuple[int, int], stride: int) -> tuple[int, int]:
+    """``(H / stride, W / stride)``; raises unless both divide (the encoder's stride-16 map)."""
+    h, w = image_hw
+    if stride < 1 or h % stride or w % stride:
+        raise ValueError(
+            f"depth targets: image size {image_hw} is not divisible by stride {stride}"
+        )
+    return h // stride, w // stride
+
+
+def depth_targets(
+    points_ego: Float[Tensor, "p 3"],
+    ego_SE3_cam: Float[Tensor, "n 4 4"],
+    intrinsics: Float[Tensor, "n 3 3"],
+    image_hw: tuple[int, int],
+    stride: int = DEFAULT_FEATURE_STRIDE,
+    min_depth_m: float = MIN_TARGET_DEPTH_M,
+) -> Float[Tensor, "n hf wf"]:
+    """Nearest projected depth per feature cell and camera, 0 where no point projects.
+
+    Args:
+        points_ego: ``(p, 3)`` points in the ego frame the cameras are given in, metres.
+        ego_SE3_cam: ``(n, 4, 4)`` camera -> ego.
+        intrinsics: ``(n, 3, 3)`` of the network input images (after resize/crop), px.
+        image_hw: ``(H, W)`` of the network input, divisible by ``stride``.
+        stride: feature stride.
+        min_depth_m: smaller depths are ignored.
+
+    Returns:
+        ``(n, H / stride, W / stride)`` float32 depth in metres, 0 = none.
+    """
+    hf, wf = feature_hw(image_hw, stride)
+    n = ego_SE3_cam.shape[0]
+    if tuple(ego_SE3_cam.shape) != (n, 4, 4) or tuple(intrinsics.shape) != (n, 3, 3):
+        raise ValueError(
+            "depth_targets: expected ego_SE3_cam (n, 4, 4) and intrinsics (n, 3, 3), got "
+            f"{tuple(ego_SE3_cam.shape)} and {tuple(intrinsics.shape)}"
+        )
+    if points_ego.ndim != 2 or points_ego.shape[1] != 3:
+        raise ValueError(f"depth_targets: points_ego must be (p, 3), got {tuple(points_ego.shape)}")
+    device = points_ego.device
+    points = points_ego.float()
+    cam_SE3_ego = se3_inverse(ego_SE3_cam.float().to(device))
+    points_cam = se3_apply(cam_SE3_ego, points.unsqueeze(0).expand(n, -1, 3))
+    uv_px, depth_m = project(points_cam, intrinsics.float().to(device))
+    valid = (depth_m > min_depth_m) & in_image(uv_px, image_hw[1], image_hw[0])
+    cell_col = (uv_px[..., 0] / stride).floor().long().clamp(0, wf - 1)
+    cell_row = (uv_px[..., 1] / stride).floor().long().clamp(0, hf - 1)
+    camera = torch.arange(n, device=device).unsqueeze(1)
+    cell = (camera * hf + cell_row) * wf + cell_col
+    nearest = torch.full((n * hf * wf,), float("inf"), device=device)
+    nearest.scatter_reduce_(0, cell[valid], depth_m[valid], reduce="amin", include_self=True)
+    nearest = torch.where(torch.isinf(nearest), torch.zeros_like(nearest), nearest)
+    return nearest.view(n, hf, wf)
+
+
+def pool_depth_map(
+    depth_m: Float[Tensor, "n h w"],
+    out_hw: tuple[int, int],
+    reduction: Literal["min", "median"] = "min",
+) -> Float[Tensor, "n hf wf"]:
+    """Pool dense depth maps (0 or non-finite = no depth) to ``out_hw`` cells of valid pixels.
+
+    Args:
+        depth_m: ``(n, h, w)`` z-depth in metres, aligned with the network input (same crop).
+        out_hw: ``(hf, wf)``; ``h`` and ``w`` must be multiples of it.
+        reduction: ``"min"`` nearest valid depth, or ``"median"`` lower median of valid depths.
+
+    Returns:
+        ``(n, hf, wf)`` float32, 0 where a cell holds no valid pixel.
+    """
+    if depth_m.ndim != 3:
+        raise ValueError(f"pool_depth_map: depth_m must be (n, h, w), got {tuple(depth_m.shape)}")
+    n, h, w = depth_m.shape
+    hf, wf = out_hw
+    if h % hf or w % wf:
+        raise ValueError(f"pool_depth_map: depth size {(h, w)} is not a multiple of {out_hw}")
+    sy, sx = h // hf, w // wf
+    depth = depth_m.float()
+    valid = torch.isfinite(depth) & (depth > 0)
+    if reduction == "min":
+        masked = torch.where(valid, depth, torch.full_like(depth, float("inf")))
+        pooled = -F.max_pool2d(-masked.unsqueeze(1), (sy, sx), stride=(sy, sx)).squeeze(1)
+        return torch.where(torch.isinf(pooled), torch.zeros_like(pooled), pooled)
+    if reduction != "median":
+        raise ValueError(f"pool_depth_map: reduction must be 'min' or 'median', got {reduction!r}")
+    masked = torch.where(valid, depth, torch.full_like(depth, float("nan")))
+    cells = masked.view(n, hf, sy, wf, sx).permute(0, 1, 3, 2, 4).reshape(n, hf, wf, sy * sx)
+    pooled = cells.nanmedian(dim=-1).values
+    return torch.nan_to_num(pooled, nan=0.0)

@@ -1,0 +1,165 @@
+"""Camera-only supervision: pseudo point clouds lifted from metric depth maps (paper sec. 3.2).
+
+Each pixel with a valid depth is lifted at its centre ``(u + 0.5, v + 0.5)`` with the depth
+map's own intrinsics (``geometry.scale_crop_intrinsics`` when the map is stored at a lower
+resolution than the image), moved to the ego frame with ``ego_SE3_cam``, and takes the camera
+centre as its ray origin. Semantic pseudo-labels (GroundedSAM, 255 = unknown) and VFM features
+are read at the same pixel, whatever their own resolution.
+
+Depth is z-depth along the optical axis (Metric3D and the cache store it this way).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Literal
+
+import numpy as np
+import torch
+from jaxtyping import Float
+from torch import Tensor
+
+from queryocc_pl.geometry import se3_apply, se3_translation, unproject
+from queryocc_pl.supervision.image_sampling import (
+    as_tensor,
+    sample_features,
+    sample_nearest,
+    semantic_ids_from_map,
+)
+from queryocc_pl.supervision.point_cloud import PointCloud
+
+ArrayLike = Tensor | np.ndarray
+
+
+def lift_depth_map(
+    depth_m: ArrayLike,
+    intrinsics: Float[Tensor, "3 3"],
+    ego_SE3_cam: Float[Tensor, "4 4"],
+    time_s: float = 0.0,
+    semantics: ArrayLike | None = None,
+    vfm: ArrayLike | None = None,
+    pixel_stride: int = 1,
+    max_points: int | None = None,
+    min_depth_m: float = 0.0,
+    max_depth_m: float = math.inf,
+    vfm_mode: Literal["bilinear", "nearest"] = "bilinear",
+    generator: torch.Generator | None = None,
+) -> PointCloud:
+    """Lift one camera's depth map to a labelled point cloud in the ego frame.
+
+    Args:
+        depth_m: ``(h, w)`` z-depth in metres (float16 from the cache is fine); pixels with depth
+            ``<= min_depth_m`` (0 = none), ``> max_depth_m`` or non-finite are skipped.
+        intrinsics: ``(3, 3)`` pinhole intrinsics of the depth map's resolution, px.
+        ego_SE3_cam: ``(4, 4)`` camera -> ego.
+        time_s: capture time given to every point (relative; see ``point_cloud``).
+        semantics: ``(h_s, w_s)`` uint8 trained ids with 255 = unknown (-> -1), any resolution.
+        vfm: ``(h_v, w_v, d)`` features, usually at a lower resolution; sampled with ``vfm_mode``.
+        pixel_stride: keep every ``pixel_stride``-th row and column (the pixel centres of the
+            kept grid, starting at row/column 0).
+        max_points: after the stride, keep at most this many valid pixels, drawn uniformly
+            without replacement with ``generator``.
+        min_depth_m, max_depth_m: valid depth range, ``(min, max]``.
+        vfm_mode: ``"bilinear"`` (default) or ``"nearest"``.
+        generator: randomness for ``max_points``.
+
+    Returns:
+        A :class:`PointCloud` in the ego frame: ``sem`` all -1 without ``semantics``; ``vfm``
+        only with ``vfm``.
+
+    Raises:
+        ValueError: on wrong shapes/dtypes (named by argument) or a non-positive stride.
+    """
+    depth = as_tensor("lift_depth_map: depth_m", depth_m, 2).float()
+    h, w = depth.shape
+    _check_matrix("lift_depth_map: intrinsics", intrinsics, 3)
+    _check_matrix("lift_depth_map: ego_SE3_cam", ego_SE3_cam, 4)
+    if pixel_stride < 1:
+        raise ValueError(f"lift_depth_map: pixel_stride must be >= 1, got {pixel_stride}")
+    device = depth.device
+    rows = torch.arange(0, h, pixel_stride, device=device)
+    cols = torch.arange(0, w, pixel_stride, device=device)
+    depth_grid = depth[rows][:, cols]
+    valid = torch.isfinite(depth_grid) & (depth_grid > min_depth_m) & (depth_grid <= max_depth_m)
+    row_idx, col_idx = valid.nonzero(as_tuple=True)
+    if max_points is not None and row_idx.numel() > max_points:
+        keep = torch.randperm(row_idx.numel(), generator=generator, device="cpu")[:max_points]
+        keep = keep.sort().values.to(device)  # keep raster order: deterministic, cache friendly
+        row_idx, col_idx = row_idx[keep], col_idx[keep]
+    z_m = depth_grid[row_idx, col_idx]
+    uv_px = torch.stack([cols[col_idx].float() + 0.5, rows[row_idx].float() + 0.5], dim=-1)
+    points_cam = unproject(uv_px, z_m, intrinsics.float().to(device))
+    ego_SE3_cam = ego_SE3_cam.float().to(device)
+    points_ego = se3_apply(ego_SE3_cam, points_cam)
+    origins_ego = se3_translation(ego_SE3_cam).expand_as(points_ego).contiguous()
+
+    if semantics is None:
+        sem = torch.full((z_m.numel(),), -1, dtype=torch.int64, device=device)
+    else:
+        sem_map = semantic_ids_from_map("lift_depth_map: semantics", semantics).to(device)
+        sem = sample_nearest(sem_map, uv_px, (h, w))
+    vfm_points = None
+    if vfm is not None:
+        vfm_map = as_tensor("lift_depth_map: vfm", vfm, 3).to(device)
+        vfm_points = sample_features(vfm_map, uv_px, (h, w), vfm_mode)
+    return PointCloud(
+        points_ego=points_ego,
+        origins_ego=origins_ego,
+        time_s=torch.full((z_m.numel(),), float(time_s), device=device),
+        sem=sem,
+        vfm=vfm_points,
+    )
+
+
+def lift_cameras(
+    depth_m: Sequence[ArrayLike],
+    intrinsics: Float[Tensor, "n 3 3"],
+    ego_SE3_cam: Float[Tensor, "n 4 4"],
+    time_s: Sequence[float] | float = 0.0,
+    semantics: Sequence[ArrayLike | None] | None = None,
+    vfm: Sequence[ArrayLike | None] | None = None,
+    max_points_per_camera: int | None = None,
+    **kwargs: object,
+) -> PointCloud:
+    """Lift the depth maps of all cameras of one frame and concatenate them.
+
+    Args:
+        depth_m: ``n`` depth maps (sizes may differ per camera, e.g. AV2's portrait front camera).
+        intrinsics, ego_SE3_cam: ``(n, 3, 3)`` of each depth map's resolution, ``(n, 4, 4)``.
+        time_s: one capture time per camera, or one for all.
+        semantics, vfm: per-camera maps (entries may be ``None``) or ``None``. When only some
+            cameras have VFM features the others get ``vfm_mask`` false (``PointCloud.concat``).
+        max_points_per_camera: ``max_points`` of each :func:`lift_depth_map` call.
+        **kwargs: passed on to :func:`lift_depth_map` (``pixel_stride``, depth range, generator).
+    """
+    n = len(depth_m)
+    if intrinsics.shape[0] != n or ego_SE3_cam.shape[0] != n:
+        raise ValueError(
+            f"lift_cameras: {n} depth maps but intrinsics {tuple(intrinsics.shape)} and "
+            f"ego_SE3_cam {tuple(ego_SE3_cam.shape)}"
+        )
+    times = [float(time_s)] * n if isinstance(time_s, (int, float)) else [float(t) for t in time_s]
+    for name, seq in (("time_s", times), ("semantics", semantics), ("vfm", vfm)):
+        if seq is not None and len(seq) != n:
+            raise ValueError(f"lift_cameras: {name} has {len(seq)} entries for {n} cameras")
+    clouds = [
+        lift_depth_map(
+            depth_m[i],
+            intrinsics[i],
+            ego_SE3_cam[i],
+            time_s=times[i],
+            semantics=None if semantics is None else semantics[i],
+            vfm=None if vfm is None else vfm[i],
+            max_points=max_points_per_camera,
+            **kwargs,  # type: ignore[arg-type]
+        )
+        for i in range(n)
+    ]
+    return PointCloud.concat(clouds)
+
+
+def _check_matrix(name: str, value: object, size: int) -> None:
+    if not isinstance(value, Tensor) or tuple(value.shape) != (size, size):
+        shape = tuple(value.shape) if isinstance(value, Tensor) else type(value).__name__
+        raise ValueError(f"{name}: expected a ({size}, {size}) tensor, got {shape}")

@@ -1,0 +1,183 @@
+"""4D query generation from a labelled point cloud (paper sec. 3.2, eqs. 3-4).
+
+For a point ``p`` observed from origin ``o`` at time ``t``:
+
+* a negative (free) query is ``o + r (p - o)``, ``r ~ U(0, 1)`` (open): the ray up to the point;
+* a positive (occupied) query is ``p + r (p - o) / ||p - o||``, ``r ~ U(0, delta)`` (open): a
+  buffer of length ``delta`` behind the surface, where the sensor saw matter;
+
+both at time ``t``. Exactly ``Q // 2`` negatives come first, then ``Q - Q // 2`` positives, each
+half from points drawn uniformly with replacement from the cloud, so every sample has the same
+``Q`` and batches stack. Positives take the point's semantic id and VFM feature; negatives take
+``sem = -1`` and no feature.
+
+Default ``delta`` = 0.2 m (the paper does not state it): half an Occ3D voxel (0.4 m), so positives
+stay within the voxel the surface is in or its neighbour behind; thin structures (poles, sign
+boards) are rarely thicker. Configurable.
+
+Randomness: one 62-bit integer per query gives both draws. Its top 24 bits ``k`` give
+``r = (k + 0.5) / 2**24`` (exact in float32, so ``r`` is never 0 or 1: the open interval); the
+integer modulo the number of points picks the point (bias and dependence on ``k`` are of order
+``points / 2**38``, below 1e-6 for a million points). One draw instead of two saves ~7 ms per
+800k queries on one CPU thread.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Final
+
+import torch
+from jaxtyping import Bool, Float, Int
+from torch import Tensor
+
+from queryocc_pl.classes import UNKNOWN_TRAIN_ID
+from queryocc_pl.supervision.point_cloud import PointCloud, gather_rows
+
+DEFAULT_N_QUERIES: Final[int] = 800_000
+DEFAULT_DELTA_M: Final[float] = 0.2
+#: Points closer than this to their origin define no ray direction and are never used.
+MIN_RAY_LENGTH_M: Final[float] = 1e-3
+_UNIFORM_BITS: Final[int] = 24
+_RANDOM_BITS: Final[int] = 62
+
+
+@dataclass(frozen=True)
+class QueryTargets:
+    """The queries of one sample and their targets (the ``queries/occ/sem/vfm`` batch keys).
+
+    Attributes:
+        queries: ``(q, 4)`` float32 x, y, z in metres (the cloud's frame, ego t0) and t in seconds.
+        occ: ``(q,)`` float32 1 occupied / 0 free.
+        sem: ``(q,)`` int64 trained id of positives (-1 unknown), -1 for negatives.
+        vfm: ``(q, d)`` float32 feature of positives, zeros elsewhere; ``None`` without VFM.
+        vfm_mask: ``(q,)`` bool, positives whose point has a feature; ``None`` without VFM.
+        point_index: ``(q,)`` int64 index of the generating point in the (range-filtered) input
+            cloud, for tests and debugging.
+        ray_r: ``(q,)`` float32 the sampled ``r``: ray fraction (negatives) or metres behind the
+            point (positives).
+    """
+
+    queries: Float[Tensor, "q 4"]
+    occ: Float[Tensor, " q"]
+    sem: Int[Tensor, " q"]
+    vfm: Float[Tensor, "q d"] | None
+    vfm_mask: Bool[Tensor, " q"] | None
+    point_index: Int[Tensor, " q"]
+    ray_r: Float[Tensor, " q"]
+
+    @property
+    def num_queries(self) -> int:
+        return self.queries.shape[0]
+
+    def sample_fields(self) -> dict[str, Tensor | None]:
+        """The ``queries, occ, sem, vfm, vfm_mask`` keyword arguments of ``QueryOccSample``."""
+        return {
+            "queries": self.queries,
+            "occ": self.occ,
+            "sem": self.sem,
+            "vfm": self.vfm,
+            "vfm_mask": self.vfm_mask,
+        }
+
+
+def _draw(
+    n: int, n_points: int, generator: torch.Generator | None
+) -> tuple[Int[Tensor, " n"], Float[Tensor, " n"]]:
+    """``n`` uniform point indices in ``[0, n_points)`` and ``n`` uniform ``r`` in (0, 1)."""
+    bits = torch.randint(0, 2**_RANDOM_BITS, (n,), generator=generator, dtype=torch.int64)
+    r = (bits >> (_RANDOM_BITS - _UNIFORM_BITS)).float().add_(0.5).mul_(1.0 / 2**_UNIFORM_BITS)
+    return bits.remainder_(n_points), r
+
+
+def range_filter(cloud: PointCloud, max_range_m: float | None) -> PointCloud:
+    """Drop points whose ``|x|`` or ``|y|`` exceeds ``max_range_m`` (short-range ablation)."""
+    if max_range_m is None:
+        return cloud
+    if not max_range_m > 0:
+        raise ValueError(f"generate_queries: max_range_m must be > 0, got {max_range_m}")
+    xy = cloud.points_ego[:, :2].abs()
+    return cloud.select((xy <= max_range_m).all(dim=1))
+
+
+def generate_queries(
+    cloud: PointCloud,
+    n_queries: int = DEFAULT_N_QUERIES,
+    delta_m: float = DEFAULT_DELTA_M,
+    generator: torch.Generator | None = None,
+    max_range_m: float | None = None,
+) -> QueryTargets:
+    """Balanced positive/negative 4D queries with targets, fully vectorised.
+
+    Args:
+        cloud: the sample's supervision cloud, already in ego t0 with times relative to t0.
+        n_queries: total ``Q`` (``Q // 2`` negatives, the rest positives), >= 2.
+        delta_m: length of the occupied buffer behind each point, metres.
+        generator: CPU generator; the same seed gives the same queries.
+        max_range_m: if given, points with ``|x|`` or ``|y|`` beyond it are dropped first.
+
+    Raises:
+        ValueError: on ``n_queries < 2``, ``delta_m <= 0``, or no usable point left (empty cloud,
+            all beyond range, or all at their own origin).
+    """
+    if n_queries < 2:
+        raise ValueError(f"generate_queries: n_queries must be >= 2, got {n_queries}")
+    if not delta_m > 0:
+        raise ValueError(f"generate_queries: delta_m must be > 0, got {delta_m}")
+    cloud = range_filter(cloud, max_range_m)
+    ray = cloud.points_ego - cloud.origins_ego
+    length = ray.norm(dim=-1)
+    usable = (length >= MIN_RAY_LENGTH_M).nonzero().squeeze(1)
+    if usable.numel() == 0:
+        raise ValueError(
+            f"generate_queries: no usable point in a cloud of {len(cloud)} (after max_range_m="
+            f"{max_range_m} and dropping points within {MIN_RAY_LENGTH_M} m of their origin)"
+        )
+    device = cloud.points_ego.device
+    n_neg = n_queries // 2
+    pick, r = _draw(n_queries, usable.numel(), generator)
+    # Negatives: [:n_neg], positives: [n_neg:]; usually every point is usable.
+    point_index = pick if usable.numel() == len(cloud) else gather_rows(usable.cpu(), pick)
+    point_index = point_index.to(device)
+    r = r.to(device)
+    r[n_neg:] *= delta_m
+    # Per point, packed so a query costs two 4-float gathers, the first straight into the output:
+    # [p | t] and [p - o | 1 / ||p - o||].
+    inv_length = length.clamp_min(MIN_RAY_LENGTH_M).reciprocal().unsqueeze(1)
+    point_time = torch.cat([cloud.points_ego, cloud.time_s.unsqueeze(1)], dim=1)
+    ray_scale = torch.cat([ray, inv_length], dim=1)
+    queries = gather_rows(point_time, point_index, out=torch.empty(n_queries, 4, device=device))
+    ray_rows = gather_rows(ray_scale, point_index)
+    # Both kinds as p + s (p - o): a negative o + r (p - o) is s = r - 1, a positive
+    # p + r (p - o) / ||p - o|| is s = r / ||p - o||.
+    s = torch.empty_like(r)
+    torch.sub(r[:n_neg], 1.0, out=s[:n_neg])
+    torch.mul(r[n_neg:], ray_rows[n_neg:, 3], out=s[n_neg:])
+    queries[:, :3].addcmul_(ray_rows[:, :3], s.unsqueeze(1))
+
+    occ = torch.zeros(n_queries, device=device)
+    occ[n_neg:] = 1.0
+    pos_index = point_index[n_neg:]
+    sem = torch.empty(n_queries, dtype=torch.int64, device=device)
+    sem[:n_neg] = UNKNOWN_TRAIN_ID
+    gather_rows(cloud.sem, pos_index, out=sem[n_neg:])
+    vfm = vfm_mask = None
+    if cloud.vfm is not None and cloud.vfm_mask is not None:
+        vfm_mask = torch.zeros(n_queries, dtype=torch.bool, device=device)
+        gather_rows(cloud.vfm_mask, pos_index, out=vfm_mask[n_neg:])
+        # Gathered straight into the output: (q, d) is the largest tensor of a sample.
+        vfm = torch.empty(n_queries, cloud.vfm.shape[1], device=device)
+        vfm[:n_neg] = 0.0
+        gather_rows(cloud.vfm, pos_index, out=vfm[n_neg:])
+        invalid = ~vfm_mask[n_neg:]
+        if bool(invalid.any()):  # features without validity are not trusted to be zero
+            vfm[n_neg:].masked_fill_(invalid.unsqueeze(1), 0.0)
+    return QueryTargets(
+        queries=queries,
+        occ=occ,
+        sem=sem,
+        vfm=vfm,
+        vfm_mask=vfm_mask,
+        point_index=point_index,
+        ray_r=r,
+    )

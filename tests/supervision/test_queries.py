@@ -1,0 +1,186 @@
+import pytest
+import torch
+
+from queryocc_pl.data.batch import QueryOccSample
+from queryocc_pl.supervision.point_cloud import PointCloud
+from queryocc_pl.supervision.queries import DEFAULT_DELTA_M, QueryTargets, generate_queries
+
+DELTA_M = 0.3
+
+
+def _make_cloud(with_vfm: bool = True) -> PointCloud:
+    """Four points seen from two origins at different times; point 3 has no valid VFM."""
+    points = torch.tensor(
+        [[10.0, 0.0, 0.0], [0.0, -20.0, 1.0], [5.0, 5.0, -1.5], [-30.0, 2.0, 3.0]]
+    )
+    origins = torch.tensor([[0.0, 0.0, 1.8], [0.0, 0.0, 1.8], [2.0, 0.0, 1.8], [2.0, 0.0, 1.8]])
+    vfm = torch.arange(8, dtype=torch.float32).view(4, 2) + 1.0
+    return PointCloud(
+        points_ego=points,
+        origins_ego=origins,
+        time_s=torch.tensor([-1.0, -1.0, 0.5, 0.5]),
+        sem=torch.tensor([3, -1, 14, 7]),
+        vfm=vfm if with_vfm else None,
+        vfm_mask=torch.tensor([True, True, True, False]) if with_vfm else None,
+    )
+
+
+def _generate(n: int = 10_000, seed: int = 0, **kwargs: object) -> tuple[PointCloud, QueryTargets]:
+    cloud = _make_cloud()
+    targets = generate_queries(
+        cloud, n, delta_m=DELTA_M, generator=torch.Generator().manual_seed(seed), **kwargs
+    )  # type: ignore[arg-type]
+    return cloud, targets
+
+
+def _reference_queries(cloud: PointCloud, targets: QueryTargets) -> torch.Tensor:
+    """Eqs. 3 and 4 written plainly, from the stored point index and r."""
+    out = []
+    for i in range(targets.num_queries):
+        j = int(targets.point_index[i])
+        p, o, r = (
+            cloud.points_ego[j].double(),
+            cloud.origins_ego[j].double(),
+            float(targets.ray_r[i]),
+        )
+        xyz = o + r * (p - o) if targets.occ[i] == 0 else p + r * (p - o) / (p - o).norm()
+        out.append(torch.cat([xyz, cloud.time_s[j].double().view(1)]))
+    return torch.stack(out)
+
+
+def test_shapes_and_exact_balance() -> None:
+    _, targets = _generate(10_001)
+    assert targets.queries.shape == (10_001, 4)
+    assert targets.queries.dtype == torch.float32
+    assert targets.occ.dtype == torch.float32
+    assert targets.sem.dtype == torch.int64
+    assert targets.occ[:5000].sum().item() == 0.0
+    assert targets.occ.sum().item() == 5001.0
+
+
+def test_negatives_lie_strictly_between_origin_and_point() -> None:
+    cloud, targets = _generate()
+    neg = targets.occ == 0
+    j = targets.point_index[neg]
+    q = targets.queries[neg, :3].double()
+    p, o = cloud.points_ego[j].double(), cloud.origins_ego[j].double()
+    ray = p - o
+    # Collinear: (q - o) x (p - o) = 0, relative to the ray length.
+    cross = torch.linalg.cross(q - o, ray).norm(dim=1) / ray.norm(dim=1) ** 2
+    assert cross.max().item() < 1e-6
+    r = ((q - o) * ray).sum(dim=1) / (ray * ray).sum(dim=1)
+    assert r.min().item() > 0.0
+    assert r.max().item() < 1.0
+    assert torch.allclose(r, targets.ray_r[neg].double(), atol=1e-6)
+    assert targets.ray_r[neg].min().item() > 0.0
+    assert targets.ray_r[neg].max().item() < 1.0
+
+
+def test_positives_lie_within_delta_behind_the_point() -> None:
+    cloud, targets = _generate()
+    pos = targets.occ == 1
+    j = targets.point_index[pos]
+    q = targets.queries[pos, :3].double()
+    p, o = cloud.points_ego[j].double(), cloud.origins_ego[j].double()
+    unit = (p - o) / (p - o).norm(dim=1, keepdim=True)
+    behind = q - p
+    along = (behind * unit).sum(dim=1)
+    assert torch.linalg.cross(behind, unit).norm(dim=1).max().item() < 1e-5  # same ray
+    assert along.min().item() > 0.0
+    assert along.max().item() <= DELTA_M + 1e-5
+    assert torch.allclose(along, targets.ray_r[pos].double(), atol=1e-5)
+    # r is spread over the whole buffer, not stuck at one end.
+    assert along.mean().item() == pytest.approx(DELTA_M / 2, abs=0.02)
+
+
+def test_fast_path_matches_the_plain_equations() -> None:
+    cloud, targets = _generate(400)
+    assert torch.allclose(targets.queries.double(), _reference_queries(cloud, targets), atol=1e-5)
+
+
+def test_targets_follow_the_points() -> None:
+    cloud, targets = _generate()
+    pos = targets.occ == 1
+    assert torch.equal(targets.sem[pos], cloud.sem[targets.point_index[pos]])
+    assert (targets.sem[~pos] == -1).all()
+    assert torch.equal(targets.queries[:, 3], cloud.time_s[targets.point_index])
+    assert targets.vfm is not None
+    assert targets.vfm_mask is not None
+    expected_mask = pos & (targets.point_index != 3)
+    assert torch.equal(targets.vfm_mask, expected_mask)
+    assert torch.equal(targets.vfm[expected_mask], cloud.vfm[targets.point_index[expected_mask]])
+    assert targets.vfm[~expected_mask].abs().sum().item() == 0.0
+    no_vfm = generate_queries(_make_cloud(with_vfm=False), 100)
+    assert no_vfm.vfm is None
+    assert no_vfm.vfm_mask is None
+
+
+def test_points_are_drawn_uniformly_for_each_half() -> None:
+    _, targets = _generate(40_000)
+    for half in (targets.point_index[:20_000], targets.point_index[20_000:]):
+        counts = torch.bincount(half, minlength=4).float()
+        # 5000 expected per point; binomial std ~ 61.
+        assert (counts - 5000).abs().max().item() < 300
+
+
+def test_deterministic_for_a_seed() -> None:
+    _, a = _generate(seed=7)
+    _, b = _generate(seed=7)
+    _, c = _generate(seed=8)
+    assert torch.equal(a.queries, b.queries)
+    assert torch.equal(a.point_index, b.point_index)
+    assert not torch.equal(a.queries, c.queries)
+
+
+def test_max_range_drops_far_points() -> None:
+    cloud, targets = _generate(max_range_m=15.0)
+    # Points 1 (|y| = 20) and 3 (|x| = 30) are gone; indices refer to the filtered cloud.
+    assert set(targets.point_index.tolist()) == {0, 1}
+    pos = targets.occ == 1
+    assert set(targets.sem[pos].tolist()) == {3, 14}
+    with pytest.raises(ValueError, match="no usable point"):
+        generate_queries(cloud, 10, max_range_m=1.0)
+
+
+def test_zero_length_rays_are_never_used() -> None:
+    cloud = _make_cloud()
+    degenerate = PointCloud.concat(
+        [
+            cloud,
+            PointCloud(
+                points_ego=torch.tensor([[1.0, 1.0, 1.0]]),
+                origins_ego=torch.tensor([[1.0, 1.0, 1.0]]),
+                time_s=torch.zeros(1),
+                sem=torch.zeros(1, dtype=torch.int64),
+                vfm=torch.zeros(1, 2),
+            ),
+        ]
+    )
+    targets = generate_queries(degenerate, 2000, generator=torch.Generator().manual_seed(0))
+    assert 4 not in targets.point_index.tolist()
+    assert torch.isfinite(targets.queries).all()
+
+
+def test_bad_arguments() -> None:
+    with pytest.raises(ValueError, match="n_queries must be >= 2"):
+        generate_queries(_make_cloud(), 1)
+    with pytest.raises(ValueError, match="delta_m must be > 0"):
+        generate_queries(_make_cloud(), 10, delta_m=0.0)
+    assert 0.2 <= DEFAULT_DELTA_M <= 0.4
+
+
+def test_targets_fill_a_batch_sample() -> None:
+    _, targets = _generate(64)
+    sample = QueryOccSample(
+        images=torch.zeros(1, 3, 16, 32),
+        intrinsics=torch.eye(3).unsqueeze(0),
+        ego_SE3_cam=torch.eye(4).unsqueeze(0),
+        cam_time_s=torch.zeros(1),
+        depth=torch.zeros(1, 1, 2),
+        dataset="synthetic",
+        token="t0",
+        **targets.sample_fields(),  # type: ignore[arg-type]
+    )
+    assert sample.queries.shape == (64, 4)
+    assert sample.vfm is not None
+    assert sample.vfm.shape == (64, 2)
