@@ -59,8 +59,8 @@ def test_eval_targets_collate_and_origins_stay_a_list() -> None:
         occ3d_semantics=torch.full((200, 200, 16), 17, dtype=torch.uint8),
         mask_camera=torch.ones(200, 200, 16, dtype=torch.bool),
     )
-    a = _make_sample(6, ray_origins=torch.zeros(3, 3), **ev)
-    b = _make_sample(6, ray_origins=torch.zeros(8, 3), **ev)
+    a = _make_sample(6, ray_origins=torch.zeros(3, 3, dtype=torch.float64), **ev)
+    b = _make_sample(6, ray_origins=torch.zeros(8, 3, dtype=torch.float64), **ev)
     batch = collate_samples([a, b])
     assert batch.has_eval_targets
     assert batch.occ3d_semantics.shape == (2, 200, 200, 16)
@@ -101,7 +101,7 @@ def test_to_and_pin_memory_keep_values() -> None:
         [
             _make_sample(
                 6,
-                ray_origins=torch.ones(2, 3),
+                ray_origins=torch.ones(2, 3, dtype=torch.float64),
                 occ3d_semantics=torch.zeros(200, 200, 16, dtype=torch.uint8),
                 mask_camera=torch.zeros(200, 200, 16, dtype=torch.bool),
             )

@@ -32,7 +32,7 @@ _SAMPLE_SPEC: dict[str, tuple[torch.dtype, tuple[str, ...]]] = {
     "vfm_mask": (torch.bool, ("q",)),
     "occ3d_semantics": (torch.uint8, ("200", "200", "16")),
     "mask_camera": (torch.bool, ("200", "200", "16")),
-    "ray_origins": (torch.float32, ("k", "3")),
+    "ray_origins": (torch.float64, ("k", "3")),  # float64 as SparseOcc, for ray-exact RayIoU
 }
 _OPTIONAL_KEYS = ("vfm", "vfm_mask", "occ3d_semantics", "mask_camera", "ray_origins")
 _EVAL_KEYS = ("occ3d_semantics", "mask_camera", "ray_origins")

@@ -1,0 +1,258 @@
+"""``queryocc-eval``: Occ3D-nuScenes mIoU and RayIoU of a folder of saved predictions.
+
+Inputs:
+
+* ``--pred-dir DIR``: one ``<sample_token>.npz`` per keyframe, key ``pred`` (or ``arr_0``, or
+  ``semantics``), integer Occ3D ids 0..17 of shape (200, 200, 16) (a flat 640000 array is
+  reshaped, as SparseOcc's script does).
+* ``--gt-root GTS``: Occ3D ground truth, ``GTS/<scene>/<sample_token>/labels.npz``.
+* RayIoU origins, either from nuScenes metadata through the devkit
+  (``--nuscenes-dataroot R --nuscenes-version V``) or from ``--origins FILE``:
+  a ``.npz`` whose keys are sample tokens and values float arrays (k, 3), or a ``.json`` object
+  ``{"<sample_token>": [[x, y, z], ...], ...}``; metres in the keyframe's ego frame, k <= 8
+  (see :func:`queryocc_pl.metrics.ray_origins.rayiou_origins`). Without origins only the voxel
+  metrics are computed.
+
+Every prediction must have ground truth (extra ground truth is fine: a subset can be scored).
+Prints per-class tables and writes the metrics (fractions, per-class lists by class name) as JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from queryocc_pl.classes import (
+    OCC3D_CLASS_NAMES,
+    OCC3D_EVAL_IDS,
+    OCC3D_FREE_ID,
+    SELF_SUPERVISED_EVAL_IDS,
+)
+from queryocc_pl.geometry.voxel_grid import OCC3D_GRID
+from queryocc_pl.metrics.occupancy_iou import PROTOCOLS, OccupancyIoU
+from queryocc_pl.metrics.ray_origins import load_occ3d_labels
+from queryocc_pl.metrics.rayiou import RAYIOU_THRESHOLDS_M, RayIoU
+from queryocc_pl.metrics.report import format_class_table
+
+PRED_KEYS: tuple[str, ...] = ("pred", "arr_0", "semantics")
+_EXAMPLES = 5
+
+
+class EvaluationInputError(ValueError):
+    """A prediction, ground-truth or origins file is missing or malformed."""
+
+
+def index_ground_truth(gt_root: Path) -> dict[str, Path]:
+    """sample token -> ``labels.npz`` path, from ``gt_root/<scene>/<token>/labels.npz``."""
+    if not gt_root.is_dir():
+        raise EvaluationInputError(f"--gt-root {gt_root}: not a folder")
+    index = {path.parent.name: path for path in sorted(gt_root.glob("*/*/labels.npz"))}
+    if not index:
+        raise EvaluationInputError(
+            f"--gt-root {gt_root}: no <scene>/<sample_token>/labels.npz files found"
+        )
+    return index
+
+
+def index_predictions(pred_dir: Path) -> dict[str, Path]:
+    """sample token -> prediction path, from ``pred_dir/<token>.npz``."""
+    if not pred_dir.is_dir():
+        raise EvaluationInputError(f"--pred-dir {pred_dir}: not a folder")
+    index = {path.stem: path for path in sorted(pred_dir.glob("*.npz"))}
+    if not index:
+        raise EvaluationInputError(f"--pred-dir {pred_dir}: no <sample_token>.npz files found")
+    return index
+
+
+def load_prediction(path: Path) -> np.ndarray:
+    """uint8 (200, 200, 16) Occ3D ids from a prediction ``.npz``."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            key = next((k for k in PRED_KEYS if k in data.files), None)
+            if key is None:
+                raise EvaluationInputError(
+                    f"{path}: expected one of the keys {list(PRED_KEYS)}, found {data.files}"
+                )
+            array = data[key]
+    except EvaluationInputError:
+        raise
+    except Exception as error:
+        raise EvaluationInputError(f"{path}: not a readable .npz file ({error})") from error
+    shape = tuple(OCC3D_GRID.shape)
+    if array.size != math.prod(shape):
+        raise EvaluationInputError(
+            f"{path}: key {key!r} has shape {array.shape}, expected {shape} (Occ3D ids)"
+        )
+    if array.dtype.kind not in "ui":
+        raise EvaluationInputError(f"{path}: key {key!r} has dtype {array.dtype}, expected uint8")
+    if array.min() < 0 or array.max() > OCC3D_FREE_ID:
+        raise EvaluationInputError(
+            f"{path}: key {key!r} holds values in [{array.min()}, {array.max()}], "
+            f"expected Occ3D ids 0..{OCC3D_FREE_ID}"
+        )
+    return array.reshape(shape).astype(np.uint8)
+
+
+def load_origins_file(path: Path) -> dict[str, np.ndarray]:
+    """token -> (k, 3) float64 origins from a ``.npz`` or ``.json`` file (see module doc)."""
+    if not path.is_file():
+        raise EvaluationInputError(f"--origins {path}: file not found")
+    raw: dict[str, Any]
+    if path.suffix == ".json":
+        try:
+            raw = json.loads(path.read_text())
+        except json.JSONDecodeError as error:
+            raise EvaluationInputError(f"--origins {path}: invalid JSON ({error})") from error
+        if not isinstance(raw, dict):
+            raise EvaluationInputError(f"--origins {path}: expected an object token -> (k, 3)")
+    elif path.suffix == ".npz":
+        with np.load(path, allow_pickle=False) as data:
+            raw = {k: data[k] for k in data.files}
+    else:
+        raise EvaluationInputError(f"--origins {path}: expected a .npz or .json file")
+    origins = {}
+    for token, value in raw.items():
+        array = np.asarray(value, dtype=np.float64)
+        if array.ndim != 2 or array.shape[1] != 3 or len(array) == 0:
+            raise EvaluationInputError(
+                f"--origins {path}: entry {token!r} has shape {array.shape}, expected (k, 3), k>=1"
+            )
+        origins[token] = array
+    return origins
+
+
+def _origins_source(args: argparse.Namespace) -> Callable[[str], torch.Tensor] | None:
+    if args.origins is not None:
+        table = load_origins_file(Path(args.origins))
+
+        def from_file(token: str) -> torch.Tensor:
+            if token not in table:
+                raise EvaluationInputError(f"--origins {args.origins}: no entry for {token}")
+            return torch.from_numpy(table[token])
+
+        return from_file
+    if args.nuscenes_dataroot is not None:
+        from nuscenes.nuscenes import NuScenes
+
+        from queryocc_pl.metrics.ray_origins import rayiou_origins
+
+        nusc = NuScenes(
+            version=args.nuscenes_version, dataroot=args.nuscenes_dataroot, verbose=False
+        )
+        return lambda token: rayiou_origins(nusc, token)
+    return None
+
+
+def _unmatched_error(tokens: list[str], gt_root: Path) -> EvaluationInputError:
+    shown = ", ".join(tokens[:_EXAMPLES]) + (", ..." if len(tokens) > _EXAMPLES else "")
+    return EvaluationInputError(
+        f"{len(tokens)} prediction(s) have no ground truth under {gt_root} "
+        f"(<scene>/<token>/labels.npz), e.g. {shown}"
+    )
+
+
+def _named(values: torch.Tensor, ids: range | tuple[int, ...]) -> dict[str, float | None]:
+    out = {}
+    for c in ids:
+        value = float(values[c])
+        out[OCC3D_CLASS_NAMES[c]] = None if math.isnan(value) else value
+    return out
+
+
+def _scalar(value: torch.Tensor) -> float | None:
+    number = float(value)
+    return None if math.isnan(number) else number
+
+
+def evaluate(args: argparse.Namespace) -> dict[str, Any]:
+    """Run the evaluation and return the JSON-ready result."""
+    gt_index = index_ground_truth(Path(args.gt_root))
+    pred_index = index_predictions(Path(args.pred_dir))
+    unmatched = [t for t in pred_index if t not in gt_index]
+    if unmatched:
+        raise _unmatched_error(unmatched, Path(args.gt_root))
+    origins_of = _origins_source(args)
+    device = torch.device(args.device)
+    occupancy = OccupancyIoU(protocol=args.protocol).to(device)
+    ray_classes = SELF_SUPERVISED_EVAL_IDS if args.protocol == "self_supervised" else None
+    ray_metric = RayIoU(eval_classes=ray_classes).to(device) if origins_of else None
+    for token, pred_path in tqdm(pred_index.items(), desc="queryocc-eval", unit="sample"):
+        labels = load_occ3d_labels(gt_index[token])
+        pred = torch.from_numpy(load_prediction(pred_path))[None].to(device)
+        gt = torch.from_numpy(labels["semantics"])[None].to(device)
+        mask = torch.from_numpy(labels["mask_camera"])[None].to(device)
+        occupancy.update(pred, gt, mask)
+        if ray_metric is not None and origins_of is not None:
+            ray_metric.update(pred, gt, [origins_of(token).to(device)])
+    voxel = occupancy.compute()
+    eval_ids = SELF_SUPERVISED_EVAL_IDS if args.protocol == "self_supervised" else OCC3D_EVAL_IDS
+    result: dict[str, Any] = {
+        "protocol": args.protocol,
+        "num_samples": len(pred_index),
+        "num_ground_truth": len(gt_index),
+        "mIoU": _scalar(voxel["mIoU"]),
+        "mIoU_dynamic": _scalar(voxel["mIoU_dynamic"]),
+        "IoU_geo": _scalar(voxel["IoU_geo"]),
+        "IoU_per_class": _named(voxel["per_class"], range(OCC3D_FREE_ID + 1)),
+    }
+    columns: dict[str, Any] = {"IoU": voxel["per_class"]}
+    summary = {"mean": [voxel["mIoU"]]}
+    if ray_metric is not None:
+        rays = ray_metric.compute()
+        for key in ("RayIoU", "RayIoU_dynamic", "RayIoU_geo"):
+            result[key] = _scalar(rays[key])
+        for j, tau in enumerate(RAYIOU_THRESHOLDS_M):
+            name = f"RayIoU@{tau:g}"
+            result[name] = _scalar(rays[name])
+            result[f"{name}_per_class"] = _named(rays["per_class"][j], eval_ids)
+            columns[name] = rays["per_class"][j]
+            summary["mean"].append(rays[name])
+    print(format_class_table(columns, summary, class_ids=eval_ids))
+    print(json.dumps({k: v for k, v in result.items() if not k.endswith("per_class")}, indent=2))
+    if args.out is not None:
+        out = Path(args.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(result, indent=2, sort_keys=True) + "\n")
+    return result
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="queryocc-eval",
+        description=__doc__.splitlines()[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="\n".join(__doc__.splitlines()[2:]),
+    )
+    parser.add_argument("--pred-dir", required=True, help="folder of <sample_token>.npz")
+    parser.add_argument("--gt-root", required=True, help="Occ3D gts/ folder")
+    origins = parser.add_mutually_exclusive_group()
+    origins.add_argument("--nuscenes-dataroot", help="nuScenes root for RayIoU origins")
+    origins.add_argument("--origins", help=".npz/.json mapping token -> (k, 3) origins, metres")
+    parser.add_argument("--nuscenes-version", default="v1.0-trainval")
+    parser.add_argument("--protocol", choices=PROTOCOLS, default="occ3d")
+    parser.add_argument("--device", default="cpu", help="torch device for RayIoU (cpu, cuda)")
+    parser.add_argument("--out", help="write the metrics JSON here")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
+    try:
+        evaluate(args)
+    except (EvaluationInputError, FileNotFoundError, ValueError) as error:
+        print(f"queryocc-eval: error: {error}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,286 @@
+"""The Argoverse 2 Sensor ``Dataset``: one keyframe (lidar sweep) -> one :class:`QueryOccSample`.
+
+Per sample: the 7 ring-camera images nearest the sweep (resized/cropped to the one network input
+size, intrinsics updated), every camera pose in the ego frame at t0 (the sweep time) taken at the
+camera's own timestamp, and for supervision the window's sweeps (lidar by default) plus whatever
+the pseudo-label cache holds (cache key = the image path relative to the dataset root).
+
+Lidar: an AV2 sweep already merges the two roof VLP-32C in the ego frame at the sweep time.
+Each point's ray origin is the lidar that measured it, told apart by ``laser_number`` (0-31 the
+upper ``up_lidar``, 32-63 the lower ``down_lidar``), so free-space rays start where they really do.
+
+Portrait and landscape cameras: ``ring_front_center`` is 1550x2048 (portrait), the others
+2048x1550, and the network wants one size (e.g. 224x704, aspect 3.1). Every camera is scaled to
+cover the output (as :meth:`ResizeCrop.fit`) and cropped to it; padding would leave the portrait
+camera at a tenth of its resolution. The vertical crop window is placed by the camera's principal
+point rather than at the bottom as for nuScenes: with AV2's 4:3 and 3:4 images a bottom crop would
+show only the road just ahead of the car and miss the horizon, so the principal-point row (the
+horizon of a level camera) is put at ``horizon_fraction`` of the output height (default 0.3:
+about 16 deg below and 6 deg above the horizon for the landscape cameras at 224x704), clamped to
+the image. The portrait camera loses its top and bottom (sky and bonnet) and keeps its full width.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor
+from torch.utils.data import Dataset
+
+from queryocc_pl.data.av2_index import LASERS_PER_LIDAR, AV2Index, AV2Keyframe
+from queryocc_pl.data.batch import QueryOccSample
+from queryocc_pl.data.image_transform import ResizeCrop, normalise, read_rgb
+from queryocc_pl.data.nuscenes_index import CameraInfo
+from queryocc_pl.data.sampling import unpack_index
+from queryocc_pl.data.supervision_builder import (
+    FrameObservation,
+    SupervisionConfig,
+    build_supervision,
+)
+from queryocc_pl.pseudolabels import PseudoLabelCache
+
+log = logging.getLogger(__name__)
+
+
+def horizon_resize_crop(
+    width_in: int,
+    height_in: int,
+    cy_px: float,
+    width_out: int,
+    height_out: int,
+    horizon_fraction: float = 0.3,
+) -> ResizeCrop:
+    """Cover-scale an image to ``width_out x height_out``, cropping around the principal point row.
+
+    Args:
+        width_in, height_in: stored image size, px.
+        cy_px: principal point row of the stored image, px.
+        width_out, height_out: network input size, px.
+        horizon_fraction: where the principal-point row lands, as a fraction of ``height_out``
+            from the top (clamped so the crop stays inside the image).
+
+    Returns:
+        The :class:`ResizeCrop`; horizontally centred like :meth:`ResizeCrop.fit`.
+    """
+    if not 0.0 <= horizon_fraction <= 1.0:
+        raise ValueError(f"horizon_fraction must be in [0, 1], got {horizon_fraction}")
+    cover = ResizeCrop.fit(width_in, height_in, width_out, height_out)
+    resized_h = round(height_in * cover.scale)
+    top = round(cy_px * cover.scale - horizon_fraction * height_out)
+    top = min(max(top, 0), resized_h - height_out)
+    return ResizeCrop(
+        scale=cover.scale,
+        crop_left_px=cover.crop_left_px,
+        crop_top_px=top,
+        width_out=width_out,
+        height_out=height_out,
+    )
+
+
+def read_av2_sweep(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Points and lidar id of an AV2 sweep feather.
+
+    Returns:
+        ``(p, 3)`` float32 points in the ego frame at the sweep time (metres) and ``(p,)`` int64
+        lidar id (0 ``up_lidar``, 1 ``down_lidar``); non-finite points are dropped.
+
+    Raises:
+        FileNotFoundError: the file is missing.
+        ValueError: a column is missing or a laser number is outside 0..63.
+    """
+    from av2.utils.io import read_feather
+
+    if not path.is_file():
+        raise FileNotFoundError(f"AV2 lidar sweep is missing: {path}")
+    table = read_feather(path)
+    missing = [c for c in ("x", "y", "z", "laser_number") if c not in table.columns]
+    if missing:
+        raise ValueError(f"{path}: AV2 sweep lacks column(s) {missing}; has {list(table.columns)}")
+    points = table.loc[:, ["x", "y", "z"]].to_numpy(dtype=np.float32)
+    laser = table["laser_number"].to_numpy().astype(np.int64)
+    if laser.size and (laser.min() < 0 or laser.max() >= 2 * LASERS_PER_LIDAR):
+        raise ValueError(f"{path}: laser_number outside 0..{2 * LASERS_PER_LIDAR - 1}")
+    keep = np.isfinite(points).all(axis=1)
+    return points[keep], laser[keep] // LASERS_PER_LIDAR
+
+
+@dataclass(frozen=True)
+class AV2SampleConfig:
+    """Per-sample options of :class:`AV2Dataset` (the datamodule builds it from its arguments).
+
+    Attributes:
+        image_hw: network input ``(H, W)``.
+        supervision: how queries are made; ``lidar`` is the natural source for AV2.
+        pseudolabel_root: the AV2 pseudo-label cache, or None.
+        feature_stride: stride of the depth targets.
+        seed: seeds the per-sample query draws.
+        min_lidar_range_m: drop returns nearer than this to their own lidar (own body, rain).
+        horizon_fraction: see :func:`horizon_resize_crop`.
+    """
+
+    image_hw: tuple[int, int] = (224, 704)
+    supervision: SupervisionConfig = SupervisionConfig(source="lidar")
+    pseudolabel_root: str | None = None
+    feature_stride: int = 16
+    seed: int = 0
+    min_lidar_range_m: float = 1.0
+    horizon_fraction: float = 0.3
+
+
+def pseudo_maps(
+    cache: PseudoLabelCache | None,
+    sup: SupervisionConfig,
+    cams: tuple[CameraInfo, ...],
+    frame: FrameObservation,
+) -> None:
+    """Attach the cache's maps of ``cams`` to ``frame``.
+
+    Depth is required when the source uses pseudo-labels (a missing entry raises, naming it);
+    semantics and VFM features are taken for the images that have them and left ``None`` for the
+    others, so a dataset with partial pseudo-labels still trains (their loss terms are masked).
+    """
+    if cache is None or not (sup.uses_pseudo or sup.use_semantics or sup.use_vfm):
+        return
+    products = cache.products()
+    for c in cams:
+        frame.depth_m.append(cache.read_depth(c.filename) if sup.uses_pseudo else None)
+        want_sem = (
+            sup.use_semantics and "semantics" in products and cache.has("semantics", c.filename)
+        )
+        frame.semantics.append(cache.read_semantics(c.filename) if want_sem else None)
+        want_vfm = sup.use_vfm and "vfm" in products and cache.has("vfm", c.filename)
+        frame.vfm.append(cache.read_vfm(c.filename) if want_vfm else None)
+
+
+def ego_t0_SE3(t0_inv: np.ndarray, world_SE3_ego: np.ndarray, ego_SE3_sensor: np.ndarray) -> Tensor:
+    """sensor -> ego t0, composed in float64 (world coordinates are kilometres) then cast."""
+    return torch.from_numpy(t0_inv @ world_SE3_ego @ ego_SE3_sensor).float()
+
+
+class AV2Dataset(Dataset[QueryOccSample]):
+    """Keyframes of an :class:`AV2Index` as unified samples.
+
+    Args:
+        index: the split's keyframes.
+        config: sample options.
+        dataset_name: written to each sample's ``dataset`` key.
+        items: keyframe indices served as items (default all); the others still serve as
+            temporal neighbours.
+    """
+
+    def __init__(
+        self,
+        index: AV2Index,
+        config: AV2SampleConfig,
+        dataset_name: str = "av2",
+        items: list[int] | None = None,
+    ) -> None:
+        self.index = index
+        self.config = config
+        self.dataset_name = dataset_name
+        self.items = list(range(len(index.keyframes))) if items is None else list(items)
+        self.root = Path(index.root)
+        self.cache = (
+            PseudoLabelCache(config.pseudolabel_root)
+            if config.pseudolabel_root is not None
+            else None
+        )
+        if config.supervision.uses_pseudo and self.cache is None:
+            raise ValueError(
+                "AV2: supervision source needs pseudo-labels but no pseudolabel_root was given"
+            )
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def _frame(self, info: AV2Keyframe, t0: AV2Keyframe, t0_inv: np.ndarray) -> FrameObservation:
+        sup = self.config.supervision
+        cams = info.cameras
+        t0_us = t0.lidar_timestamp_ns // 1000
+        frame = FrameObservation(
+            time_s=(info.lidar_timestamp_ns - t0.lidar_timestamp_ns) * 1e-9,
+            ego_SE3_cam=torch.stack(
+                [ego_t0_SE3(t0_inv, c.global_SE3_ego, c.ego_SE3_cam) for c in cams]
+            ),
+            intrinsics=torch.from_numpy(np.stack([c.intrinsics for c in cams])).float(),
+            image_hw=[(c.height_px, c.width_px) for c in cams],
+            cam_time_s=torch.tensor([(c.timestamp_us - t0_us) * 1e-6 for c in cams]),
+        )
+        pseudo_maps(self.cache, sup, cams, frame)
+        if sup.uses_lidar:
+            points, lidar_id = read_av2_sweep(self.root / info.lidar_filename)
+            ego_SE3_lidars = self.index.ego_SE3_lidars[info.log_id]  # (2, 4, 4) up, down
+            origins = ego_SE3_lidars[lidar_id, :3, 3]
+            keep = np.linalg.norm(points - origins, axis=1) > self.config.min_lidar_range_m
+            ego_t0_SE3_ego = ego_t0_SE3(t0_inv, info.city_SE3_ego, np.eye(4))
+            rotation, translation = ego_t0_SE3_ego[:3, :3], ego_t0_SE3_ego[:3, 3]
+            frame.lidar_points = torch.from_numpy(points[keep]) @ rotation.T + translation
+            frame.lidar_origin = torch.from_numpy(origins[keep]).float() @ rotation.T + translation
+            frame.lidar_time_s = frame.time_s
+        return frame
+
+    def _input_camera(self, cam: CameraInfo) -> tuple[Tensor, Tensor]:
+        """Normalised, resized/cropped image and its intrinsics."""
+        image = read_rgb(self.root / cam.filename)
+        if image.shape[:2] != (cam.height_px, cam.width_px):
+            raise ValueError(
+                f"{self.root / cam.filename}: image is {image.shape[1]}x{image.shape[0]} but "
+                f"intrinsics.feather says {cam.width_px}x{cam.height_px} for {cam.channel}"
+            )
+        h_out, w_out = self.config.image_hw
+        transform = horizon_resize_crop(
+            cam.width_px,
+            cam.height_px,
+            float(cam.intrinsics[1, 2]),
+            w_out,
+            h_out,
+            self.config.horizon_fraction,
+        )
+        intrinsics = transform.intrinsics(torch.from_numpy(cam.intrinsics).float())
+        return normalise(transform.apply(image)), intrinsics
+
+    def __getitem__(self, item: int | tuple[int, int]) -> QueryOccSample:
+        position, epoch = unpack_index(item)
+        i = self.items[position]
+        info = self.index.keyframes[i]
+        t0_inv = np.linalg.inv(info.city_SE3_ego)
+        generator = torch.Generator().manual_seed(
+            (self.config.seed * 1_000_003 + epoch * 7919 + i) % (2**63)
+        )
+        images, intrinsics = zip(*(self._input_camera(c) for c in info.cameras), strict=True)
+        current = self._frame(info, info, t0_inv)
+        frames = [current]
+        for offset in self.config.supervision.offsets:
+            j = self.index.neighbour(i, offset)
+            if offset != 0 and j is not None:
+                frames.append(self._frame(self.index.keyframes[j], info, t0_inv))
+        input_intrinsics = torch.stack(intrinsics)
+        targets = build_supervision(
+            frames,
+            current=0,
+            input_ego_SE3_cam=current.ego_SE3_cam,
+            input_intrinsics=input_intrinsics,
+            input_hw=self.config.image_hw,
+            config=self.config.supervision,
+            generator=generator,
+            feature_stride=self.config.feature_stride,
+            where=f"{self.dataset_name} sample {info.token}",
+        )
+        return QueryOccSample(
+            images=torch.stack(images),
+            intrinsics=input_intrinsics,
+            ego_SE3_cam=current.ego_SE3_cam,
+            cam_time_s=current.cam_time_s.float(),
+            queries=targets.queries,
+            occ=targets.occ,
+            sem=targets.sem,
+            depth=targets.depth,
+            vfm=targets.vfm,
+            vfm_mask=targets.vfm_mask,
+            dataset=self.dataset_name,
+            token=info.token,
+        )

@@ -1,0 +1,213 @@
+"""The nuScenes-format ``Dataset``: one keyframe -> one :class:`QueryOccSample`.
+
+Reads real nuScenes (trainval, mini) and simtown alike, from a :class:`NuScenesIndex`: the six
+camera images of the keyframe (resized/cropped, intrinsics updated), every camera pose expressed
+in the ego frame at t0 (the keyframe's LIDAR_TOP timestamp), the window's pseudo-labels from the
+cache and/or its lidar sweeps for supervision, and for evaluation the Occ3D GT and the RayIoU
+origins of the scene.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor
+from torch.utils.data import Dataset
+
+from queryocc_pl.data.batch import QueryOccSample
+from queryocc_pl.data.image_transform import ResizeCrop, normalise, read_rgb
+from queryocc_pl.data.nuscenes_index import CameraInfo, KeyframeInfo, NuScenesIndex
+from queryocc_pl.data.sampling import unpack_index
+from queryocc_pl.data.supervision_builder import (
+    FrameObservation,
+    SupervisionConfig,
+    build_supervision,
+)
+from queryocc_pl.metrics.ray_origins import load_occ3d_labels, rayiou_origins_from_poses
+from queryocc_pl.pseudolabels import PseudoLabelCache
+
+log = logging.getLogger(__name__)
+
+
+def read_nuscenes_lidar(path: Path) -> np.ndarray:
+    """``(p, 3)`` float32 points of a ``.pcd.bin`` (5 float32 per point) in the sensor frame."""
+    if not path.is_file():
+        raise FileNotFoundError(f"lidar file is missing: {path}")
+    raw = np.fromfile(path, dtype=np.float32)
+    if raw.size % 5:
+        raise ValueError(
+            f"{path}: size {raw.size * 4} bytes is not a multiple of 5 float32 per point"
+        )
+    points = raw.reshape(-1, 5)[:, :3]
+    return points[np.isfinite(points).all(axis=1)]
+
+
+@dataclass(frozen=True)
+class NuScenesSampleConfig:
+    """Per-sample options of the dataset (the datamodule builds it from its arguments)."""
+
+    image_hw: tuple[int, int] = (224, 704)
+    supervision: SupervisionConfig = field(default_factory=SupervisionConfig)
+    with_eval_targets: bool = False
+    occ3d_root: str | None = None
+    pseudolabel_root: str | None = None
+    feature_stride: int = 16
+    seed: int = 0
+    min_lidar_range_m: float = 1.0  # drop returns from the ego vehicle's own body
+
+
+class NuScenesDataset(Dataset[QueryOccSample]):
+    """Keyframes of a :class:`NuScenesIndex` as unified samples.
+
+    Args:
+        index: the split's keyframes.
+        config: sample options.
+        dataset_name: written to each sample's ``dataset`` key.
+        items: keyframe indices served as items (default all); the rest of the index still
+            provides temporal neighbours and RayIoU origins.
+    """
+
+    def __init__(
+        self,
+        index: NuScenesIndex,
+        config: NuScenesSampleConfig,
+        dataset_name: str = "nuscenes",
+        items: list[int] | None = None,
+    ) -> None:
+        self.index = index
+        self.items = list(range(len(index.keyframes))) if items is None else list(items)
+        self.config = config
+        self.dataset_name = dataset_name
+        self.root = Path(index.dataroot)
+        self.cache = (
+            PseudoLabelCache(config.pseudolabel_root)
+            if config.pseudolabel_root is not None
+            else None
+        )
+        if config.supervision.uses_pseudo and self.cache is None:
+            raise ValueError(
+                "supervision source needs pseudo-labels but no pseudolabel_root was given"
+            )
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    # ----------------------------------------------------------------------------- geometry
+    @staticmethod
+    def _to_ego_t0(
+        global_SE3_ego_t0_inv: np.ndarray, global_SE3_ego: np.ndarray, ego_SE3_sensor: np.ndarray
+    ) -> Tensor:
+        """sensor -> ego t0, composed in float64 (global coordinates are kilometres)."""
+        return torch.from_numpy(global_SE3_ego_t0_inv @ global_SE3_ego @ ego_SE3_sensor).float()
+
+    def _frame(self, info: KeyframeInfo, t0: KeyframeInfo, t0_inv: np.ndarray) -> FrameObservation:
+        sup = self.config.supervision
+        cams = info.cameras
+        frame = FrameObservation(
+            time_s=(info.timestamp_us - t0.timestamp_us) * 1e-6,
+            ego_SE3_cam=torch.stack(
+                [self._to_ego_t0(t0_inv, c.global_SE3_ego, c.ego_SE3_cam) for c in cams]
+            ),
+            intrinsics=torch.from_numpy(np.stack([c.intrinsics for c in cams])).float(),
+            image_hw=[(c.height_px, c.width_px) for c in cams],
+            cam_time_s=torch.tensor([(c.timestamp_us - t0.timestamp_us) * 1e-6 for c in cams]),
+        )
+        if self.cache is not None and (sup.uses_pseudo or sup.use_semantics or sup.use_vfm):
+            products = self.cache.products()
+            for c in cams:
+                frame.depth_m.append(self.cache.read_depth(c.filename) if sup.uses_pseudo else None)
+                frame.semantics.append(
+                    self.cache.read_semantics(c.filename)
+                    if sup.use_semantics and "semantics" in products
+                    else None
+                )
+                frame.vfm.append(
+                    self.cache.read_vfm(c.filename) if sup.use_vfm and "vfm" in products else None
+                )
+        if sup.uses_lidar:
+            points = read_nuscenes_lidar(self.root / info.lidar_filename)
+            points = points[np.linalg.norm(points[:, :2], axis=1) > self.config.min_lidar_range_m]
+            ego_t0_SE3_lidar = self._to_ego_t0(t0_inv, info.global_SE3_ego, info.ego_SE3_lidar)
+            pts = torch.from_numpy(points).float()
+            frame.lidar_points = pts @ ego_t0_SE3_lidar[:3, :3].T + ego_t0_SE3_lidar[:3, 3]
+            frame.lidar_origin = ego_t0_SE3_lidar[:3, 3].clone()
+            frame.lidar_time_s = frame.time_s
+        return frame
+
+    def _input_camera(self, cam: CameraInfo) -> tuple[Tensor, Tensor]:
+        """Normalised, resized/cropped image and its intrinsics."""
+        image = read_rgb(self.root / cam.filename)
+        if image.shape[:2] != (cam.height_px, cam.width_px) and cam.height_px > 0:
+            raise ValueError(
+                f"{self.root / cam.filename}: image is {image.shape[1]}x{image.shape[0]} but the "
+                f"tables say {cam.width_px}x{cam.height_px}"
+            )
+        h_out, w_out = self.config.image_hw
+        transform = ResizeCrop.fit(image.shape[1], image.shape[0], w_out, h_out)
+        intrinsics = transform.intrinsics(torch.from_numpy(cam.intrinsics).float())
+        return normalise(transform.apply(image)), intrinsics
+
+    # ----------------------------------------------------------------------------- sample
+    def __getitem__(self, item: int | tuple[int, int]) -> QueryOccSample:
+        position, epoch = unpack_index(item)
+        i = self.items[position]
+        info = self.index.keyframes[i]
+        t0_inv = np.linalg.inv(info.global_SE3_ego)
+        generator = torch.Generator().manual_seed(
+            (self.config.seed * 1_000_003 + epoch * 7919 + i) % (2**63)
+        )
+        images, intrinsics = zip(*(self._input_camera(c) for c in info.cameras), strict=True)
+        current = self._frame(info, info, t0_inv)
+        frames = [current]
+        for offset in self.config.supervision.offsets:
+            j = self.index.neighbour(i, offset)
+            if offset != 0 and j is not None:
+                frames.append(self._frame(self.index.keyframes[j], info, t0_inv))
+        input_intrinsics = torch.stack(intrinsics)
+        targets = build_supervision(
+            frames,
+            current=0,
+            input_ego_SE3_cam=current.ego_SE3_cam,
+            input_intrinsics=input_intrinsics,
+            input_hw=self.config.image_hw,
+            config=self.config.supervision,
+            generator=generator,
+            feature_stride=self.config.feature_stride,
+            where=f"{self.dataset_name} sample {info.token}",
+        )
+        eval_fields = self._eval_targets(i) if self.config.with_eval_targets else {}
+        return QueryOccSample(
+            images=torch.stack(images),
+            intrinsics=input_intrinsics,
+            ego_SE3_cam=current.ego_SE3_cam,
+            cam_time_s=current.cam_time_s.float(),
+            queries=targets.queries,
+            occ=targets.occ,
+            sem=targets.sem,
+            depth=targets.depth,
+            vfm=targets.vfm,
+            vfm_mask=targets.vfm_mask,
+            dataset=self.dataset_name,
+            token=info.token,
+            **eval_fields,
+        )
+
+    def _eval_targets(self, i: int) -> dict[str, Tensor]:
+        info = self.index.keyframes[i]
+        occ3d_root = Path(self.config.occ3d_root) if self.config.occ3d_root else self.root / "gts"
+        labels = load_occ3d_labels(occ3d_root / info.scene_name / info.token / "labels.npz")
+        scene = [self.index.keyframes[j] for j in self.index.scene_keyframes(i)]
+        origins = rayiou_origins_from_poses(
+            info.index_in_scene,
+            np.stack([k.global_SE3_ego for k in scene]),
+            np.stack([k.ego_SE3_lidar for k in scene]),
+        )
+        return {
+            "occ3d_semantics": torch.as_tensor(labels["semantics"], dtype=torch.uint8),
+            "mask_camera": torch.as_tensor(labels["mask_camera"]).bool(),
+            "ray_origins": torch.as_tensor(origins, dtype=torch.float64),
+        }

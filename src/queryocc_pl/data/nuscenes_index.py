@@ -1,0 +1,182 @@
+"""A compact, picklable index of nuScenes-format keyframes, built once from the devkit.
+
+The devkit object of trainval holds gigabytes of tables; loader workers need only paths, poses
+and calibration per keyframe. ``build_nuscenes_index`` extracts exactly that (as numpy arrays),
+validating every pose and calibration on the way, so bad metadata fails at set-up with the token
+named rather than as NaNs inside a training step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Final
+
+import numpy as np
+from pyquaternion import Quaternion
+
+NUSCENES_CAMERAS: Final[tuple[str, ...]] = (
+    "CAM_FRONT",
+    "CAM_FRONT_RIGHT",
+    "CAM_FRONT_LEFT",
+    "CAM_BACK",
+    "CAM_BACK_LEFT",
+    "CAM_BACK_RIGHT",
+)
+LIDAR_CHANNEL: Final[str] = "LIDAR_TOP"
+
+
+def _se3(translation: Any, rotation_wxyz: Any, what: str) -> np.ndarray:
+    translation = np.asarray(translation, dtype=np.float64)
+    rotation = np.asarray(rotation_wxyz, dtype=np.float64)
+    if translation.shape != (3,) or rotation.shape != (4,):
+        raise ValueError(
+            f"{what}: expected translation (3,) and rotation (4,), got {translation.shape}, {rotation.shape}"
+        )
+    if not (np.isfinite(translation).all() and np.isfinite(rotation).all()):
+        raise ValueError(
+            f"{what}: non-finite pose or calibration {translation.tolist()}, {rotation.tolist()}"
+        )
+    if not 0.5 < np.linalg.norm(rotation) < 1.5:
+        raise ValueError(f"{what}: rotation quaternion is not unit-norm: {rotation.tolist()}")
+    out = np.eye(4)
+    out[:3, :3] = Quaternion(rotation).rotation_matrix
+    out[:3, 3] = translation
+    return out
+
+
+@dataclass(frozen=True)
+class CameraInfo:
+    """One camera image of a keyframe. Poses are float64 4x4."""
+
+    channel: str
+    filename: str  # relative to the dataroot; also the pseudo-label cache key
+    timestamp_us: int
+    intrinsics: np.ndarray  # (3, 3) px of the stored image
+    width_px: int
+    height_px: int
+    ego_SE3_cam: np.ndarray
+    global_SE3_ego: np.ndarray  # ego pose at this image's timestamp
+
+
+@dataclass(frozen=True)
+class KeyframeInfo:
+    """Everything a loader needs about one keyframe."""
+
+    token: str
+    scene_name: str
+    index_in_scene: int
+    timestamp_us: int
+    lidar_filename: str
+    ego_SE3_lidar: np.ndarray
+    global_SE3_ego: np.ndarray  # ego pose at the lidar timestamp = the reference t0 pose
+    cameras: tuple[CameraInfo, ...]
+    lidarseg_filename: str | None = None
+
+
+@dataclass
+class NuScenesIndex:
+    """Keyframes grouped by scene, in time order."""
+
+    dataroot: str
+    version: str
+    keyframes: list[KeyframeInfo] = field(default_factory=list)
+    scenes: dict[str, list[int]] = field(default_factory=dict)  # scene name -> keyframe indices
+
+    def neighbour(self, index: int, offset: int) -> int | None:
+        """Index of the keyframe ``offset`` steps away in the same scene, or None."""
+        info = self.keyframes[index]
+        scene = self.scenes[info.scene_name]
+        j = info.index_in_scene + offset
+        return scene[j] if 0 <= j < len(scene) else None
+
+    def scene_keyframes(self, index: int) -> list[int]:
+        return self.scenes[self.keyframes[index].scene_name]
+
+
+def _camera_info(nusc: Any, sd_token: str) -> CameraInfo:
+    sd = nusc.get("sample_data", sd_token)
+    what = f"sample_data {sd_token} ({sd['channel']})"
+    calib = nusc.get("calibrated_sensor", sd["calibrated_sensor_token"])
+    pose = nusc.get("ego_pose", sd["ego_pose_token"])
+    intrinsics = np.asarray(calib["camera_intrinsic"], dtype=np.float64)
+    if intrinsics.shape != (3, 3) or not np.isfinite(intrinsics).all() or intrinsics[0, 0] <= 0:
+        raise ValueError(f"{what}: invalid camera_intrinsic {calib['camera_intrinsic']!r}")
+    return CameraInfo(
+        channel=sd["channel"],
+        filename=sd["filename"],
+        timestamp_us=int(sd["timestamp"]),
+        intrinsics=intrinsics,
+        width_px=int(sd["width"]),
+        height_px=int(sd["height"]),
+        ego_SE3_cam=_se3(calib["translation"], calib["rotation"], f"{what} calibration"),
+        global_SE3_ego=_se3(pose["translation"], pose["rotation"], f"{what} ego pose"),
+    )
+
+
+def build_nuscenes_index(
+    nusc: Any, scene_names: list[str] | None = None, cameras: tuple[str, ...] = NUSCENES_CAMERAS
+) -> NuScenesIndex:
+    """Index the keyframes of ``scene_names`` (all scenes if None) of a loaded ``NuScenes``.
+
+    Raises:
+        ValueError: a requested scene does not exist, or a pose/calibration is invalid.
+    """
+    by_name = {scene["name"]: scene for scene in nusc.scene}
+    if scene_names is None:
+        scene_names = sorted(by_name)
+    missing = [name for name in scene_names if name not in by_name]
+    if missing:
+        raise ValueError(
+            f"{len(missing)} scene(s) of the split are not in {nusc.dataroot} ({nusc.version}): "
+            f"{missing[:5]}{' ...' if len(missing) > 5 else ''}"
+        )
+    lidarseg = {rec["sample_data_token"]: rec["filename"] for rec in getattr(nusc, "lidarseg", [])}
+    index = NuScenesIndex(dataroot=str(nusc.dataroot), version=str(nusc.version))
+    for name in scene_names:
+        scene = by_name[name]
+        token = scene["first_sample_token"]
+        indices: list[int] = []
+        while token:
+            sample = nusc.get("sample", token)
+            lidar_token = sample["data"][LIDAR_CHANNEL]
+            lidar_sd = nusc.get("sample_data", lidar_token)
+            what = f"sample {token} LIDAR_TOP"
+            calib = nusc.get("calibrated_sensor", lidar_sd["calibrated_sensor_token"])
+            pose = nusc.get("ego_pose", lidar_sd["ego_pose_token"])
+            missing_cams = [c for c in cameras if c not in sample["data"]]
+            if missing_cams:
+                raise ValueError(f"sample {token}: cameras {missing_cams} missing")
+            indices.append(len(index.keyframes))
+            index.keyframes.append(
+                KeyframeInfo(
+                    token=token,
+                    scene_name=name,
+                    index_in_scene=len(indices) - 1,
+                    timestamp_us=int(sample["timestamp"]),
+                    lidar_filename=lidar_sd["filename"],
+                    ego_SE3_lidar=_se3(
+                        calib["translation"], calib["rotation"], f"{what} calibration"
+                    ),
+                    global_SE3_ego=_se3(pose["translation"], pose["rotation"], f"{what} ego pose"),
+                    cameras=tuple(_camera_info(nusc, sample["data"][c]) for c in cameras),
+                    lidarseg_filename=lidarseg.get(lidar_token),
+                )
+            )
+            token = sample["next"]
+        index.scenes[name] = indices
+    return index
+
+
+def load_nuscenes(dataroot: str | Path, version: str) -> Any:
+    """Load the devkit with a clear error for a wrong dataroot or version."""
+    from nuscenes.nuscenes import NuScenes
+
+    root = Path(dataroot)
+    if not (root / version).is_dir():
+        found = sorted(p.name for p in root.glob("v1.0-*")) if root.is_dir() else []
+        raise FileNotFoundError(
+            f"nuScenes tables not found: {root / version} does not exist "
+            f"(dataroot {'exists' if root.is_dir() else 'does not exist'}; versions found: {found or 'none'})"
+        )
+    return NuScenes(version=version, dataroot=str(root), verbose=False)

@@ -1,0 +1,320 @@
+"""``QueryOccModule``: the network, its loss, the Occ3D metrics and the optimisation recipe.
+
+Training: one forward of the unified batch, the multi-task loss (terms whose target is absent are
+masked by the loss), per-term and per-dataset logging, non-finite steps skipped and counted.
+Validation/test: the 640k Occ3D voxel centres are queried at t = 0 in chunks, thresholded
+(occupancy) and arg-maxed (semantics) into Occ3D labels, and fed to ``OccupancyIoU`` and
+``RayIoU``; ``test`` prints a per-class table and writes ``test_metrics.json`` into the log
+directory. ``predict`` writes Occ3D submission files ``<token>.npz`` (key ``pred``).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from lightning.pytorch import LightningModule
+from torch import Tensor
+
+from queryocc_pl.classes import (
+    NUM_OCC3D_CLASSES,
+    OCC3D_CLASS_NAMES,
+    OCC3D_FREE_ID,
+    SELF_SUPERVISED_EVAL_IDS,
+    TRAIN_TO_OCC3D,
+)
+from queryocc_pl.data.batch import QueryOccBatch
+from queryocc_pl.geometry import OCC3D_GRID
+from queryocc_pl.metrics import OccupancyIoU, RayIoU
+from queryocc_pl.metrics.report import format_class_table
+from queryocc_pl.model.config import NetworkConfig
+from queryocc_pl.model.network import QueryOccNetwork, SceneEncoding
+from queryocc_pl.supervision import QueryOccLoss
+
+log = logging.getLogger(__name__)
+
+
+class NonFiniteLossError(RuntimeError):
+    """Too many consecutive training steps had a non-finite loss."""
+
+
+class QueryOccModule(LightningModule):
+    """QueryOcc in Lightning.
+
+    Args:
+        network: the network configuration (``configs/model/*.yaml``).
+        lambda_occ, lambda_sem, lambda_vfm, lambda_depth: loss weights (paper: 1, .5, .5, .5).
+        class_weights: semantic class weighting table, ``pseudo`` / ``lidar`` / ``none``.
+        lr: peak learning rate of everything but the image backbone (paper 1e-4).
+        encoder_lr: peak learning rate of the image backbone (paper 1e-6).
+        weight_decay: AdamW weight decay (paper 1e-4).
+        warmup_steps: linear warm-up steps (paper 6k), then cosine decay to 0 at the last step.
+        occ_threshold: occupancy probability above which a voxel is occupied.
+        eval_protocol: ``self_supervised`` (the paper's 15 classes) or ``occ3d`` (classes 0-16).
+        eval_chunk_size: queries decoded at a time at evaluation (bounded memory).
+        max_nonfinite_steps: abort after this many consecutive non-finite losses.
+        predict_dir: where ``predict`` writes ``<token>.npz`` (default ``<log dir>/predictions``).
+    """
+
+    def __init__(
+        self,
+        network: NetworkConfig | None = None,
+        lambda_occ: float = 1.0,
+        lambda_sem: float = 0.5,
+        lambda_vfm: float = 0.5,
+        lambda_depth: float = 0.5,
+        class_weights: Literal["pseudo", "lidar", "none"] = "pseudo",
+        lr: float = 1e-4,
+        encoder_lr: float = 1e-6,
+        weight_decay: float = 1e-4,
+        warmup_steps: int = 6000,
+        occ_threshold: float = 0.5,
+        eval_protocol: Literal["self_supervised", "occ3d"] = "self_supervised",
+        eval_chunk_size: int = 160_000,
+        max_nonfinite_steps: int = 50,
+        predict_dir: str | None = None,
+    ) -> None:
+        super().__init__()
+        self.save_hyperparameters()
+        self.network_config = network if network is not None else NetworkConfig()
+        self.network = QueryOccNetwork(self.network_config)
+        self.loss = QueryOccLoss(lambda_occ, lambda_sem, lambda_vfm, lambda_depth, class_weights)
+        eval_classes = (
+            list(SELF_SUPERVISED_EVAL_IDS) if eval_protocol == "self_supervised" else None
+        )
+        self.val_iou = OccupancyIoU(protocol=eval_protocol)
+        self.val_rayiou = RayIoU(eval_classes=eval_classes)
+        self.test_iou = OccupancyIoU(protocol=eval_protocol)
+        self.test_rayiou = RayIoU(eval_classes=eval_classes)
+        self.register_buffer("voxel_queries", self._voxel_queries(), persistent=False)
+        self.register_buffer(
+            "train_to_occ3d", torch.tensor(TRAIN_TO_OCC3D, dtype=torch.uint8), persistent=False
+        )
+        self._nonfinite_streak = 0
+
+    @staticmethod
+    def _voxel_queries() -> Tensor:
+        """``(640000, 4)`` Occ3D voxel centres at t = 0, in [x, y, z] raster order."""
+        centres = OCC3D_GRID.centres().reshape(-1, 3)
+        return torch.cat([centres, torch.zeros(centres.shape[0], 1)], dim=1)
+
+    # ------------------------------------------------------------------------------- forward
+    def encode(self, batch: QueryOccBatch) -> SceneEncoding:
+        return self.network.encode_scene(
+            batch.images, batch.camera_mask, batch.intrinsics, batch.ego_SE3_cam, batch.cam_time_s
+        )
+
+    def forward(self, batch: QueryOccBatch) -> tuple[SceneEncoding, dict[str, Tensor]]:
+        scene = self.encode(batch)
+        return scene, self.network.decode(scene, batch.queries)
+
+    @torch.no_grad()
+    def predict_voxels(self, scene: SceneEncoding) -> Tensor:
+        """``(b, 200, 200, 16)`` uint8 Occ3D labels (17 = free) from the voxel-centre queries."""
+        b = scene.bev.shape[0]
+        queries = self.voxel_queries.unsqueeze(0).expand(b, -1, -1)
+        out = self.network.decode(scene, queries, chunk_size=self.hparams.eval_chunk_size)
+        occupied = torch.sigmoid(out["occ_logit"].float()) > self.hparams.occ_threshold
+        labels = self.train_to_occ3d[out["sem_logits"].argmax(dim=-1)]
+        labels = torch.where(occupied, labels, torch.full_like(labels, OCC3D_FREE_ID))
+        return labels.reshape(b, *OCC3D_GRID.shape)
+
+    # ------------------------------------------------------------------------------- training
+    def _loss(self, batch: QueryOccBatch, scene: SceneEncoding, outputs: dict[str, Tensor]):
+        return self.loss(
+            outputs,
+            batch.occ,
+            batch.sem,
+            vfm=batch.vfm,
+            vfm_mask=batch.vfm_mask,
+            depth_logits=scene.depth_logits,
+            depth_target_m=batch.depth,
+            depth_bins_m=self.network.depth_bins_m,
+            camera_mask=batch.camera_mask,
+        )
+
+    def training_step(self, batch: QueryOccBatch, batch_idx: int) -> Tensor | None:
+        scene, outputs = self(batch)
+        result = self._loss(batch, scene, outputs)
+        b = batch.batch_size
+        if not result.finite:
+            self._nonfinite_streak += 1
+            self.log("train/nonfinite_steps", float(self._nonfinite_streak), batch_size=b)
+            log.warning(
+                "non-finite loss at step %d (tokens %s); step skipped",
+                self.global_step,
+                batch.token,
+            )
+            if self._nonfinite_streak >= self.hparams.max_nonfinite_steps:
+                raise NonFiniteLossError(
+                    f"{self._nonfinite_streak} consecutive non-finite losses (last tokens {batch.token}); "
+                    "aborting. Check the data or lower the learning rate."
+                )
+            return None
+        self._nonfinite_streak = 0
+        self.log("train/loss", result.total.detach(), prog_bar=True, batch_size=b)
+        for name, term in result.terms.items():
+            if result.present[name]:
+                self.log(f"train/loss_{name}", term.detach(), batch_size=b)
+        for dataset in sorted(set(batch.dataset)):
+            mask = torch.tensor(
+                [d == dataset for d in batch.dataset], device=result.per_sample.device
+            )
+            self.log(
+                f"train/loss_{dataset}", result.per_sample[mask].mean(), batch_size=int(mask.sum())
+            )
+            self.log(f"train/samples_{dataset}", float(mask.sum()), reduce_fx="sum", batch_size=1)
+        return result.total
+
+    # ------------------------------------------------------------------------------- evaluation
+    def _evaluate(
+        self, batch: QueryOccBatch, iou: OccupancyIoU, rayiou: RayIoU, stage: str
+    ) -> None:
+        scene, outputs = self(batch)
+        result = self._loss(batch, scene, outputs)
+        if result.finite:
+            self.log(f"{stage}/loss", result.total, batch_size=batch.batch_size, sync_dist=True)
+        if not batch.has_eval_targets:
+            return
+        pred = self.predict_voxels(scene)
+        gt = batch.occ3d_semantics
+        iou.update(pred, gt, batch.mask_camera)
+        rayiou.update(pred, gt, batch.ray_origins)
+
+    def validation_step(self, batch: QueryOccBatch, batch_idx: int) -> None:
+        self._evaluate(batch, self.val_iou, self.val_rayiou, "val")
+
+    def test_step(self, batch: QueryOccBatch, batch_idx: int) -> None:
+        self._evaluate(batch, self.test_iou, self.test_rayiou, "test")
+
+    def _metrics(self, iou: OccupancyIoU, rayiou: RayIoU) -> dict[str, Any]:
+        voxel = iou.compute()
+        ray = rayiou.compute()
+        iou.reset()
+        rayiou.reset()
+        scalars = {k: float(v) for k, v in {**voxel, **ray}.items() if k != "per_class"}
+        return {
+            "scalars": scalars,
+            "per_class_iou": voxel["per_class"].tolist(),
+            "per_class_rayiou": ray["per_class"].tolist(),
+        }
+
+    def _log_metrics(self, metrics: dict[str, Any], stage: str) -> None:
+        for name, value in metrics["scalars"].items():
+            self.log(
+                f"{stage}/{name}",
+                value if math.isfinite(value) else 0.0,
+                prog_bar=name in ("mIoU", "RayIoU"),
+            )
+
+    def on_validation_epoch_end(self) -> None:
+        if self.val_iou.update_count == 0:
+            return
+        self._log_metrics(self._metrics(self.val_iou, self.val_rayiou), "val")
+
+    def on_test_epoch_end(self) -> None:
+        if self.test_iou.update_count == 0:
+            return
+        metrics = self._metrics(self.test_iou, self.test_rayiou)
+        self._log_metrics(metrics, "test")
+        if self.trainer.is_global_zero:
+            self._write_test_report(metrics)
+
+    def _write_test_report(self, metrics: dict[str, Any]) -> None:
+        log_dir = Path(self.trainer.log_dir or self.trainer.default_root_dir)
+        log_dir.mkdir(parents=True, exist_ok=True)
+        report = {
+            **metrics["scalars"],
+            "protocol": self.hparams.eval_protocol,
+            "occ_threshold": self.hparams.occ_threshold,
+            "per_class": {
+                name: {
+                    "IoU": metrics["per_class_iou"][c],
+                    "RayIoU": [row[c] for row in metrics["per_class_rayiou"]] if c < 17 else None,
+                }
+                for c, name in enumerate(OCC3D_CLASS_NAMES)
+            },
+        }
+        path = log_dir / "test_metrics.json"
+        tmp = path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(_nan_to_none(report), indent=2))
+        os.replace(tmp, path)
+        print(format_metric_table(metrics))
+        print(f"test metrics written to {path}")
+
+    # ------------------------------------------------------------------------------- predict
+    def predict_step(self, batch: QueryOccBatch, batch_idx: int) -> list[str]:
+        scene = self.encode(batch)
+        pred = self.predict_voxels(scene).cpu().numpy()
+        out_dir = Path(
+            self.hparams.predict_dir or Path(self.trainer.log_dir or ".") / "predictions"
+        )
+        out_dir.mkdir(parents=True, exist_ok=True)
+        written = []
+        for token, labels in zip(batch.token, pred, strict=True):
+            path = out_dir / f"{token}.npz"
+            tmp = out_dir / f".{token}.tmp.npz"
+            np.savez_compressed(tmp, pred=labels.astype(np.uint8))
+            os.replace(tmp, path)
+            written.append(str(path))
+        return written
+
+    # ------------------------------------------------------------------------------- optimiser
+    def configure_optimizers(self) -> dict[str, Any]:
+        backbone = [p for p in self.network.encoder.backbone.parameters() if p.requires_grad]
+        backbone_ids = {id(p) for p in backbone}
+        rest = [p for p in self.parameters() if p.requires_grad and id(p) not in backbone_ids]
+        optimizer = torch.optim.AdamW(
+            [
+                {"params": backbone, "lr": self.hparams.encoder_lr, "name": "encoder"},
+                {"params": rest, "lr": self.hparams.lr, "name": "rest"},
+            ],
+            weight_decay=self.hparams.weight_decay,
+        )
+        total = max(int(self.trainer.estimated_stepping_batches), 1)
+        warmup = min(self.hparams.warmup_steps, max(total - 1, 0))
+
+        def schedule(step: int) -> float:
+            if step < warmup:
+                return (step + 1) / (warmup + 1)
+            progress = (step - warmup) / max(total - warmup, 1)
+            return 0.5 * (1.0 + math.cos(math.pi * min(progress, 1.0)))
+
+        scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, schedule)
+        return {
+            "optimizer": optimizer,
+            "lr_scheduler": {"scheduler": scheduler, "interval": "step"},
+        }
+
+
+def _nan_to_none(value: Any) -> Any:
+    """Strict JSON: NaN (a class that never occurs) becomes null."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _nan_to_none(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_nan_to_none(v) for v in value]
+    return value
+
+
+def format_metric_table(metrics: dict[str, Any]) -> str:
+    """Per-class IoU / RayIoU table (percent) followed by the summary scalars."""
+    rays = metrics["per_class_rayiou"]
+    columns = {
+        "IoU": metrics["per_class_iou"][: NUM_OCC3D_CLASSES - 1],
+        "RayIoU@1": rays[0],
+        "RayIoU@2": rays[1],
+        "RayIoU@4": rays[2],
+    }
+    table = format_class_table(columns)
+    summary = "\n".join(
+        f"{name:<16}{100.0 * value:8.2f}" for name, value in metrics["scalars"].items()
+    )
+    return f"{table}\n\n{summary}"

@@ -1,0 +1,152 @@
+"""``queryocc-eval`` end to end on the real Occ3D sample, and the benchmark entry point."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from queryocc_pl.bench import rayiou as bench_rayiou
+from queryocc_pl.cli.evaluate import main
+from queryocc_pl.metrics import occupancy_iou, rayiou
+
+GT_ROOT = Path(__file__).resolve().parents[1] / "data/occ3d-sample/gts"
+TOKEN = "29796060110c4163b07f06eff4af0753"
+ORIGINS = [[0.98, 0.0, 1.84], [-6.5, 0.4, 1.86]]
+
+
+def _gt() -> dict[str, np.ndarray]:
+    with np.load(GT_ROOT / "scene-1077" / TOKEN / "labels.npz") as data:
+        return {k: data[k] for k in data.files}
+
+
+def _make_inputs(tmp_path: Path, pred: np.ndarray, key: str = "pred") -> tuple[Path, Path]:
+    pred_dir = tmp_path / "pred"
+    pred_dir.mkdir(exist_ok=True)
+    np.savez_compressed(pred_dir / f"{TOKEN}.npz", **{key: pred})
+    origins = tmp_path / "origins.json"
+    origins.write_text(json.dumps({TOKEN: ORIGINS}))
+    return pred_dir, origins
+
+
+def _run(tmp_path: Path, pred_dir: Path, origins: Path, *extra: str) -> tuple[int, dict]:
+    out = tmp_path / "metrics.json"
+    argv = ["--pred-dir", str(pred_dir), "--gt-root", str(GT_ROOT), "--origins", str(origins)]
+    rc = main([*argv, "--out", str(out), *extra])
+    return rc, (json.loads(out.read_text()) if out.exists() else {})
+
+
+def test_ground_truth_as_prediction_is_perfect(tmp_path, capsys):
+    pred_dir, origins = _make_inputs(tmp_path, _gt()["semantics"])
+    rc, result = _run(tmp_path, pred_dir, origins)
+    assert rc == 0
+    assert result["num_samples"] == 1
+    for key in ("mIoU", "IoU_geo", "RayIoU", "RayIoU@1", "RayIoU@2", "RayIoU@4", "RayIoU_geo"):
+        assert result[key] == 1.0
+    assert result["IoU_per_class"]["car"] == 1.0
+    assert result["IoU_per_class"]["bicycle"] is None  # no bicycle here: NaN -> null
+    assert result["RayIoU@1_per_class"]["manmade"] == 1.0
+    printed = capsys.readouterr().out
+    assert "driveable_surface" in printed
+    assert "RayIoU@4" in printed
+
+
+@pytest.mark.parametrize("protocol", ["occ3d", "self_supervised"])
+def test_perturbed_prediction_matches_the_metric_functions(tmp_path, protocol):
+    labels = _gt()
+    pred = np.roll(labels["semantics"], shift=2, axis=0)
+    pred_dir, origins = _make_inputs(tmp_path, pred, key="arr_0")
+    rc, result = _run(tmp_path, pred_dir, origins, "--protocol", protocol)
+    assert rc == 0
+    p, g = torch.from_numpy(pred)[None], torch.from_numpy(labels["semantics"])[None]
+    voxel = occupancy_iou(
+        p, g, torch.from_numpy(labels["mask_camera"].astype(bool))[None], protocol
+    )
+    eval_classes = (
+        None if protocol == "occ3d" else (1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 13, 14, 15, 16)
+    )
+    rays = rayiou(p, g, [torch.tensor(ORIGINS, dtype=torch.float64)], eval_classes=eval_classes)
+    assert result["protocol"] == protocol
+    assert result["mIoU"] == pytest.approx(float(voxel["mIoU"]), abs=1e-12)
+    assert result["RayIoU"] == pytest.approx(float(rays["RayIoU"]), abs=1e-12)
+    assert 0.0 < result["RayIoU@1"] < result["RayIoU@4"] < 1.0
+    assert 0.0 < result["mIoU"] < 1.0
+    if protocol == "self_supervised":
+        assert "others" not in result["RayIoU@1_per_class"]
+
+
+def test_prediction_without_ground_truth_is_an_error(tmp_path, capsys):
+    pred_dir, origins = _make_inputs(tmp_path, _gt()["semantics"])
+    np.savez(pred_dir / "deadbeef.npz", pred=_gt()["semantics"])
+    rc, _ = _run(tmp_path, pred_dir, origins)
+    assert rc == 2
+    assert "1 prediction(s) have no ground truth" in capsys.readouterr().err
+
+
+def test_malformed_prediction_and_origins_are_errors(tmp_path, capsys):
+    pred_dir, origins = _make_inputs(tmp_path, _gt()["semantics"], key="logits")
+    assert _run(tmp_path, pred_dir, origins)[0] == 2
+    err = capsys.readouterr().err
+    assert f"{TOKEN}.npz" in err
+    assert "expected one of the keys ['pred', 'arr_0', 'semantics']" in err
+    shutil.rmtree(pred_dir)
+    pred_dir, origins = _make_inputs(tmp_path, _gt()["semantics"][:100])
+    assert _run(tmp_path, pred_dir, origins)[0] == 2
+    assert "expected (200, 200, 16)" in capsys.readouterr().err
+    pred_dir, origins = _make_inputs(tmp_path, _gt()["semantics"])
+    origins.write_text(json.dumps({TOKEN: [[1.0, 2.0]]}))
+    assert _run(tmp_path, pred_dir, origins)[0] == 2
+    assert "expected (k, 3)" in capsys.readouterr().err
+    origins.write_text(json.dumps({"other": ORIGINS}))
+    assert _run(tmp_path, pred_dir, origins)[0] == 2
+    assert f"no entry for {TOKEN}" in capsys.readouterr().err
+
+
+def test_bench_reports_timing():
+    parser = argparse.ArgumentParser()
+    bench_rayiou.add_arguments(parser)
+    result = bench_rayiou.run(parser.parse_args(["--samples", "1", "--origins", "1"]))
+    assert result["rays_per_sample"] == 14040
+    assert result["device"] == "cpu"
+    assert result["ms_per_sample"] > 0
+    assert 0.0 < result["RayIoU"] < 1.0
+
+
+def test_class_table_formatting():
+    from queryocc_pl.metrics.report import format_class_table
+
+    values = [float("nan")] * 18
+    values[4] = 0.5
+    table = format_class_table({"IoU": values}, {"mean": [0.5]}, class_ids=(3, 4))
+    lines = table.splitlines()
+    assert lines[0].split("|")[1].strip() == "IoU"
+    assert lines[2].split() == ["bus", "|", "-"]
+    assert lines[3].split() == ["car", "|", "50.00"]
+    assert lines[-1].split() == ["mean", "|", "50.00"]
+
+
+NUSCENES_MINI = Path(__file__).resolve().parents[1] / "data/nuscenes-mini-1sample"
+MINI_TOKEN = "ca9a282c9e77460f8360f564131a8af5"
+
+
+@pytest.mark.skipif(not NUSCENES_MINI.is_dir(), reason="needs tests/data/nuscenes-mini-1sample")
+def test_origins_from_nuscenes_metadata(tmp_path):
+    # The Occ3D sample's labels filed under the mini keyframe's token: only the plumbing counts.
+    gt_root = tmp_path / "gts"
+    (gt_root / "scene-0061" / MINI_TOKEN).mkdir(parents=True)
+    shutil.copy(GT_ROOT / "scene-1077" / TOKEN / "labels.npz", gt_root / "scene-0061" / MINI_TOKEN)
+    pred_dir = tmp_path / "pred"
+    pred_dir.mkdir()
+    np.savez(pred_dir / f"{MINI_TOKEN}.npz", semantics=_gt()["semantics"])
+    out = tmp_path / "metrics.json"
+    argv = ["--pred-dir", str(pred_dir), "--gt-root", str(gt_root), "--out", str(out)]
+    argv += ["--nuscenes-dataroot", str(NUSCENES_MINI), "--nuscenes-version", "v1.0-mini"]
+    assert main(argv) == 0
+    result = json.loads(out.read_text())
+    assert result["RayIoU"] == 1.0
+    assert result["mIoU"] == 1.0
