@@ -36,8 +36,9 @@ def _lidar_config(**kw) -> NuScenesSampleConfig:
 def test_devkit_loads_and_index_has_the_keyframe(index) -> None:
     assert [k.token for k in index.keyframes] == [TOKEN]
     key = index.keyframes[0]
-    assert [c.channel for c in key.cameras][0] == "CAM_FRONT"
-    assert key.cameras[0].width_px == 1600 and key.cameras[0].height_px == 900
+    assert next(c.channel for c in key.cameras) == "CAM_FRONT"
+    assert key.cameras[0].width_px == 1600
+    assert key.cameras[0].height_px == 900
     # LIDAR_TOP of nuScenes sits ~1.84 m above the ego origin
     assert key.ego_SE3_lidar[2, 3] == pytest.approx(1.84023)
 
@@ -73,7 +74,8 @@ def test_sample_is_built_with_the_unified_batch(index) -> None:
     assert sample.depth.shape == (6, 14, 44)
     valid = sample.depth > 0
     assert valid.float().mean() > 0.2
-    assert sample.depth[valid].min() >= 0.5 and sample.depth[valid].max() < 120
+    assert sample.depth[valid].min() >= 0.5
+    assert sample.depth[valid].max() < 120
     # t0 is the lidar timestamp; the cameras fire within ~50 ms of it
     assert sample.cam_time_s.abs().max() < 0.06
     # a lidar-only query set has no semantic targets (no pseudo-labels here): masked, not faked
@@ -97,7 +99,7 @@ def test_missing_image_names_the_file(index, tmp_path) -> None:
 
 
 def test_wrong_version_or_dataroot_is_a_clear_error(tmp_path) -> None:
-    with pytest.raises(FileNotFoundError, match="v1.0-trainval"):
+    with pytest.raises(FileNotFoundError, match=r"v1\.0-trainval"):
         load_nuscenes(ROOT, "v1.0-trainval")
     with pytest.raises(FileNotFoundError, match="does not exist"):
         load_nuscenes(tmp_path / "nowhere", "v1.0-mini")

@@ -129,7 +129,8 @@ def test_fit_test_and_predict_through_the_trainer(tmp_path: Path) -> None:
         "train/loss_nuscenes",
         "train/loss_av2",
     } <= set(logged)
-    assert "val/RayIoU" in logged and "val/mIoU" in logged
+    assert "val/RayIoU" in logged
+    assert "val/mIoU" in logged
 
     trainer.test(module, datamodule=datamodule)
     report = json.loads((Path(trainer.log_dir) / "test_metrics.json").read_text())

@@ -311,7 +311,7 @@ def build_av2_index(
                     f"AV2 log {log_id}: no image at all in {log_dir / 'sensors' / 'cameras' / cam}"
                 )
         pose_ts, poses = read_city_poses(log_dir)
-        sweeps = loader.get_ordered_log_lidar_timestamps(log_id)[:: int(round(stride))]
+        sweeps = loader.get_ordered_log_lidar_timestamps(log_id)[:: round(stride)]
         indices: list[int] = []
         dropped = 0
         for lidar_ns in sweeps:

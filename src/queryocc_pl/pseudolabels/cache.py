@@ -107,10 +107,21 @@ class PseudoLabelCache:
         """Products recorded in the manifest."""
         return set(self.manifest().get("products", {}))
 
-    def record(self, product: str, provider: str, parameters: dict[str, Any], count: int) -> None:
-        """Record (atomically) which provider made ``product`` and how many entries it holds."""
+    def record(
+        self,
+        product: str,
+        provider: str,
+        parameters: dict[str, Any],
+        count: int,
+        extra: dict[str, Any] | None = None,
+    ) -> None:
+        """Record (atomically) which provider made ``product`` and how many entries it holds.
+
+        ``extra`` adds fields to the product's entry (e.g. provider ``version``, ``complete``).
+        """
         manifest = self.manifest()
         manifest["products"][product] = {
+            **(extra or {}),
             "provider": provider,
             "parameters": parameters,
             "count": int(count),
