@@ -1,0 +1,131 @@
+"""``queryocc-sim``: write a simtown dataset in nuScenes format (plus Occ3D GT and pseudo-labels).
+
+Example::
+
+    queryocc-sim --out data/simtown --scenes 8 --frames 20 --seed 0 --val-scenes 2
+
+Cameras are rendered at keyframes only (2 Hz); the lidar also at ``--sweeps`` non-key sweeps
+between keyframes. A rerun with the same parameters skips finished scenes; the tables are
+written after the last scene.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+from tqdm import tqdm
+
+from queryocc_pl.sim.pipeline import SimConfig, finalize, generate_scene, load_fragment
+
+
+def build_parser() -> argparse.ArgumentParser:
+    d = SimConfig()
+    p = argparse.ArgumentParser(prog="queryocc-sim", description=__doc__.split("\n")[0])
+    p.add_argument("--out", type=Path, required=True, help="dataset root (nuScenes dataroot)")
+    p.add_argument("--scenes", type=int, default=d.scenes)
+    p.add_argument("--frames", type=int, default=d.frames, help="keyframes per scene (2 Hz)")
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument(
+        "--image-size",
+        type=int,
+        nargs=2,
+        metavar=("W", "H"),
+        default=(d.image_width, d.image_height),
+    )
+    p.add_argument(
+        "--sweeps", type=int, default=d.sweeps, help="non-key lidar sweeps between keyframes"
+    )
+    p.add_argument("--val-scenes", type=int, default=d.val_scenes, help="the last M scenes are val")
+    p.add_argument(
+        "--depth-noise", type=float, default=d.depth_noise, help="std of inverse-depth noise, 1/m"
+    )
+    p.add_argument(
+        "--label-flip", type=float, default=d.label_flip, help="fraction of pseudo-labels flipped"
+    )
+    p.add_argument(
+        "--label-scale", type=float, default=d.label_scale, help="pseudo-label size / image size"
+    )
+    p.add_argument("--lidar-azimuth-steps", type=int, default=d.lidar_azimuth_steps)
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=min(2, os.cpu_count() or 1),
+        help="scenes rendered in parallel",
+    )
+    p.add_argument("--profile", action="store_true", help="print time per stage and per keyframe")
+    return p
+
+
+def config_from_args(args: argparse.Namespace) -> SimConfig:
+    return SimConfig(
+        scenes=args.scenes,
+        frames=args.frames,
+        seed=args.seed,
+        image_width=args.image_size[0],
+        image_height=args.image_size[1],
+        sweeps=args.sweeps,
+        val_scenes=args.val_scenes,
+        depth_noise=args.depth_noise,
+        label_flip=args.label_flip,
+        label_scale=args.label_scale,
+        lidar_azimuth_steps=args.lidar_azimuth_steps,
+    )
+
+
+def _worker(job: tuple[SimConfig, Path, int]) -> tuple[int, dict]:
+    config, root, index = job
+    return index, generate_scene(config, root, index)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        config = config_from_args(args)
+    except ValueError as err:
+        print(f"queryocc-sim: {err}", file=sys.stderr)
+        return 2
+    root: Path = args.out
+    root.mkdir(parents=True, exist_ok=True)
+    fragments: dict[int, dict] = {}
+    for i in range(config.scenes):
+        frag = load_fragment(root, i, config)
+        if frag is not None:
+            fragments[i] = frag
+    todo = [i for i in range(config.scenes) if i not in fragments]
+    timings: dict[str, float] | None = {} if args.profile else None
+    start = time.perf_counter()
+    with tqdm(
+        total=len(todo) * config.frames, unit="keyframe", desc="simtown", disable=None
+    ) as bar:
+        if args.workers <= 1 or len(todo) <= 1:
+            for i in todo:
+                fragments[i] = generate_scene(config, root, i, progress=bar.update, timings=timings)
+        else:
+            with ProcessPoolExecutor(max_workers=args.workers) as pool:
+                for i, frag in pool.map(_worker, [(config, root, i) for i in todo]):
+                    fragments[i] = frag
+                    bar.update(config.frames)
+    finalize(root, config, [fragments[i] for i in range(config.scenes)])
+    elapsed = time.perf_counter() - start
+    if timings is not None:
+        n = max(1, len(todo) * config.frames)
+        report = {
+            "keyframes": len(todo) * config.frames,
+            "wall_s": round(elapsed, 2),
+            "per_keyframe_s": {k: round(v / n, 4) for k, v in sorted(timings.items())},
+        }
+        print(json.dumps(report, indent=1))
+    print(
+        f"queryocc-sim: {config.scenes} scenes ({len(todo)} rendered) in {root} ({elapsed:.1f} s)"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
