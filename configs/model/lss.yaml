@@ -1,0 +1,32 @@
+# "Original LSS" ablation (first row of the paper's LCS table) at tiny size: uniform depth bins,
+# short range (+-40 m, linear grid, far points clamped to the border cells), no contraction and
+# no point encoding (raw p_d * eps features). Same size as tiny.yaml; input 96x256 for CPU demos.
+class_path: queryocc_pl.model.lightning_module.QueryOccModule
+init_args:
+  network:
+    hidden_dim: 32
+    encoder:
+      backbone: regnetx_002
+      pretrained: false
+      calib_hidden_dim: 32
+    lcs:
+      depth_bins: uniform
+      n_depth_bins: 24
+      d_min_m: 1.0
+      d_max_m: 40.0
+      contraction: false
+      range_m: 40.0
+      grid_size: 96          # 0.83 m cells over +-40 m
+      point_encoding: false
+    bev:
+      n_resblocks: 2
+      n_deformable_layers: 1
+      attention_strides: [2, 4]
+      n_heads: 4
+      n_points: 2
+      dynamic_kernels: 2
+    decoder:
+      n_offsets: 2
+      n_refine_blocks: 1
+      fourier_bands: 8
+      vfm_dim: 0

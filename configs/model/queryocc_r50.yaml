@@ -1,0 +1,42 @@
+# QueryOcc with a ResNet-50 image encoder (supplement, backbone ablation table).
+# Input images 224x704 (a data setting; any H, W divisible by 16 works).
+# Backbone weights: ImageNet ResNet-50 (timm tag resnet50.a1_in1k). To load them set
+# `pretrained: true` (timm reads them from your Hugging Face hub cache; no download happens
+# offline) or point `pretrained_file:` at a local timm checkpoint (.safetensors / .pth).
+class_path: queryocc_pl.model.lightning_module.QueryOccModule
+init_args:
+  network:
+    hidden_dim: 160
+    encoder:
+      backbone: resnet50.a1_in1k
+      pretrained: false
+      pretrained_file: null
+      calib_hidden_dim: 64
+    lcs:
+      depth_bins: log_linear   # alpha 0.3, d_near 40 m, d_far 100 m, infinity bin at 180 m
+      n_depth_bins: 64
+      d_min_m: 1.0
+      d_near_m: 40.0
+      d_far_m: 100.0
+      alpha: 0.3
+      infinity_m: 180.0
+      contraction: true
+      k_hr_m: 40.0
+      beta: 0.8
+      grid_size: 625           # 0.16 m cells inside +-40 m
+      z_range_m: [-2.0, 8.0]
+      point_encoding: true
+      fourier_bands: 16        # log-linear in [1, 10]
+      fourier_min_freq: 1.0
+      fourier_max_freq: 10.0
+    bev:
+      n_resblocks: 10
+      n_deformable_layers: 4
+      attention_strides: [2, 4, 8]
+      n_heads: 8
+      n_points: 4
+      dynamic_kernels: 4
+    decoder:
+      n_offsets: 4
+      n_refine_blocks: 2
+      vfm_dim: 0

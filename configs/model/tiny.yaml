@@ -1,0 +1,30 @@
+# Tiny QueryOcc for CPU demos and tests: a CPU training step on 6 cameras of 96x256 images with
+# ~50k queries runs well under a second on 2 cores. Input size is a data setting (96x256 here);
+# the network accepts any H, W divisible by 16.
+class_path: queryocc_pl.model.lightning_module.QueryOccModule
+init_args:
+  network:
+    hidden_dim: 32
+    encoder:
+      backbone: regnetx_002   # 2.3 M params; resnet18 also works (about 0.2 s slower per CPU step)
+      pretrained: false
+      calib_hidden_dim: 32
+    lcs:
+      depth_bins: log_linear
+      n_depth_bins: 24
+      contraction: true
+      grid_size: 96          # 0.83 m cells inside +-40 m
+      point_encoding: true
+      fourier_bands: 8
+    bev:
+      n_resblocks: 2
+      n_deformable_layers: 1
+      attention_strides: [2, 4]
+      n_heads: 4
+      n_points: 2
+      dynamic_kernels: 2
+    decoder:
+      n_offsets: 2
+      n_refine_blocks: 1
+      fourier_bands: 8
+      vfm_dim: 0

@@ -1,0 +1,162 @@
+"""``QueryOccNetwork``: E (image encoder) -> G (lift-contract-splat) -> H (BEV) -> D (decoder).
+
+The plain ``nn.Module`` the Lightning module wraps. Inputs are the unified batch's tensors
+(:class:`queryocc_pl.data.batch.QueryOccBatch`); padded cameras (``camera_mask`` False) contribute
+nothing. The stages are exposed separately (:meth:`encode_images`, :meth:`lift`,
+:meth:`process_bev`, :meth:`decode`) for the benchmark and for visualisation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from jaxtyping import Bool, Float
+from torch import Tensor, nn
+
+from queryocc_pl.model.bev import BEVProcessor
+from queryocc_pl.model.config import NetworkConfig
+from queryocc_pl.model.decoder import QueryDecoder
+from queryocc_pl.model.encoder import FEATURE_STRIDE, ImageEncoder
+from queryocc_pl.model.lift_contract_splat import LiftContractSplat
+
+
+@dataclass
+class SceneEncoding:
+    """What :meth:`QueryOccNetwork.encode_scene` returns.
+
+    Attributes:
+        bev: ``(b, c, X, Y)`` processed BEV Z (ego x along dim -2, y along dim -1).
+        lifted_bev: ``(b, c, X, Y)`` splatted G, before BEV processing (for PCA pictures).
+        depth_logits: ``(b, n, n_bins, H/16, W/16)`` categorical depth logits.
+    """
+
+    bev: Tensor
+    lifted_bev: Tensor
+    depth_logits: Tensor
+
+
+class QueryOccNetwork(nn.Module):
+    """The QueryOcc network; see the module docstring and ``DESIGN.md``."""
+
+    def __init__(self, config: NetworkConfig) -> None:
+        super().__init__()
+        self.config = config
+        c = config.hidden_dim
+        self.encoder = ImageEncoder(config.encoder, c)
+        self.lcs = LiftContractSplat(config.lcs, c)
+        self.bev = BEVProcessor(config.bev, c, self.lcs.grid)
+        self.decoder = QueryDecoder(config.decoder, c, self.lcs.grid, config.lcs.z_range_m)
+
+    @property
+    def feature_stride(self) -> int:
+        """Image pixels per depth-logit / feature pixel (16)."""
+        return FEATURE_STRIDE
+
+    @property
+    def depth_bins_m(self) -> Float[Tensor, " n_bins"]:
+        """Depth bin centres in metres (a buffer of the LCS module)."""
+        return self.lcs.depth_bins_m
+
+    def encode_images(
+        self,
+        images: Float[Tensor, "b n 3 H W"],
+        camera_mask: Bool[Tensor, "b n"],
+        intrinsics: Float[Tensor, "b n 3 3"],
+        ego_SE3_cam: Float[Tensor, "b n 4 4"],
+    ) -> Float[Tensor, "b n c h w"]:
+        """Stage E."""
+        return self.encoder(images, camera_mask, intrinsics, ego_SE3_cam)
+
+    def lift(
+        self,
+        features: Float[Tensor, "b n c h w"],
+        camera_mask: Bool[Tensor, "b n"],
+        intrinsics: Float[Tensor, "b n 3 3"],
+        ego_SE3_cam: Float[Tensor, "b n 4 4"],
+        cam_time_s: Float[Tensor, "b n"],
+    ) -> tuple[Float[Tensor, "b c x y"], Float[Tensor, "b n d h w"]]:
+        """Stage G: (lifted BEV, depth logits)."""
+        lifted = self.lcs(features, camera_mask, intrinsics, ego_SE3_cam, cam_time_s)
+        return lifted.bev, lifted.depth_logits
+
+    def process_bev(self, lifted_bev: Float[Tensor, "b c x y"]) -> Float[Tensor, "b c x y"]:
+        """Stage H (the splat output is already channels-last in memory; kept that way)."""
+        return self.bev(lifted_bev.contiguous(memory_format=torch.channels_last))
+
+    def encode_scene(
+        self,
+        images: Float[Tensor, "b n 3 H W"],
+        camera_mask: Bool[Tensor, "b n"],
+        intrinsics: Float[Tensor, "b n 3 3"],
+        ego_SE3_cam: Float[Tensor, "b n 4 4"],
+        cam_time_s: Float[Tensor, "b n"],
+    ) -> SceneEncoding:
+        """Stages E, G, H for a batch of camera rigs."""
+        _check_inputs(images, camera_mask, intrinsics, ego_SE3_cam, cam_time_s)
+        features = self.encode_images(images, camera_mask, intrinsics, ego_SE3_cam)
+        lifted_bev, depth_logits = self.lift(
+            features, camera_mask, intrinsics, ego_SE3_cam, cam_time_s
+        )
+        return SceneEncoding(
+            bev=self.process_bev(lifted_bev), lifted_bev=lifted_bev, depth_logits=depth_logits
+        )
+
+    def decode(
+        self, scene: SceneEncoding, queries: Float[Tensor, "b q 4"], chunk_size: int | None = None
+    ) -> dict[str, Tensor]:
+        """Stage D: ``occ_logit`` (b, q), ``sem_logits`` (b, q, 15), ``vfm`` (b, q, d) if enabled.
+
+        Args:
+            scene: output of :meth:`encode_scene`.
+            queries: x, y, z metres in ego t0 and t seconds.
+            chunk_size: decode at most this many queries per sample at a time (bounded memory,
+                identical results); ``None`` decodes all at once.
+        """
+        if queries.ndim != 3 or queries.shape[-1] != 4 or queries.shape[0] != scene.bev.shape[0]:
+            raise ValueError(
+                f"queries: expected (b={scene.bev.shape[0]}, q, 4), got {tuple(queries.shape)}"
+            )
+        if chunk_size is None or queries.shape[1] <= chunk_size:
+            return self.decoder(scene.bev, queries)
+        if chunk_size < 1:
+            raise ValueError(f"chunk_size must be positive, got {chunk_size}")
+        parts = [self.decoder(scene.bev, chunk) for chunk in queries.split(chunk_size, dim=1)]
+        return {key: torch.cat([part[key] for part in parts], dim=1) for key in parts[0]}
+
+    def forward(
+        self,
+        images: Float[Tensor, "b n 3 H W"],
+        camera_mask: Bool[Tensor, "b n"],
+        intrinsics: Float[Tensor, "b n 3 3"],
+        ego_SE3_cam: Float[Tensor, "b n 4 4"],
+        cam_time_s: Float[Tensor, "b n"],
+        queries: Float[Tensor, "b q 4"],
+    ) -> tuple[SceneEncoding, dict[str, Tensor]]:
+        """Encode the scene and decode the queries."""
+        scene = self.encode_scene(images, camera_mask, intrinsics, ego_SE3_cam, cam_time_s)
+        return scene, self.decode(scene, queries)
+
+
+def _check_inputs(
+    images: Tensor,
+    camera_mask: Tensor,
+    intrinsics: Tensor,
+    ego_SE3_cam: Tensor,
+    cam_time_s: Tensor,
+) -> None:
+    """Shape checks with messages that name the offending argument."""
+    if images.ndim != 5 or images.shape[2] != 3:
+        raise ValueError(f"images: expected (b, n, 3, H, W), got {tuple(images.shape)}")
+    b, n = images.shape[:2]
+    expected = {
+        "camera_mask": (camera_mask, (b, n)),
+        "intrinsics": (intrinsics, (b, n, 3, 3)),
+        "ego_SE3_cam": (ego_SE3_cam, (b, n, 4, 4)),
+        "cam_time_s": (cam_time_s, (b, n)),
+    }
+    for name, (tensor, shape) in expected.items():
+        if tuple(tensor.shape) != shape:
+            raise ValueError(f"{name}: expected shape {shape}, got {tuple(tensor.shape)}")
+    if camera_mask.dtype != torch.bool:
+        raise ValueError(f"camera_mask: expected dtype torch.bool, got {camera_mask.dtype}")
