@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from queryocc_pl.data.av2_dataset import AV2Dataset, AV2SampleConfig
+from queryocc_pl.data.av2_dataset import LIDAR_SUPERVISION, AV2Dataset, AV2SampleConfig
 from queryocc_pl.data.av2_index import AV2_RING_CAMERAS, AV2Index, build_av2_index
 from queryocc_pl.data.base_datamodule import QueryOccDataModule
 from queryocc_pl.data.nuplan_db import read_log_list
@@ -47,7 +47,7 @@ class AV2DataModule(QueryOccDataModule):
         keyframe_hz: float = 2.0,
         pseudolabel_root: str | None = None,
         image_size: tuple[int, int] = (224, 704),
-        supervision: SupervisionConfig = SupervisionConfig(source="lidar"),
+        supervision: SupervisionConfig = LIDAR_SUPERVISION,
         horizon_fraction: float = 0.3,
         max_train_samples: int | None = None,
         max_val_samples: int | None = None,

@@ -25,6 +25,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Final
 
 import numpy as np
 import torch
@@ -44,6 +45,9 @@ from queryocc_pl.data.supervision_builder import (
 from queryocc_pl.pseudolabels import PseudoLabelCache
 
 log = logging.getLogger(__name__)
+
+#: The default supervision of datasets without pseudo-labels (frozen, so sharing it is safe).
+LIDAR_SUPERVISION: Final[SupervisionConfig] = SupervisionConfig(source="lidar")
 
 
 def horizon_resize_crop(
@@ -123,7 +127,7 @@ class AV2SampleConfig:
     """
 
     image_hw: tuple[int, int] = (224, 704)
-    supervision: SupervisionConfig = SupervisionConfig(source="lidar")
+    supervision: SupervisionConfig = LIDAR_SUPERVISION
     pseudolabel_root: str | None = None
     feature_stride: int = 16
     seed: int = 0
@@ -156,7 +160,9 @@ def pseudo_maps(
         frame.vfm.append(cache.read_vfm(c.filename) if want_vfm else None)
 
 
-def ego_t0_SE3(t0_inv: np.ndarray, world_SE3_ego: np.ndarray, ego_SE3_sensor: np.ndarray) -> Tensor:
+def sensor_to_ego_t0(
+    t0_inv: np.ndarray, world_SE3_ego: np.ndarray, ego_SE3_sensor: np.ndarray
+) -> Tensor:
     """sensor -> ego t0, composed in float64 (world coordinates are kilometres) then cast."""
     return torch.from_numpy(t0_inv @ world_SE3_ego @ ego_SE3_sensor).float()
 
@@ -204,7 +210,7 @@ class AV2Dataset(Dataset[QueryOccSample]):
         frame = FrameObservation(
             time_s=(info.lidar_timestamp_ns - t0.lidar_timestamp_ns) * 1e-9,
             ego_SE3_cam=torch.stack(
-                [ego_t0_SE3(t0_inv, c.global_SE3_ego, c.ego_SE3_cam) for c in cams]
+                [sensor_to_ego_t0(t0_inv, c.global_SE3_ego, c.ego_SE3_cam) for c in cams]
             ),
             intrinsics=torch.from_numpy(np.stack([c.intrinsics for c in cams])).float(),
             image_hw=[(c.height_px, c.width_px) for c in cams],
@@ -216,7 +222,7 @@ class AV2Dataset(Dataset[QueryOccSample]):
             ego_SE3_lidars = self.index.ego_SE3_lidars[info.log_id]  # (2, 4, 4) up, down
             origins = ego_SE3_lidars[lidar_id, :3, 3]
             keep = np.linalg.norm(points - origins, axis=1) > self.config.min_lidar_range_m
-            ego_t0_SE3_ego = ego_t0_SE3(t0_inv, info.city_SE3_ego, np.eye(4))
+            ego_t0_SE3_ego = sensor_to_ego_t0(t0_inv, info.city_SE3_ego, np.eye(4))
             rotation, translation = ego_t0_SE3_ego[:3, :3], ego_t0_SE3_ego[:3, 3]
             frame.lidar_points = torch.from_numpy(points[keep]) @ rotation.T + translation
             frame.lidar_origin = torch.from_numpy(origins[keep]).float() @ rotation.T + translation

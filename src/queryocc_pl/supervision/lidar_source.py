@@ -152,6 +152,11 @@ def label_lidar_points(
         if isinstance(time_s, (int, float))
         else time_s.float().to(device)
     )
+    if all(s is None for s in semantics or ()) and all(v is None for v in vfm or ()):
+        # Nothing to take from the cameras: every point keeps sem -1 and no VFM target, so the
+        # projection and the full-resolution min-depth images (seconds per AV2 frame) are skipped.
+        sem = torch.full((p,), UNKNOWN_TRAIN_ID, dtype=torch.int64, device=device)
+        return PointCloud(points_ego=points, origins_ego=origins, time_s=times, sem=sem)
 
     # Project into every camera at once: (n, p, 3).
     cam_SE3_ego = se3_inverse(ego_SE3_cam.float().to(device))

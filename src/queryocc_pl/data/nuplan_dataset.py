@@ -1,0 +1,252 @@
+"""The nuPlan ``Dataset``: one keyframe (``lidar_pc``) -> one :class:`QueryOccSample`.
+
+Per sample: the 8 camera images nearest the keyframe (1920x1080, resized/cropped like nuScenes:
+scale to cover, keep the bottom; their 16:9 aspect puts the horizon inside a 224x704 crop as for
+nuScenes), each camera pose in ego t0 (the lidar time) from the image's own ego pose, and for
+supervision the window's merged point clouds (lidar by default) plus whatever the pseudo-label
+cache holds (cache key = ``filename_jpg``, the image path relative to ``sensor_blobs``).
+
+Lidar: ``MergedPointCloud/*.pcd`` merges nuPlan's five lidars in the frame of the ``lidar`` row
+(``ego_SE3_lidar``). Its ``lidar_info`` field names the source lidar but the database holds no
+per-lidar extrinsics, so every ray starts at the merged lidar's origin (the roof lidar, which
+measures most points); free space carved by the short-range side lidars is slightly off there.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Final
+
+import numpy as np
+import torch
+from torch import Tensor
+from torch.utils.data import Dataset
+
+from queryocc_pl.data.av2_dataset import LIDAR_SUPERVISION, pseudo_maps, sensor_to_ego_t0
+from queryocc_pl.data.batch import QueryOccSample
+from queryocc_pl.data.image_transform import ResizeCrop, normalise, read_rgb
+from queryocc_pl.data.nuplan_db import NuPlanIndex, NuPlanKeyframe
+from queryocc_pl.data.nuscenes_index import CameraInfo
+from queryocc_pl.data.sampling import unpack_index
+from queryocc_pl.data.supervision_builder import (
+    FrameObservation,
+    SupervisionConfig,
+    build_supervision,
+)
+from queryocc_pl.pseudolabels import PseudoLabelCache
+
+#: PCD ``TYPE`` letter -> numpy kind.
+_PCD_KINDS: Final[dict[str, str]] = {"F": "f", "I": "i", "U": "u"}
+_PCD_HEADER_KEYS: Final[tuple[str, ...]] = ("FIELDS", "SIZE", "TYPE", "COUNT", "POINTS", "DATA")
+
+
+def read_pcd(path: Path) -> np.ndarray:
+    """Read a PCD file (``DATA binary`` or ``ascii``) as a structured array, one field per column.
+
+    Raises:
+        FileNotFoundError: the file is missing.
+        ValueError: a malformed header, an unsupported encoding (``binary_compressed``), a field
+            with ``COUNT`` > 1, or a body shorter than ``POINTS`` says (file named).
+    """
+    if not path.is_file():
+        raise FileNotFoundError(f"point cloud file is missing: {path}")
+    data = path.read_bytes()
+    header: dict[str, list[str]] = {}
+    offset = 0
+    while "DATA" not in header:
+        end = data.find(b"\n", offset)
+        if end < 0:
+            raise ValueError(f"{path}: PCD header ends before its DATA line")
+        line = data[offset:end].decode("ascii", errors="replace").strip()
+        offset = end + 1
+        if line and not line.startswith("#"):
+            key, *values = line.split()
+            header[key.upper()] = values
+    missing = [k for k in _PCD_HEADER_KEYS if k not in header]
+    if missing:
+        raise ValueError(f"{path}: PCD header lacks {missing}")
+    fields, sizes, types, counts = header["FIELDS"], header["SIZE"], header["TYPE"], header["COUNT"]
+    if not len(fields) == len(sizes) == len(types) == len(counts):
+        raise ValueError(f"{path}: PCD FIELDS/SIZE/TYPE/COUNT have different lengths")
+    if any(c != "1" for c in counts):
+        raise ValueError(f"{path}: PCD fields with COUNT > 1 are not supported ({counts})")
+    if any(t not in _PCD_KINDS for t in types):
+        raise ValueError(f"{path}: unknown PCD TYPE in {types}")
+    dtype = np.dtype(
+        [(f, f"<{_PCD_KINDS[t]}{s}") for f, t, s in zip(fields, types, sizes, strict=True)]
+    )
+    n_points = int(header["POINTS"][0])
+    encoding = header["DATA"][0].lower()
+    if encoding == "binary":
+        length = n_points * dtype.itemsize
+        if len(data) - offset < length:
+            raise ValueError(
+                f"{path}: PCD body has {len(data) - offset} bytes, {length} expected for {n_points} points"
+            )
+        return np.frombuffer(data, dtype=dtype, count=n_points, offset=offset).copy()
+    if encoding == "ascii":
+        rows = np.loadtxt(_ascii_lines(data[offset:]), dtype=np.float64, ndmin=2)
+        if rows.shape != (n_points, len(fields)):
+            raise ValueError(
+                f"{path}: PCD ascii body is {rows.shape}, expected ({n_points}, {len(fields)})"
+            )
+        out = np.empty(n_points, dtype=dtype)
+        for i, name in enumerate(fields):
+            out[name] = rows[:, i]
+        return out
+    raise ValueError(f"{path}: PCD DATA {encoding!r} is not supported (binary or ascii expected)")
+
+
+def _ascii_lines(body: bytes) -> list[str]:
+    """Non-empty lines of an ascii PCD body."""
+    return [line for line in body.decode("ascii").splitlines() if line.strip()]
+
+
+def read_nuplan_lidar(path: Path) -> np.ndarray:
+    """``(p, 3)`` float32 finite points of a merged nuPlan point cloud, in the lidar frame."""
+    cloud = read_pcd(path)
+    missing = [f for f in ("x", "y", "z") if f not in (cloud.dtype.names or ())]
+    if missing:
+        raise ValueError(f"{path}: PCD lacks field(s) {missing}")
+    points = np.stack([cloud["x"], cloud["y"], cloud["z"]], axis=1).astype(np.float32)
+    return points[np.isfinite(points).all(axis=1)]
+
+
+@dataclass(frozen=True)
+class NuPlanSampleConfig:
+    """Per-sample options of :class:`NuPlanDataset` (the datamodule builds it from its arguments).
+
+    Attributes:
+        image_hw: network input ``(H, W)``.
+        supervision: how queries are made; ``lidar`` is the natural source for nuPlan.
+        pseudolabel_root: the nuPlan pseudo-label cache, or None.
+        feature_stride: stride of the depth targets.
+        seed: seeds the per-sample query draws.
+        min_lidar_range_m: drop returns nearer than this to the lidar (the ego vehicle's body).
+    """
+
+    image_hw: tuple[int, int] = (224, 704)
+    supervision: SupervisionConfig = LIDAR_SUPERVISION
+    pseudolabel_root: str | None = None
+    feature_stride: int = 16
+    seed: int = 0
+    min_lidar_range_m: float = 1.0
+
+
+class NuPlanDataset(Dataset[QueryOccSample]):
+    """Keyframes of a :class:`NuPlanIndex` as unified samples.
+
+    Args:
+        index: the split's keyframes.
+        config: sample options.
+        dataset_name: written to each sample's ``dataset`` key.
+        items: keyframe indices served as items (default all).
+    """
+
+    def __init__(
+        self,
+        index: NuPlanIndex,
+        config: NuPlanSampleConfig,
+        dataset_name: str = "nuplan",
+        items: list[int] | None = None,
+    ) -> None:
+        self.index = index
+        self.config = config
+        self.dataset_name = dataset_name
+        self.items = list(range(len(index.keyframes))) if items is None else list(items)
+        self.root = Path(index.sensor_root)
+        self.cache = (
+            PseudoLabelCache(config.pseudolabel_root)
+            if config.pseudolabel_root is not None
+            else None
+        )
+        if config.supervision.uses_pseudo and self.cache is None:
+            raise ValueError(
+                "nuPlan: supervision source needs pseudo-labels but no pseudolabel_root was given"
+            )
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def _frame(
+        self, info: NuPlanKeyframe, t0: NuPlanKeyframe, t0_inv: np.ndarray
+    ) -> FrameObservation:
+        sup = self.config.supervision
+        cams = info.cameras
+        frame = FrameObservation(
+            time_s=(info.timestamp_us - t0.timestamp_us) * 1e-6,
+            ego_SE3_cam=torch.stack(
+                [sensor_to_ego_t0(t0_inv, c.global_SE3_ego, c.ego_SE3_cam) for c in cams]
+            ),
+            intrinsics=torch.from_numpy(np.stack([c.intrinsics for c in cams])).float(),
+            image_hw=[(c.height_px, c.width_px) for c in cams],
+            cam_time_s=torch.tensor([(c.timestamp_us - t0.timestamp_us) * 1e-6 for c in cams]),
+        )
+        pseudo_maps(self.cache, sup, cams, frame)
+        if sup.uses_lidar:
+            points = read_nuplan_lidar(self.root / info.lidar_filename)
+            points = points[np.linalg.norm(points, axis=1) > self.config.min_lidar_range_m]
+            ego_t0_SE3_lidar = sensor_to_ego_t0(
+                t0_inv, info.global_SE3_ego, self.index.ego_SE3_lidar[info.log_name]
+            )
+            frame.lidar_points = (
+                torch.from_numpy(points) @ ego_t0_SE3_lidar[:3, :3].T + ego_t0_SE3_lidar[:3, 3]
+            )
+            frame.lidar_origin = ego_t0_SE3_lidar[:3, 3].clone()
+            frame.lidar_time_s = frame.time_s
+        return frame
+
+    def _input_camera(self, cam: CameraInfo) -> tuple[Tensor, Tensor]:
+        image = read_rgb(self.root / cam.filename)
+        if image.shape[:2] != (cam.height_px, cam.width_px):
+            raise ValueError(
+                f"{self.root / cam.filename}: image is {image.shape[1]}x{image.shape[0]} but table "
+                f"'camera' says {cam.width_px}x{cam.height_px} for {cam.channel}"
+            )
+        h_out, w_out = self.config.image_hw
+        transform = ResizeCrop.fit(cam.width_px, cam.height_px, w_out, h_out)
+        intrinsics = transform.intrinsics(torch.from_numpy(cam.intrinsics).float())
+        return normalise(transform.apply(image)), intrinsics
+
+    def __getitem__(self, item: int | tuple[int, int]) -> QueryOccSample:
+        position, epoch = unpack_index(item)
+        i = self.items[position]
+        info = self.index.keyframes[i]
+        t0_inv = np.linalg.inv(info.global_SE3_ego)
+        generator = torch.Generator().manual_seed(
+            (self.config.seed * 1_000_003 + epoch * 7919 + i) % (2**63)
+        )
+        images, intrinsics = zip(*(self._input_camera(c) for c in info.cameras), strict=True)
+        current = self._frame(info, info, t0_inv)
+        frames = [current]
+        for offset in self.config.supervision.offsets:
+            j = self.index.neighbour(i, offset)
+            if offset != 0 and j is not None:
+                frames.append(self._frame(self.index.keyframes[j], info, t0_inv))
+        input_intrinsics = torch.stack(intrinsics)
+        targets = build_supervision(
+            frames,
+            current=0,
+            input_ego_SE3_cam=current.ego_SE3_cam,
+            input_intrinsics=input_intrinsics,
+            input_hw=self.config.image_hw,
+            config=self.config.supervision,
+            generator=generator,
+            feature_stride=self.config.feature_stride,
+            where=f"{self.dataset_name} sample {info.token}",
+        )
+        return QueryOccSample(
+            images=torch.stack(images),
+            intrinsics=input_intrinsics,
+            ego_SE3_cam=current.ego_SE3_cam,
+            cam_time_s=current.cam_time_s.float(),
+            queries=targets.queries,
+            occ=targets.occ,
+            sem=targets.sem,
+            depth=targets.depth,
+            vfm=targets.vfm,
+            vfm_mask=targets.vfm_mask,
+            dataset=self.dataset_name,
+            token=info.token,
+        )
