@@ -36,9 +36,8 @@ format: install
 	$(BIN)/ruff format src tests
 	$(BIN)/ruff check --fix src tests
 
-demo: install  ## generate simtown if missing, train on CPU, evaluate (see README)
-	@echo "make demo: the simtown demo lands with issue #5 (embedded default); not available yet." >&2
-	@exit 2
+demo: install  ## generate simtown if missing (cached), train on CPU, test the best checkpoint
+	$(BIN)/python -m queryocc_pl.cli.demo --config configs/demo.yaml --data data/simtown
 
 docker-build:
 	docker build -f docker/Dockerfile -t $(IMAGE) .

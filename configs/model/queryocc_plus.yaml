@@ -5,6 +5,7 @@
 # `pretrained_file:` at a local timm checkpoint (.safetensors / .pth) of convnext_base.
 class_path: queryocc_pl.model.lightning_module.QueryOccModule
 init_args:
+  class_weights: lidar   # the paper uses the lidar frequencies for the union source
   network:
     hidden_dim: 160
     encoder:

@@ -11,7 +11,7 @@ cameras. Keeping this in one place is what makes mixed datasets behave identical
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
@@ -23,6 +23,7 @@ from queryocc_pl.supervision import (
     DEFAULT_DELTA_M,
     PointCloud,
     depth_targets,
+    free_space_queries,
     generate_queries,
     label_lidar_points,
     lift_depth_map,
@@ -53,7 +54,11 @@ class SupervisionConfig:
         candidate_factor: pseudo depth maps are lifted with a pixel stride that leaves about this
             many times ``points_per_frame`` candidates per frame before subsampling.
         min_depth_margin_m, neighbourhood_px: the lidar min-depth filter.
-        max_depth_m: pseudo depth beyond this is not lifted (sky, far noise).
+        max_depth_m: the supervised range along a ray: pseudo depth beyond it (the sky, where a
+            metric-depth model returns its far limit) is no surface.
+        free_space_rays: rays whose pseudo depth lies beyond ``max_depth_m`` still observed free
+            space: they give negatives up to ``max_depth_m`` (their share of the negatives equals
+            their share of the lifted pixels) and no positive. Off = such pixels are ignored.
         use_semantics: take semantic labels from the cache when it has them.
         use_vfm: take VFM features from the cache when it has them.
     """
@@ -70,6 +75,7 @@ class SupervisionConfig:
     min_depth_margin_m: float = DEFAULT_MIN_DEPTH_MARGIN_M
     neighbourhood_px: int = DEFAULT_NEIGHBOURHOOD_PX
     max_depth_m: float = 180.0
+    free_space_rays: bool = True
     use_semantics: bool = True
     use_vfm: bool = False
 
@@ -144,8 +150,9 @@ def _map_intrinsics(
 
 
 def _pseudo_cloud(
-    frame: FrameObservation, config: SupervisionConfig, generator: torch.Generator
-) -> PointCloud:
+    frame: FrameObservation, config: SupervisionConfig
+) -> tuple[PointCloud, PointCloud]:
+    """(surface points, free-space rays truncated at ``max_depth_m``) lifted from pseudo depth."""
     clouds = []
     n_cams = frame.ego_SE3_cam.shape[0]
     for i in range(n_cams):
@@ -168,10 +175,20 @@ def _pseudo_cloud(
                 semantics=semantics,
                 vfm=vfm,
                 pixel_stride=stride,
-                max_depth_m=config.max_depth_m,
             )
         )
-    return PointCloud.concat(clouds) if clouds else PointCloud.empty()
+    if not clouds:
+        return PointCloud.empty(), PointCloud.empty()
+    cloud = PointCloud.concat(clouds)
+    ray = cloud.points_ego - cloud.origins_ego
+    range_m = ray.norm(dim=1)
+    far = range_m > config.max_depth_m
+    if not bool(far.any()):
+        return cloud, PointCloud.empty()
+    free = cloud.select(far)
+    scale = (config.max_depth_m / range_m[far]).unsqueeze(1)
+    free = replace(free, points_ego=free.origins_ego + ray[far] * scale)
+    return cloud.select(~far), free
 
 
 def _lidar_cloud(frame: FrameObservation, config: SupervisionConfig) -> PointCloud:
@@ -230,11 +247,18 @@ def build_supervision(
         ValueError: when the window yields no supervision point at all.
     """
     per_frame: list[PointCloud] = []
+    free_rays: list[PointCloud] = []
+    n_surface_px = n_free_px = 0
     depth_source: PointCloud | None = None
     for f, frame in enumerate(frames):
         parts = []
         if config.uses_pseudo:
-            parts.append(_pseudo_cloud(frame, config, generator))
+            surface, free = _pseudo_cloud(frame, config)
+            parts.append(surface)
+            n_surface_px += len(surface)
+            n_free_px += len(free)
+            if config.free_space_rays and len(free):
+                free_rays.append(subsample(free, config.points_per_frame, generator=generator))
         if config.uses_lidar:
             parts.append(_lidar_cloud(frame, config))
         cloud = PointCloud.concat(parts) if len(parts) > 1 else parts[0]
@@ -260,6 +284,13 @@ def build_supervision(
     targets = generate_queries(
         cloud, config.n_queries, config.delta_m, generator=generator, max_range_m=config.max_range_m
     )
+    queries = targets.queries
+    if free_rays:
+        # negatives are first in `targets`; free-space rays take their pixel share of them
+        n_free = round((config.n_queries // 2) * n_free_px / max(n_free_px + n_surface_px, 1))
+        if n_free > 0:
+            queries = queries.clone()
+            queries[:n_free] = free_space_queries(PointCloud.concat(free_rays), n_free, generator)
     n_cams = input_ego_SE3_cam.shape[0]
     hf, wf = input_hw[0] // feature_stride, input_hw[1] // feature_stride
     if depth_source is not None and len(depth_source):
@@ -273,7 +304,7 @@ def build_supervision(
     else:
         depth = torch.zeros(n_cams, hf, wf)
     return SupervisionTargets(
-        queries=targets.queries,
+        queries=queries,
         occ=targets.occ,
         sem=targets.sem,
         depth=depth,

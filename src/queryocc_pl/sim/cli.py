@@ -53,6 +53,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--lidar-azimuth-steps", type=int, default=d.lidar_azimuth_steps)
     p.add_argument(
+        "--sky-depth-m",
+        type=float,
+        default=d.sky_depth_m,
+        help="pseudo depth written for sky pixels (a far limit, as a metric-depth model gives; 0 = none)",
+    )
+    p.add_argument(
         "--workers",
         type=int,
         default=min(2, os.cpu_count() or 1),
@@ -75,6 +81,7 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         label_flip=args.label_flip,
         label_scale=args.label_scale,
         lidar_azimuth_steps=args.lidar_azimuth_steps,
+        sky_depth_m=args.sky_depth_m,
     )
 
 

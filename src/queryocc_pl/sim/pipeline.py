@@ -27,7 +27,7 @@ from queryocc_pl.sim.render import UNKNOWN_ID, render_camera, render_lidar
 from queryocc_pl.sim.rig import LIDAR_CHANNEL, Rig, make_rig
 from queryocc_pl.sim.world import KEYFRAME_PERIOD_S, World, generate_world
 
-GENERATOR_VERSION: Final[str] = "simtown-1"
+GENERATOR_VERSION: Final[str] = "simtown-2"
 DATASET_NAME: Final[str] = "simtown"
 VERSION: Final[str] = "v1.0-simtown"
 BASE_TIMESTAMP_US: Final[int] = 1_700_000_000_000_000
@@ -53,6 +53,9 @@ class SimConfig:
     label_scale: float = 1.0
     lidar_azimuth_steps: int = 1024
     lidar_max_range_m: float = 90.0
+    # Pseudo depth of sky pixels: a metric-depth network returns a far depth there rather than
+    # none; beyond the supervised range it makes free-space rays (0 = sky without depth).
+    sky_depth_m: float = 300.0
 
     def __post_init__(self) -> None:
         if self.scenes < 1 or self.frames < 1:
@@ -61,6 +64,8 @@ class SimConfig:
             )
         if not 0 <= self.val_scenes <= self.scenes:
             raise ValueError(f"--val-scenes must be in [0, {self.scenes}], got {self.val_scenes}")
+        if self.sky_depth_m < 0:
+            raise ValueError(f"--sky-depth-m must be >= 0, got {self.sky_depth_m}")
         if self.sweeps < 0 or self.depth_noise < 0 or not 0 <= self.label_flip <= 1:
             raise ValueError("--sweeps, --depth-noise must be >= 0 and --label-flip in [0, 1]")
         if not 0 < self.label_scale <= 1:
@@ -237,7 +242,10 @@ def generate_scene(
                 labels = render_camera(
                     prims, n_objects, world.ground, town_T_cam, label_cam, with_rgb=False
                 )
-            cache.write_depth(rel, noisy_depth(labels.depth_m, config.depth_noise, noise_rng))
+            pseudo_depth = noisy_depth(labels.depth_m, config.depth_noise, noise_rng)
+            if config.sky_depth_m > 0:
+                pseudo_depth = np.where(labels.depth_m > 0, pseudo_depth, config.sky_depth_m)
+            cache.write_depth(rel, pseudo_depth)
             cache.write_semantics(rel, flip_labels(labels.train_id, config.label_flip, noise_rng))
             clock.lap("pseudolabels")
         # Lidar keyframe and the sweeps up to the next keyframe.

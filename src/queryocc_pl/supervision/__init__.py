@@ -12,7 +12,12 @@ from queryocc_pl.supervision.lidar_source import label_lidar_points, min_depth_v
 from queryocc_pl.supervision.losses import LossOutput, QueryOccLoss
 from queryocc_pl.supervision.point_cloud import PointCloud
 from queryocc_pl.supervision.pseudo_source import lift_cameras, lift_depth_map
-from queryocc_pl.supervision.queries import DEFAULT_DELTA_M, QueryTargets, generate_queries
+from queryocc_pl.supervision.queries import (
+    DEFAULT_DELTA_M,
+    QueryTargets,
+    free_space_queries,
+    generate_queries,
+)
 from queryocc_pl.supervision.subsample import subsample, subsample_indices
 from queryocc_pl.supervision.temporal import (
     TemporalWindow,
@@ -32,6 +37,7 @@ __all__ = [
     "assemble_window",
     "class_weights",
     "depth_targets",
+    "free_space_queries",
     "generate_queries",
     "label_lidar_points",
     "lift_cameras",

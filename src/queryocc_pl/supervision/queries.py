@@ -181,3 +181,27 @@ def generate_queries(
         point_index=point_index,
         ray_r=r,
     )
+
+
+def free_space_queries(
+    rays: PointCloud, n_queries: int, generator: torch.Generator | None = None
+) -> Float[Tensor, "n 4"]:
+    """Negative (free) queries ``o + r (p - o)``, r in (0, 1), along rays that hit nothing.
+
+    A pixel whose pseudo depth lies beyond the supervised range (the sky, where a metric-depth
+    model returns its far limit) observed free space all along its ray but no surface; ``rays``
+    holds such rays truncated at the range limit (``points_ego`` = the truncated end). They give
+    negatives only, never positives.
+
+    Returns:
+        ``(n_queries, 4)`` x, y, z (the cloud's frame) and t.
+    """
+    if len(rays) == 0:
+        raise ValueError("free_space_queries: no free-space ray")
+    pick, r = _draw(n_queries, len(rays), generator)
+    pick = pick.to(rays.points_ego.device)
+    r = r.to(rays.points_ego.device)
+    origins = gather_rows(rays.origins_ego, pick)
+    ends = gather_rows(rays.points_ego, pick)
+    xyz = origins + r.unsqueeze(1) * (ends - origins)
+    return torch.cat([xyz, gather_rows(rays.time_s.unsqueeze(1), pick)], dim=1)

@@ -1,0 +1,47 @@
+# The CPU demo on the embedded simtown world (`make demo`): the tiny network, pseudo-label
+# supervision from the generated cache, evaluation on the simtown val split with the paper's
+# 15-class self-supervised protocol.
+seed_everything: 0
+trainer:
+  accelerator: cpu
+  devices: 1
+  max_steps: 500
+  val_check_interval: 250
+  check_val_every_n_epoch: null
+  limit_val_batches: 8
+  log_every_n_steps: 10
+  default_root_dir: outputs/demo
+  logger:
+    class_path: lightning.pytorch.loggers.CSVLogger
+    init_args:
+      save_dir: outputs/demo
+      name: simtown
+  callbacks:
+    - class_path: lightning.pytorch.callbacks.ModelCheckpoint
+      init_args:
+        monitor: val/RayIoU
+        mode: max
+        save_last: true
+        filename: "best-{step}"
+    - class_path: lightning.pytorch.callbacks.LearningRateMonitor
+      init_args:
+        logging_interval: step
+model: model/tiny.yaml
+data:
+  class_path: queryocc_pl.data.nuscenes_datamodule.NuScenesDataModule
+  init_args:
+    dataroot: data/simtown
+    version: v1.0-simtown
+    train_split: train
+    val_split: val
+    image_size: [96, 256]
+    batch_size: 2
+    eval_batch_size: 1
+    num_workers: 1
+    pin_memory: false
+    max_val_samples: 8
+    supervision:
+      source: pseudo
+      offsets: [-2, -1, 0, 1, 2]
+      points_per_frame: 6000
+      n_queries: 40000

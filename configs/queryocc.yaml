@@ -1,0 +1,47 @@
+# QueryOcc, the paper's main recipe (sec. 3.3 and the supplement): ConvNeXt-Base (DINOv3),
+# 224x704 input, Metric3D depth + GroundedSAM pseudo-labels (prepare them with `queryocc-prep`),
+# 7-frame window (3 back, 3 forward), 30k points per frame, 800k queries per sample,
+# AdamW wd 1e-4, lr 1e-6 encoder / 1e-4 rest, cosine with 6k warm-up, 300k steps.
+# The paper trains on 4 A100 (~30 GB each); batch 4 = 1 per GPU x 4 GPUs here. With fewer GPUs,
+# keep the global batch (accumulate_grad_batches) or scale the learning rates linearly.
+seed_everything: 0
+trainer:
+  accelerator: gpu
+  devices: 4
+  strategy: ddp
+  precision: bf16-mixed
+  max_steps: 300000
+  val_check_interval: 10000
+  check_val_every_n_epoch: null
+  limit_val_batches: 500
+  log_every_n_steps: 50
+  gradient_clip_val: 35.0
+  default_root_dir: outputs/queryocc
+  callbacks:
+    - class_path: lightning.pytorch.callbacks.ModelCheckpoint
+      init_args:
+        monitor: val/RayIoU
+        mode: max
+        save_last: true
+        filename: "best-{step}"
+    - class_path: lightning.pytorch.callbacks.LearningRateMonitor
+      init_args:
+        logging_interval: step
+model: model/queryocc.yaml
+data:
+  class_path: queryocc_pl.data.nuscenes_datamodule.NuScenesDataModule
+  init_args:
+    dataroot: data/nuscenes            # holds v1.0-trainval/, samples/, sweeps/
+    version: v1.0-trainval
+    train_split: train
+    val_split: val
+    pseudolabel_root: data/nuscenes/pseudolabels
+    occ3d_root: data/nuscenes/gts      # Occ3D-nuScenes gts/<scene>/<token>/labels.npz
+    image_size: [224, 704]             # the supplement's table says 256x704; both work
+    batch_size: 1
+    num_workers: 6
+    supervision:
+      source: pseudo
+      offsets: [-3, -2, -1, 0, 1, 2, 3]
+      points_per_frame: 30000
+      n_queries: 800000

@@ -1,0 +1,46 @@
+# QueryOcc+ (sec. 3.3): ConvNeXt-Base (DINOv3), 900x1600 input (cropped to 896x1600), camera
+# pseudo-labels + lidar supervision (union, lidar class frequencies), DINOv3 VFM distillation
+# (prepare depth, semantics and vfm with `queryocc-prep`). Same optimisation recipe as
+# configs/queryocc.yaml.
+seed_everything: 0
+trainer:
+  accelerator: gpu
+  devices: 4
+  strategy: ddp
+  precision: bf16-mixed
+  max_steps: 300000
+  val_check_interval: 10000
+  check_val_every_n_epoch: null
+  limit_val_batches: 500
+  log_every_n_steps: 50
+  gradient_clip_val: 35.0
+  default_root_dir: outputs/queryocc_plus
+  callbacks:
+    - class_path: lightning.pytorch.callbacks.ModelCheckpoint
+      init_args:
+        monitor: val/RayIoU
+        mode: max
+        save_last: true
+        filename: "best-{step}"
+    - class_path: lightning.pytorch.callbacks.LearningRateMonitor
+      init_args:
+        logging_interval: step
+model: model/queryocc_plus.yaml
+data:
+  class_path: queryocc_pl.data.nuscenes_datamodule.NuScenesDataModule
+  init_args:
+    dataroot: data/nuscenes            # holds v1.0-trainval/, samples/, sweeps/
+    version: v1.0-trainval
+    train_split: train
+    val_split: val
+    pseudolabel_root: data/nuscenes/pseudolabels
+    occ3d_root: data/nuscenes/gts      # Occ3D-nuScenes gts/<scene>/<token>/labels.npz
+    image_size: [896, 1600]            # 900x1600 cropped to a multiple of 16
+    batch_size: 1
+    num_workers: 6
+    supervision:
+      source: union                    # pseudo + lidar, lidar class frequencies
+      use_vfm: true
+      offsets: [-3, -2, -1, 0, 1, 2, 3]
+      points_per_frame: 30000
+      n_queries: 800000

@@ -1,0 +1,70 @@
+"""``make demo``: generate simtown if missing, train the tiny model on CPU, test the best checkpoint.
+
+It runs exactly the commands a user would type (``queryocc-sim``, ``queryocc-cli fit``,
+``queryocc-cli test``), in one process so the best checkpoint of the fit is known to the test::
+
+    queryocc-sim --out data/simtown --scenes 8 --frames 20 --seed 0 --val-scenes 2
+    queryocc-cli fit  --config configs/demo.yaml
+    queryocc-cli test --config configs/demo.yaml --ckpt_path <best checkpoint of the fit>
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from queryocc_pl.cli.main import cli_main
+
+DEFAULT_SIM_ARGS = ["--scenes", "8", "--frames", "20", "--seed", "0", "--val-scenes", "2"]
+SUMMARY_KEYS = ("RayIoU", "RayIoU@1", "RayIoU@2", "RayIoU@4", "mIoU", "mIoU_dynamic", "IoU_geo")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="queryocc-demo", description=__doc__.splitlines()[0])
+    parser.add_argument("--config", default="configs/demo.yaml")
+    parser.add_argument(
+        "--data", default="data/simtown", help="simtown dataroot (generated if missing)"
+    )
+    parser.add_argument(
+        "extra", nargs="*", help="extra queryocc-cli overrides, e.g. --trainer.max_steps=10"
+    )
+    args = parser.parse_args(argv)
+    start = time.perf_counter()
+
+    data = Path(args.data)
+    if not (data / "v1.0-simtown" / "sample.json").is_file():
+        from queryocc_pl.sim.cli import main as sim_main
+
+        print(f"[demo] generating simtown in {data} (cached for later runs)", flush=True)
+        if sim_main(["--out", str(data), *DEFAULT_SIM_ARGS]) != 0:
+            return 1
+    overrides = [f"--data.init_args.dataroot={data}", *args.extra]
+
+    print(f"[demo] training: queryocc-cli fit --config {args.config}", flush=True)
+    fit = cli_main(["fit", "--config", args.config, *overrides])
+    best = (
+        fit.trainer.checkpoint_callback.best_model_path if fit.trainer.checkpoint_callback else ""
+    )
+    if not best:
+        best = str(Path(fit.trainer.log_dir) / "checkpoints" / "last.ckpt")
+    print(
+        f"[demo] testing: queryocc-cli test --config {args.config} --ckpt_path {best}", flush=True
+    )
+    test = cli_main(["test", "--config", args.config, "--ckpt_path", best, *overrides])
+    report_path = Path(test.trainer.log_dir) / "test_metrics.json"
+    report = json.loads(report_path.read_text())
+    print("\n[demo] summary (simtown val, 15-class self-supervised protocol):")
+    for key in SUMMARY_KEYS:
+        value = report.get(key)
+        print(f"  {key:<14} {'-' if value is None else f'{value:.4f}'}")
+    print(f"[demo] metrics: {report_path}")
+    print(f"[demo] checkpoint: {best}")
+    print(f"[demo] total time {time.perf_counter() - start:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,76 @@
+"""configs/demo.yaml through queryocc-cli on a tiny generated simtown: fit, test, predict."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from queryocc_pl.cli.main import cli_main
+
+CONFIG = str(Path(__file__).parents[2] / "configs" / "demo.yaml")
+
+
+def _overrides(root: Path, out: Path) -> list[str]:
+    return [
+        f"--data.init_args.dataroot={root}",
+        "--data.init_args.num_workers=0",
+        "--data.init_args.supervision.n_queries=4096",
+        "--data.init_args.supervision.points_per_frame=2000",
+        f"--trainer.default_root_dir={out}",
+        f"--trainer.logger.init_args.save_dir={out}",
+        "--trainer.enable_progress_bar=false",
+    ]
+
+
+def test_demo_config_fits_and_tests(simtown_root: Path, tmp_path: Path) -> None:
+    fit = cli_main(
+        [
+            "fit",
+            "--config",
+            CONFIG,
+            *_overrides(simtown_root, tmp_path),
+            "--trainer.max_steps=2",
+            "--trainer.val_check_interval=2",
+            "--trainer.limit_val_batches=1",
+        ]
+    )
+    assert fit.trainer.global_step == 2
+    assert np.isfinite(float(fit.trainer.logged_metrics["train/loss"]))
+    assert "val/RayIoU" in fit.trainer.logged_metrics
+    last = Path(fit.trainer.checkpoint_callback.last_model_path)
+    assert last.is_file()
+
+    test = cli_main(
+        [
+            "test",
+            "--config",
+            CONFIG,
+            *_overrides(simtown_root, tmp_path),
+            f"--ckpt_path={last}",
+            "--trainer.limit_test_batches=1",
+        ]
+    )
+    report = json.loads((Path(test.trainer.log_dir) / "test_metrics.json").read_text())
+    for key in ("RayIoU", "RayIoU@1", "RayIoU@2", "RayIoU@4", "mIoU", "mIoU_dynamic", "IoU_geo"):
+        assert key in report
+
+
+def test_predict_writes_occ3d_submission_files(simtown_root: Path, tmp_path: Path) -> None:
+    out = tmp_path / "pred"
+    cli_main(
+        [
+            "predict",
+            "--config",
+            CONFIG,
+            *_overrides(simtown_root, tmp_path),
+            f"--model.init_args.predict_dir={out}",
+            "--trainer.limit_predict_batches=1",
+        ]
+    )
+    files = sorted(out.glob("*.npz"))
+    assert len(files) == 1
+    pred = np.load(files[0])["pred"]
+    assert pred.shape == (200, 200, 16)
+    assert pred.dtype == np.uint8

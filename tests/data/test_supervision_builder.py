@@ -1,0 +1,111 @@
+"""build_supervision: the dataset-agnostic assembly of a sample's queries, incl. free-space rays."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from queryocc_pl.data.supervision_builder import (
+    FrameObservation,
+    SupervisionConfig,
+    build_supervision,
+)
+from queryocc_pl.supervision import PointCloud, free_space_queries
+
+WALL_X_M = 10.0
+
+
+def _make_frame(sky_depth_m: float = 300.0, h: int = 40, w: int = 80) -> FrameObservation:
+    """One camera at the ego origin looking along +x at a wall x = 10 m in the lower half, sky above."""
+    intrinsics = torch.tensor([[40.0, 0.0, w / 2], [0.0, 40.0, h / 2], [0.0, 0.0, 1.0]])
+    ego_SE3_cam = torch.eye(4)
+    ego_SE3_cam[:3, :3] = torch.tensor([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+    depth = np.full((h, w), WALL_X_M, np.float32)
+    depth[: h // 2] = sky_depth_m
+    sem = np.full((h, w), 13, np.uint8)
+    sem[: h // 2] = 255
+    return FrameObservation(
+        time_s=0.0,
+        ego_SE3_cam=ego_SE3_cam[None],
+        intrinsics=intrinsics[None],
+        image_hw=[(h, w)],
+        cam_time_s=torch.zeros(1),
+        depth_m=[depth],
+        semantics=[sem],
+        vfm=[None],
+    )
+
+
+def _build(config: SupervisionConfig, frame: FrameObservation):
+    return build_supervision(
+        [frame],
+        0,
+        frame.ego_SE3_cam,
+        frame.intrinsics,
+        (32, 64),
+        config,
+        torch.Generator().manual_seed(0),
+        where="test",
+    )
+
+
+def test_sky_rays_give_their_pixel_share_of_negatives_and_no_positive() -> None:
+    config = SupervisionConfig(
+        offsets=(0,), points_per_frame=5000, n_queries=20_000, max_depth_m=60.0
+    )
+    targets = _build(config, _make_frame())
+    n_neg = 10_000
+    occ, q = targets.occ, targets.queries
+    assert int(occ.sum()) == 10_000
+    # every positive is on the wall, within delta behind it
+    pos = q[occ == 1]
+    assert pos[:, 0].min() >= WALL_X_M - 1e-4
+    assert pos[:, 0].max() <= WALL_X_M + config.delta_m * 1.2
+    # half the pixels are sky: about half the negatives are free-space rays beyond the wall
+    neg = q[occ == 0]
+    beyond_wall = (neg[:, 0] > WALL_X_M).sum().item()
+    assert beyond_wall > 0.3 * n_neg
+    assert neg[:, :3].norm(dim=1).max() <= config.max_depth_m + 1e-3
+    # sky negatives point upwards (upper image half = +z in ego)
+    assert (neg[neg[:, 0] > WALL_X_M][:, 2] > 0).all()
+    assert (targets.sem[occ == 0] == -1).all()
+
+
+def test_free_space_rays_off_and_sky_without_depth_give_wall_rays_only() -> None:
+    for config, frame in (
+        (
+            SupervisionConfig(
+                offsets=(0,), n_queries=4000, free_space_rays=False, max_depth_m=60.0
+            ),
+            _make_frame(),
+        ),
+        (
+            SupervisionConfig(offsets=(0,), n_queries=4000, max_depth_m=60.0),
+            _make_frame(sky_depth_m=0.0),
+        ),
+    ):
+        targets = _build(config, frame)
+        neg = targets.queries[targets.occ == 0]
+        assert (neg[:, 0] < WALL_X_M).all()
+
+
+def test_free_space_queries_lie_on_their_rays() -> None:
+    origins = torch.zeros(3, 3)
+    ends = torch.tensor([[10.0, 0.0, 0.0], [0.0, 20.0, 0.0], [0.0, 0.0, 5.0]])
+    rays = PointCloud(
+        points_ego=ends,
+        origins_ego=origins,
+        time_s=torch.tensor([0.0, 0.5, 1.0]),
+        sem=torch.full((3,), -1),
+    )
+    q = free_space_queries(rays, 3000, torch.Generator().manual_seed(1))
+    nonzero = (q[:, :3] != 0).sum(dim=1)
+    assert (nonzero == 1).all()  # each query on one axis-aligned ray
+    r = q[:, :3].abs().sum(dim=1) / ends.abs().sum(dim=1)[q[:, :3].abs().argmax(dim=1)]
+    assert (r > 0).all()
+    assert (r < 1).all()
+    on_y = q[:, 1] != 0
+    assert torch.equal(q[on_y, 3], torch.full((int(on_y.sum()),), 0.5))
+    with pytest.raises(ValueError, match="no free-space ray"):
+        free_space_queries(PointCloud.empty(), 4)
