@@ -110,7 +110,7 @@ def test_devkit_loads_and_references_resolve(dataset: Path, nusc: NuScenes) -> N
     assert splits == {"train": ["scene-0000"], "val": ["scene-0001"]}
     meta = json.loads((dataset / "SIMTOWN.json").read_text())
     assert meta["seed"] == 0
-    assert meta["generator_version"] == "simtown-1"
+    assert meta["generator_version"] == "simtown-2"
 
 
 def test_occ3d_labels_match_the_real_format(dataset: Path, nusc: NuScenes) -> None:
@@ -173,7 +173,12 @@ def test_pseudolabels_cache(dataset: Path, nusc: NuScenes) -> None:
     assert labels.dtype == np.uint8
     assert labels.shape == (90, 160)
     assert set(np.unique(labels)) <= set(range(15)) | {255}
-    np.testing.assert_array_equal(labels == 255, depth == 0)  # sky: no class and no depth
+    # sky: no class, and the far depth a metric-depth model would give (free-space rays)
+    sky = labels == 255
+    assert sky.any()
+    np.testing.assert_array_equal(depth[sky], np.full(int(sky.sum()), 300.0, np.float32))
+    assert (depth[~sky] > 0).all()
+    assert depth[~sky].max() < 300.0
 
 
 def test_determinism_and_resume(dataset: Path, tmp_path: Path) -> None:

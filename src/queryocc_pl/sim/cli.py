@@ -7,6 +7,12 @@ Example::
 Cameras are rendered at keyframes only (2 Hz); the lidar also at ``--sweeps`` non-key sweeps
 between keyframes. A rerun with the same parameters skips finished scenes; the tables are
 written after the last scene.
+
+``--format av2`` / ``--format nuplan`` write the same scenes in the Argoverse 2 Sensor or the
+nuPlan layout instead (``queryocc_pl.sim.export_av2`` / ``export_nuplan``: their own camera rigs,
+lidar only unless ``--pseudolabels``)::
+
+    queryocc-sim --format av2 --out data/simtown-av2 --scenes 8 --frames 20 --seed 0 --val-scenes 2
 """
 
 from __future__ import annotations
@@ -65,6 +71,23 @@ def build_parser() -> argparse.ArgumentParser:
         help="scenes rendered in parallel",
     )
     p.add_argument("--profile", action="store_true", help="print time per stage and per keyframe")
+    p.add_argument(
+        "--format",
+        choices=("nuscenes", "av2", "nuplan"),
+        default="nuscenes",
+        help="dataset layout to write (default nuscenes)",
+    )
+    p.add_argument(
+        "--sweeps-per-keyframe",
+        type=int,
+        default=None,
+        help="av2/nuplan: lidar sweeps per 0.5 s (default the real 10 Hz / 20 Hz: 5 / 10)",
+    )
+    p.add_argument(
+        "--pseudolabels",
+        action="store_true",
+        help="av2/nuplan: also write the rendered depth and semantics as a pseudo-label cache",
+    )
     return p
 
 
@@ -99,6 +122,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     root: Path = args.out
     root.mkdir(parents=True, exist_ok=True)
+    if args.format != "nuscenes":
+        return _export(args, config, root)
     fragments: dict[int, dict] = {}
     for i in range(config.scenes):
         frag = load_fragment(root, i, config)
@@ -131,6 +156,33 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"queryocc-sim: {config.scenes} scenes ({len(todo)} rendered) in {root} ({elapsed:.1f} s)"
     )
+    return 0
+
+
+def _export(args: argparse.Namespace, config: SimConfig, root: Path) -> int:
+    """``--format av2|nuplan``: render the scenes with that dataset's rig and layout."""
+    from queryocc_pl.sim import export_av2, export_nuplan
+
+    module = export_av2 if args.format == "av2" else export_nuplan
+    export = export_av2.export_av2 if args.format == "av2" else export_nuplan.export_nuplan
+    sweeps = args.sweeps_per_keyframe or module.DEFAULT_SWEEPS_PER_KEYFRAME
+    start = time.perf_counter()
+    try:
+        with tqdm(
+            total=config.scenes, unit="scene", desc=f"simtown-{args.format}", disable=None
+        ) as bar:
+            export(
+                config,
+                root,
+                sweeps_per_keyframe=sweeps,
+                pseudolabels=args.pseudolabels,
+                progress=bar.update,
+            )
+    except ValueError as err:
+        print(f"queryocc-sim: {err}", file=sys.stderr)
+        return 2
+    elapsed = time.perf_counter() - start
+    print(f"queryocc-sim: {config.scenes} scenes as {args.format} in {root} ({elapsed:.1f} s)")
     return 0
 
 

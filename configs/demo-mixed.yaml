@@ -1,0 +1,100 @@
+# The mixed-dataset CPU demo: the tiny network trained on one simtown drive written three ways —
+# as nuScenes (6 cameras, pseudo-label supervision, as configs/demo.yaml), as Argoverse 2 (7 ring
+# cameras, two merged lidars) and as nuPlan (8 cameras, merged point cloud), the latter two with
+# lidar supervision as the paper mixes them — by weight, with validation on simtown-as-nuScenes.
+#
+#   queryocc-cli fit --config configs/demo-mixed.yaml
+#
+# Fresh clone: nothing to run first. `data.init_args.prepare_simtown` makes MixedDataModule's
+# prepare_data (Lightning runs it once per node, before setup) generate whichever of
+# data/simtown-mixed/{nuscenes,av2,nuplan} is missing (queryocc-sim and its AV2/nuPlan exporters,
+# a few minutes on 2 cores); later runs reuse the folders. Generating by hand is the same:
+#   queryocc-sim --out data/simtown-mixed/nuscenes --scenes 4 --frames 8 --val-scenes 1 --image-size 256 144
+#   queryocc-sim --format av2 --out data/simtown-mixed/av2 ... (same scene arguments)
+#   queryocc-sim --format nuplan --out data/simtown-mixed/nuplan ...
+# Every child must use the same image_size (checked) and n_queries (one batch stacks them).
+seed_everything: 0
+trainer:
+  accelerator: cpu
+  devices: 1
+  max_steps: 500
+  val_check_interval: 250
+  check_val_every_n_epoch: null
+  limit_val_batches: 8
+  log_every_n_steps: 10
+  default_root_dir: outputs/demo-mixed
+  logger:
+    class_path: lightning.pytorch.loggers.CSVLogger
+    init_args:
+      save_dir: outputs/demo-mixed
+      name: simtown-mixed
+  callbacks:
+    - class_path: lightning.pytorch.callbacks.ModelCheckpoint
+      init_args:
+        monitor: val/RayIoU
+        mode: max
+        save_last: true
+        filename: "best-{step}"
+    - class_path: lightning.pytorch.callbacks.LearningRateMonitor
+      init_args:
+        logging_interval: step
+model: model/tiny.yaml
+data:
+  class_path: queryocc_pl.data.mixed_datamodule.MixedDataModule
+  init_args:
+    weights: [0.5, 0.25, 0.25]   # nuScenes, AV2, nuPlan
+    eval_dataset: 0              # validation/test on simtown-as-nuScenes (it has Occ3D GT)
+    batch_size: 2
+    eval_batch_size: 1
+    num_workers: 1
+    pin_memory: false
+    seed: 0
+    prepare_simtown:
+      root: data/simtown-mixed
+      formats: [nuscenes, av2, nuplan]
+      scenes: 4
+      frames: 8
+      seed: 0
+      val_scenes: 1
+      image_size: [256, 144]
+      lidar_azimuth_steps: 1024
+      sweeps_per_keyframe: null  # real rates: AV2 10 Hz, nuPlan 20 Hz (keyframe_hz 2 below)
+    datasets:
+      - class_path: queryocc_pl.data.nuscenes_datamodule.NuScenesDataModule
+        init_args:
+          dataroot: data/simtown-mixed/nuscenes
+          version: v1.0-simtown
+          train_split: train
+          val_split: val
+          image_size: [96, 256]
+          max_val_samples: 8
+          dataset_name: simtown-nuscenes
+          supervision:
+            source: pseudo
+            offsets: [-2, -1, 0, 1, 2]
+            points_per_frame: 6000
+            n_queries: 40000
+      - class_path: queryocc_pl.data.av2_datamodule.AV2DataModule
+        init_args:
+          root: data/simtown-mixed/av2
+          keyframe_hz: 2.0
+          image_size: [96, 256]
+          dataset_name: simtown-av2
+          supervision:
+            source: lidar
+            offsets: [-2, -1, 0, 1, 2]
+            points_per_frame: 6000
+            n_queries: 40000
+      - class_path: queryocc_pl.data.nuplan_datamodule.NuPlanDataModule
+        init_args:
+          root: data/simtown-mixed/nuplan
+          train_db_dir: splits/trainval
+          val_db_dir: splits/test
+          keyframe_hz: 2.0
+          image_size: [96, 256]
+          dataset_name: simtown-nuplan
+          supervision:
+            source: lidar
+            offsets: [-2, -1, 0, 1, 2]
+            points_per_frame: 6000
+            n_queries: 40000

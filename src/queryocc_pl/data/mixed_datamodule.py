@@ -1,0 +1,205 @@
+"""``MixedDataModule``: train on several datamodules at once, by weight; evaluate on one.
+
+YAML (LightningCLI / jsonargparse parse ``list[QueryOccDataModule]`` as subclass specs)::
+
+    data:
+      class_path: queryocc_pl.data.mixed_datamodule.MixedDataModule
+      init_args:
+        datasets:
+          - class_path: queryocc_pl.data.nuscenes_datamodule.NuScenesDataModule
+            init_args: {dataroot: data/nuscenes, image_size: [224, 704]}
+          - class_path: queryocc_pl.data.av2_datamodule.AV2DataModule
+            init_args: {root: data/av2, image_size: [224, 704]}
+        weights: [0.5, 0.5]
+        eval_dataset: 0
+
+Training draws each sample's dataset by weight and its item uniformly within that dataset
+(:class:`~queryocc_pl.data.mixed_sampler.WeightedMixSampler`), so a batch mixes datasets and
+rigs (6/7/8 cameras are padded by ``collate_samples``; every child must use one ``image_size``,
+checked at construction). Under DDP every rank takes its own slice of one seeded global stream
+(rank and world size from the trainer), so the weights hold over all ranks together. Validation,
+test and predict use the ``eval_dataset`` child alone (an Occ3D-format, nuScenes-style set).
+
+The loader settings of this module (batch size, workers, ...) apply; the children's own are
+ignored. Per-dataset losses and sample counts are logged by the model from ``batch.dataset``.
+
+``prepare_simtown`` makes a config self-contained on a fresh clone: ``prepare_data`` (run by
+Lightning once per node before ``setup``) generates the missing simtown formats with
+:func:`~queryocc_pl.sim.exports.ensure_simtown` before the children's own ``prepare_data``.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+import torch
+from torch.utils.data import DataLoader
+
+from queryocc_pl.data.base_datamodule import QueryOccDataModule
+from queryocc_pl.data.batch import collate_samples
+from queryocc_pl.data.mixed_sampler import MixedDataset, WeightedMixSampler
+from queryocc_pl.sim.exports import SimtownSpec
+
+log = logging.getLogger(__name__)
+
+
+def _describe(dm: QueryOccDataModule, i: int) -> str:
+    name = getattr(dm, "dataset_name", None)
+    return f"datasets[{i}] ({type(dm).__name__}{f' {name!r}' if name else ''})"
+
+
+class MixedDataModule(QueryOccDataModule):
+    """Weighted mixture of datamodules for training; one of them for evaluation.
+
+    Args:
+        datasets: the children (each a :class:`QueryOccDataModule` subclass).
+        weights: sampling weight per child (default equal); normalised.
+        batch_size, eval_batch_size, num_workers, persistent_workers, pin_memory: loader
+            settings (see :class:`QueryOccDataModule`).
+        samples_per_epoch: training samples per epoch over all ranks (default: the sum of the
+            children's train set sizes).
+        seed: seeds the mixture stream (the children's ``seed`` seeds their query draws).
+        eval_dataset: index of the child used for validation, test and predict.
+        prepare_simtown: generate these simtown formats in ``prepare_data`` when missing.
+
+    Raises:
+        ValueError: no children, a weight list of another length, negative weights, a bad
+            ``eval_dataset``, or children configured to different ``image_size`` (named).
+    """
+
+    def __init__(
+        self,
+        datasets: list[QueryOccDataModule],
+        weights: list[float] | None = None,
+        batch_size: int = 4,
+        eval_batch_size: int = 1,
+        num_workers: int = 4,
+        persistent_workers: bool = True,
+        pin_memory: bool = True,
+        samples_per_epoch: int | None = None,
+        seed: int = 0,
+        eval_dataset: int = 0,
+        prepare_simtown: SimtownSpec | None = None,
+    ) -> None:
+        super().__init__(
+            batch_size, eval_batch_size, num_workers, persistent_workers, pin_memory, seed
+        )
+        if not datasets:
+            raise ValueError("MixedDataModule: 'datasets' is empty; give at least one datamodule")
+        for i, dm in enumerate(datasets):
+            if not isinstance(dm, QueryOccDataModule):
+                raise ValueError(
+                    f"MixedDataModule: datasets[{i}] is a {type(dm).__name__}, expected a "
+                    "QueryOccDataModule"
+                )
+        weights = [1.0] * len(datasets) if weights is None else [float(w) for w in weights]
+        if len(weights) != len(datasets):
+            raise ValueError(
+                f"MixedDataModule: {len(datasets)} datasets but {len(weights)} weights"
+            )
+        if any(not w >= 0 for w in weights) or sum(weights) <= 0:
+            raise ValueError(f"MixedDataModule: weights must be >= 0 and not all 0, got {weights}")
+        if not 0 <= eval_dataset < len(datasets):
+            raise ValueError(
+                f"MixedDataModule: eval_dataset={eval_dataset} but there are {len(datasets)} datasets"
+            )
+        if samples_per_epoch is not None and samples_per_epoch < 1:
+            raise ValueError(
+                f"MixedDataModule: samples_per_epoch must be >= 1, got {samples_per_epoch}"
+            )
+        sizes = {}
+        for i, dm in enumerate(datasets):
+            size = getattr(dm, "image_size", None)
+            if size is None:
+                raise ValueError(f"MixedDataModule: {_describe(dm, i)} has no 'image_size'")
+            sizes[_describe(dm, i)] = (int(size[0]), int(size[1]))
+        if len(set(sizes.values())) > 1:
+            listing = ", ".join(f"{k}: {list(v)}" for k, v in sizes.items())
+            raise ValueError(
+                "MixedDataModule: all datasets must have the same image_size so that their "
+                f"samples batch together; got {listing}"
+            )
+        self.datasets = list(datasets)
+        self.weights = weights
+        self.samples_per_epoch = samples_per_epoch
+        self.eval_dataset = eval_dataset
+        self.prepare_simtown = prepare_simtown
+        self.image_size = next(iter(sizes.values()))
+
+    # ------------------------------------------------------------------ lifecycle
+    def prepare_data(self) -> None:
+        if self.prepare_simtown is not None:
+            from queryocc_pl.sim.exports import ensure_simtown
+
+            ensure_simtown(self.prepare_simtown)
+        for dm in self.datasets:
+            dm.prepare_data()
+
+    def setup(self, stage: str | None = None) -> None:
+        evaluator = self.datasets[self.eval_dataset]
+        if stage in (None, "fit"):
+            for dm in self.datasets:
+                dm.setup("fit")
+            missing = [
+                _describe(dm, i) for i, dm in enumerate(self.datasets) if dm.train_set is None
+            ]
+            if missing:
+                raise ValueError(f"MixedDataModule: no training samples in {missing}")
+            self.train_set = MixedDataset([dm.train_set for dm in self.datasets])  # type: ignore[misc]
+            self.val_set = evaluator.val_set
+        if stage == "validate":
+            evaluator.setup("validate")
+            self.val_set = evaluator.val_set
+        if stage in (None, "test"):
+            evaluator.setup("test")
+            self.test_set = evaluator.test_set
+        if stage in (None, "predict"):
+            evaluator.setup("predict")
+            self.predict_set = evaluator.predict_set
+
+    # ------------------------------------------------------------------ loaders
+    def _rank_and_world_size(self) -> tuple[int, int]:
+        """This process's rank and the world size: the trainer's, else torch.distributed's."""
+        trainer = getattr(self, "trainer", None)
+        if trainer is not None:
+            return int(trainer.global_rank), int(trainer.world_size)
+        if torch.distributed.is_available() and torch.distributed.is_initialized():
+            return torch.distributed.get_rank(), torch.distributed.get_world_size()
+        return 0, 1
+
+    def train_sampler(self) -> WeightedMixSampler:
+        """The sampler of :meth:`train_dataloader` (after ``setup("fit")``)."""
+        if not isinstance(self.train_set, MixedDataset):
+            raise RuntimeError("MixedDataModule: no train set; was setup('fit') called?")
+        rank, world_size = self._rank_and_world_size()
+        return WeightedMixSampler(
+            self.train_set.sizes,
+            self.weights,
+            num_samples=self.samples_per_epoch or len(self.train_set),
+            seed=self.seed,
+            rank=rank,
+            world_size=world_size,
+        )
+
+    def train_dataloader(self) -> DataLoader[Any]:
+        sampler = self.train_sampler()
+        workers = self.num_workers
+        log.info(
+            "MixedDataModule: %s with weights %s, %d samples per epoch on rank %d of %d",
+            [_describe(dm, i) for i, dm in enumerate(self.datasets)],
+            self.weights,
+            sampler.total_size,
+            sampler.rank,
+            sampler.num_replicas,
+        )
+        return DataLoader(
+            self.train_set,  # type: ignore[arg-type]
+            batch_size=self.batch_size,
+            sampler=sampler,
+            num_workers=workers,
+            persistent_workers=self.persistent_workers and workers > 0,
+            pin_memory=self.pin_memory,
+            collate_fn=collate_samples,
+            drop_last=True,
+        )

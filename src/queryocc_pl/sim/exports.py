@@ -1,0 +1,123 @@
+"""Generate simtown in several formats when missing: the "fresh clone" path of mixed configs.
+
+:func:`ensure_simtown` writes the same scenes as nuScenes (``queryocc-sim``), AV2 and nuPlan
+(the exporters) under one root::
+
+    <root>/nuscenes/   the NuScenesDataModule dataroot (version v1.0-simtown)
+    <root>/av2/        the AV2DataModule root
+    <root>/nuplan/     the NuPlanDataModule root (splits/trainval, splits/test, sensor_blobs)
+
+and skips every format whose folder already holds a finished dataset made with the same
+parameters (a folder made with other parameters is an error, never silently reused).
+:class:`~queryocc_pl.data.mixed_datamodule.MixedDataModule` calls it from ``prepare_data``, which
+Lightning runs once per node before ``setup``.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Final
+
+from queryocc_pl.sim.pipeline import SimConfig
+
+FORMATS: Final[tuple[str, ...]] = ("nuscenes", "av2", "nuplan")
+
+
+@dataclass(frozen=True)
+class SimtownSpec:
+    """What to generate (the YAML ``prepare_simtown`` block of a mixed config).
+
+    Attributes:
+        root: parent folder of the per-format folders.
+        formats: any of ``nuscenes``, ``av2``, ``nuplan``.
+        scenes, frames, seed, val_scenes: as ``queryocc-sim`` (the last ``val_scenes`` are val).
+        image_size: ``[W, H]`` of the nuScenes cameras; AV2 and nuPlan keep their own aspect at
+            width ``W`` (see the exporters).
+        lidar_azimuth_steps: azimuth samples per lidar revolution.
+        sweeps_per_keyframe: AV2/nuPlan lidar sweeps per 0.5 s keyframe period; None = the
+            real rates (AV2 10 Hz = 5, nuPlan 20 Hz = 10). With 1, load with
+            ``keyframe_hz`` 10 (AV2) and 20 (nuPlan).
+        workers: scenes rendered in parallel for the nuScenes output.
+    """
+
+    root: str
+    formats: tuple[str, ...] = FORMATS
+    scenes: int = 4
+    frames: int = 8
+    seed: int = 0
+    val_scenes: int = 1
+    image_size: tuple[int, int] = (400, 225)
+    lidar_azimuth_steps: int = 1024
+    sweeps_per_keyframe: int | None = None
+    workers: int = 1
+
+    def __post_init__(self) -> None:
+        unknown = [f for f in self.formats if f not in FORMATS]
+        if unknown:
+            raise ValueError(f"prepare_simtown.formats: unknown {unknown}; expected {FORMATS}")
+
+    def config(self) -> SimConfig:
+        return SimConfig(
+            scenes=self.scenes,
+            frames=self.frames,
+            seed=self.seed,
+            image_width=int(self.image_size[0]),
+            image_height=int(self.image_size[1]),
+            val_scenes=self.val_scenes,
+            lidar_azimuth_steps=self.lidar_azimuth_steps,
+        )
+
+
+def _nuscenes_done(out: Path, config: SimConfig) -> bool:
+    manifest = out / "SIMTOWN.json"
+    if not manifest.is_file():
+        return False
+    found = json.loads(manifest.read_text())
+    return all(found.get(k) == v for k, v in config.as_dict().items())
+
+
+def ensure_simtown(spec: SimtownSpec) -> dict[str, Path]:
+    """Generate the formats of ``spec`` that are missing; returns ``format -> folder``.
+
+    Raises:
+        RuntimeError: ``queryocc-sim`` failed (its message is on stderr).
+        ValueError: a folder holds a dataset made with other parameters.
+    """
+    from queryocc_pl.sim.cli import main as sim_main
+    from queryocc_pl.sim.export_av2 import DEFAULT_SWEEPS_PER_KEYFRAME as AV2_SWEEPS
+    from queryocc_pl.sim.export_av2 import export_av2
+    from queryocc_pl.sim.export_nuplan import DEFAULT_SWEEPS_PER_KEYFRAME as NUPLAN_SWEEPS
+    from queryocc_pl.sim.export_nuplan import export_nuplan
+
+    config = spec.config()
+    root = Path(spec.root)
+    folders = {fmt: root / fmt for fmt in spec.formats}
+    if "nuscenes" in folders and not _nuscenes_done(folders["nuscenes"], config):
+        argv = [
+            "--out",
+            str(folders["nuscenes"]),
+            "--scenes",
+            str(config.scenes),
+            "--frames",
+            str(config.frames),
+            "--seed",
+            str(config.seed),
+            "--val-scenes",
+            str(config.val_scenes),
+            "--image-size",
+            str(config.image_width),
+            str(config.image_height),
+            "--lidar-azimuth-steps",
+            str(config.lidar_azimuth_steps),
+            "--workers",
+            str(spec.workers),
+        ]
+        if sim_main(argv) != 0:
+            raise RuntimeError(f"queryocc-sim failed for {folders['nuscenes']} (args {argv})")
+    if "av2" in folders:
+        export_av2(config, folders["av2"], spec.sweeps_per_keyframe or AV2_SWEEPS)
+    if "nuplan" in folders:
+        export_nuplan(config, folders["nuplan"], spec.sweeps_per_keyframe or NUPLAN_SWEEPS)
+    return folders

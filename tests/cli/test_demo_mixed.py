@@ -1,0 +1,84 @@
+"""``queryocc-cli fit --config configs/demo-mixed.yaml --trainer.fast_dev_run=true`` on a fresh root.
+
+The config's ``data`` block is run as written except for sizes and paths: a tmp data root that
+does not exist yet (so ``prepare_data`` must generate all three formats), 2 scenes x 2 keyframes
+at 160x90, one lidar sweep per keyframe (hence ``keyframe_hz`` 10 / 20, see the exporters), and
+small query counts.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from queryocc_pl.cli.main import cli_main
+
+CONFIG = Path(__file__).parents[2] / "configs" / "demo-mixed.yaml"
+CONFIG_ROOT = "data/simtown-mixed"
+
+
+def _make_data_config(root: Path) -> dict[str, Any]:
+    """The config's ``data`` block, shrunk, with every path moved under ``root``."""
+    data = yaml.safe_load(CONFIG.read_text())["data"]
+    args = data["init_args"]
+    args.update(num_workers=0, batch_size=3)
+    args["prepare_simtown"].update(
+        root=str(root),
+        scenes=2,
+        frames=2,
+        image_size=[160, 90],
+        lidar_azimuth_steps=256,
+        sweeps_per_keyframe=1,
+    )
+    for child in args["datasets"]:
+        init = child["init_args"]
+        for key in ("dataroot", "root"):
+            if key in init:
+                assert init[key].startswith(CONFIG_ROOT), init[key]
+                init[key] = init[key].replace(CONFIG_ROOT, str(root), 1)
+        if "AV2" in child["class_path"]:
+            init["keyframe_hz"] = 10.0  # one sweep per keyframe period: every sweep is one
+        if "NuPlan" in child["class_path"]:
+            init["keyframe_hz"] = 20.0
+        init["supervision"].update(n_queries=2048, points_per_frame=1500, offsets=[-1, 0, 1])
+    return data
+
+
+def test_fast_dev_run_generates_the_data_and_mixes_datasets_in_a_batch(tmp_path: Path) -> None:
+    root = tmp_path / "simtown-mixed"
+    data_yaml = tmp_path / "data.yaml"
+    data_yaml.write_text(yaml.safe_dump(_make_data_config(root)))
+    fit = cli_main(
+        [
+            "fit",
+            "--config",
+            str(CONFIG),
+            "--data",
+            str(data_yaml),
+            "--trainer.fast_dev_run=true",
+            f"--trainer.default_root_dir={tmp_path / 'out'}",
+            "--trainer.enable_progress_bar=false",
+        ]
+    )
+    # generated on the fly, in the three layouts
+    assert (root / "nuscenes" / "v1.0-simtown" / "sample.json").is_file()
+    assert len(list((root / "av2" / "train").iterdir())) == 1
+    assert len(list((root / "nuplan" / "splits" / "trainval").glob("*.db"))) == 1
+    assert fit.trainer.global_step == 1
+    # the one training batch held samples of at least two datasets; the model logged each
+    seen = {
+        k.removeprefix("train/samples_"): float(v)
+        for k, v in fit.trainer.callback_metrics.items()
+        if k.startswith("train/samples_")
+    }
+    assert len(seen) >= 2, seen
+    assert sum(seen.values()) == 3.0
+    assert set(seen) <= {"simtown-nuscenes", "simtown-av2", "simtown-nuplan"}
+    # the batch the trainer drew is reproducible from the datamodule (epoch 0 of the stream)
+    batch = next(iter(fit.datamodule.train_dataloader()))
+    assert sorted(set(batch.dataset)) == sorted(seen)
+    n_cams = {"simtown-nuscenes": 6, "simtown-av2": 7, "simtown-nuplan": 8}
+    assert batch.camera_mask.sum(dim=1).tolist() == [n_cams[d] for d in batch.dataset]
+    assert "val/RayIoU" in fit.trainer.callback_metrics
