@@ -70,6 +70,12 @@ def test_sky_rays_give_their_pixel_share_of_negatives_and_no_positive() -> None:
     # sky negatives point upwards (upper image half = +z in ego)
     assert (neg[neg[:, 0] > WALL_X_M][:, 2] > 0).all()
     assert (targets.sem[occ == 0] == -1).all()
+    short = _build(
+        SupervisionConfig(offsets=(0,), n_queries=20_000, max_depth_m=60.0, free_ray_length_m=25.0),
+        _make_frame(),
+    )
+    neg = short.queries[short.occ == 0]
+    assert neg[:, :3].norm(dim=1).max() <= 25.0 + 1e-3
 
 
 def test_free_space_rays_off_and_sky_without_depth_give_wall_rays_only() -> None:

@@ -184,3 +184,18 @@ def test_targets_fill_a_batch_sample() -> None:
     assert sample.queries.shape == (64, 4)
     assert sample.vfm is not None
     assert sample.vfm.shape == (64, 2)
+
+
+def test_volume_negative_sampling_is_uniform_in_the_swept_cone() -> None:
+    from queryocc_pl.supervision.queries import negative_fraction
+
+    u = torch.rand(200_000, generator=torch.Generator().manual_seed(0))
+    ray = negative_fraction(u, "ray")
+    volume = negative_fraction(u, "volume")
+    assert torch.equal(ray, u)
+    # density 3 r^2 on (0, 1): mean 3/4, P(r < 1/2) = 1/8
+    assert abs(volume.mean().item() - 0.75) < 0.003
+    assert abs((volume < 0.5).float().mean().item() - 0.125) < 0.003
+    assert (volume > 0).all() and (volume < 1).all()
+    with pytest.raises(ValueError, match="negative_sampling"):
+        negative_fraction(u, "sphere")

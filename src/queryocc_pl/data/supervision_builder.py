@@ -59,6 +59,10 @@ class SupervisionConfig:
         free_space_rays: rays whose pseudo depth lies beyond ``max_depth_m`` still observed free
             space: they give negatives up to ``max_depth_m`` (their share of the negatives equals
             their share of the lifted pixels) and no positive. Off = such pixels are ignored.
+        free_ray_length_m: where free-space rays end (default ``max_depth_m``); a shorter length
+            concentrates their negatives in the evaluated volume (+-40 m) instead of the far sky.
+        negative_sampling: ``ray`` (the paper: negatives uniform along each ray) or ``volume``
+            (uniform in the swept volume, more negatives in far free space).
         use_semantics: take semantic labels from the cache when it has them.
         use_vfm: take VFM features from the cache when it has them.
     """
@@ -76,6 +80,8 @@ class SupervisionConfig:
     neighbourhood_px: int = DEFAULT_NEIGHBOURHOOD_PX
     max_depth_m: float = 180.0
     free_space_rays: bool = True
+    free_ray_length_m: float | None = None
+    negative_sampling: Literal["ray", "volume"] = "ray"
     use_semantics: bool = True
     use_vfm: bool = False
 
@@ -186,7 +192,8 @@ def _pseudo_cloud(
     if not bool(far.any()):
         return cloud, PointCloud.empty()
     free = cloud.select(far)
-    scale = (config.max_depth_m / range_m[far]).unsqueeze(1)
+    length_m = config.max_depth_m if config.free_ray_length_m is None else config.free_ray_length_m
+    scale = (min(length_m, config.max_depth_m) / range_m[far]).unsqueeze(1)
     free = replace(free, points_ego=free.origins_ego + ray[far] * scale)
     return cloud.select(~far), free
 
@@ -282,7 +289,12 @@ def build_supervision(
         )
     cloud = PointCloud.concat(per_frame)
     targets = generate_queries(
-        cloud, config.n_queries, config.delta_m, generator=generator, max_range_m=config.max_range_m
+        cloud,
+        config.n_queries,
+        config.delta_m,
+        generator=generator,
+        max_range_m=config.max_range_m,
+        negative_sampling=config.negative_sampling,
     )
     queries = targets.queries
     if free_rays:
@@ -290,7 +302,9 @@ def build_supervision(
         n_free = round((config.n_queries // 2) * n_free_px / max(n_free_px + n_surface_px, 1))
         if n_free > 0:
             queries = queries.clone()
-            queries[:n_free] = free_space_queries(PointCloud.concat(free_rays), n_free, generator)
+            queries[:n_free] = free_space_queries(
+                PointCloud.concat(free_rays), n_free, generator, config.negative_sampling
+            )
     n_cams = input_ego_SE3_cam.shape[0]
     hf, wf = input_hw[0] // feature_stride, input_hw[1] // feature_stride
     if depth_source is not None and len(depth_source):

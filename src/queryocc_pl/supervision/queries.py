@@ -25,7 +25,7 @@ integer modulo the number of points picks the point (bias and dependence on ``k`
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Final
+from typing import Final, Literal
 
 import torch
 from jaxtyping import Bool, Float, Int
@@ -81,6 +81,24 @@ class QueryTargets:
         }
 
 
+NegativeSampling = Literal["ray", "volume"]
+
+
+def negative_fraction(u: Float[Tensor, " n"], sampling: NegativeSampling) -> Float[Tensor, " n"]:
+    """Ray fractions ``r`` in (0, 1) of negatives from uniform draws ``u`` in (0, 1).
+
+    ``ray``: ``r = u``, uniform along each ray (the paper's eq. 3). ``volume``: ``r = u^(1/3)``,
+    density proportional to ``r^2``, i.e. uniform in the cone of rays a camera sweeps, so far free
+    space gets as many negatives per cubic metre as near free space (with ``ray``, the density
+    falls with the square of the distance while surface positives do not).
+    """
+    if sampling == "ray":
+        return u
+    if sampling == "volume":
+        return u.pow(1.0 / 3.0)
+    raise ValueError(f"negative_sampling must be 'ray' or 'volume', got {sampling!r}")
+
+
 def _draw(
     n: int, n_points: int, generator: torch.Generator | None
 ) -> tuple[Int[Tensor, " n"], Float[Tensor, " n"]]:
@@ -106,6 +124,7 @@ def generate_queries(
     delta_m: float = DEFAULT_DELTA_M,
     generator: torch.Generator | None = None,
     max_range_m: float | None = None,
+    negative_sampling: NegativeSampling = "ray",
 ) -> QueryTargets:
     """Balanced positive/negative 4D queries with targets, fully vectorised.
 
@@ -115,6 +134,8 @@ def generate_queries(
         delta_m: length of the occupied buffer behind each point, metres.
         generator: CPU generator; the same seed gives the same queries.
         max_range_m: if given, points with ``|x|`` or ``|y|`` beyond it are dropped first.
+        negative_sampling: where on the ray negatives fall (:func:`negative_fraction`): ``ray``
+            (the paper, r uniform) or ``volume`` (uniform in the volume the rays sweep).
 
     Raises:
         ValueError: on ``n_queries < 2``, ``delta_m <= 0``, or no usable point left (empty cloud,
@@ -140,6 +161,7 @@ def generate_queries(
     point_index = pick if usable.numel() == len(cloud) else gather_rows(usable.cpu(), pick)
     point_index = point_index.to(device)
     r = r.to(device)
+    r[:n_neg] = negative_fraction(r[:n_neg], negative_sampling)
     r[n_neg:] *= delta_m
     # Per point, packed so a query costs two 4-float gathers, the first straight into the output:
     # [p | t] and [p - o | 1 / ||p - o||].
@@ -184,7 +206,10 @@ def generate_queries(
 
 
 def free_space_queries(
-    rays: PointCloud, n_queries: int, generator: torch.Generator | None = None
+    rays: PointCloud,
+    n_queries: int,
+    generator: torch.Generator | None = None,
+    negative_sampling: NegativeSampling = "ray",
 ) -> Float[Tensor, "n 4"]:
     """Negative (free) queries ``o + r (p - o)``, r in (0, 1), along rays that hit nothing.
 
@@ -200,7 +225,7 @@ def free_space_queries(
         raise ValueError("free_space_queries: no free-space ray")
     pick, r = _draw(n_queries, len(rays), generator)
     pick = pick.to(rays.points_ego.device)
-    r = r.to(rays.points_ego.device)
+    r = negative_fraction(r.to(rays.points_ego.device), negative_sampling)
     origins = gather_rows(rays.origins_ego, pick)
     ends = gather_rows(rays.points_ego, pick)
     xyz = origins + r.unsqueeze(1) * (ends - origins)
