@@ -7,11 +7,14 @@ BIN := $(VENV)/bin
 export WANDB_MODE ?= offline
 export HF_HUB_OFFLINE ?= 1
 
-# docker-train settings (see README "Docker")
+# docker-train settings (docs/operations.md "Docker"); DATA and OUT are host folders, mounted at
+# the image's data/ (read-only) and outputs/, so the configs' relative paths hold inside.
 IMAGE ?= queryocc:latest
+BASE_IMAGE ?= pytorch/pytorch:2.9.1-cuda12.8-cudnn9-runtime
 CONFIG ?= configs/queryocc.yaml
 DATA ?= $(CURDIR)/data
 OUT ?= $(CURDIR)/outputs
+ARGS ?=
 
 .PHONY: install test lint format demo docker-build docker-train clean
 
@@ -39,13 +42,15 @@ format: install
 demo: install  ## generate simtown if missing (cached), train on CPU, test the best checkpoint
 	$(BIN)/python -m queryocc_pl.cli.demo --config configs/demo.yaml --data data/simtown
 
-docker-build:
-	docker build -f docker/Dockerfile -t $(IMAGE) .
+docker-build:  ## build the training image (torch from BASE_IMAGE, the rest from pyproject)
+	docker build -f docker/Dockerfile --build-arg BASE_IMAGE=$(BASE_IMAGE) -t $(IMAGE) .
 
-docker-train: docker-build
-	docker run --rm --gpus all --shm-size 16g \
-		-v $(DATA):/data:ro -v $(OUT):/outputs \
-		$(IMAGE) fit --config $(CONFIG) --trainer.default_root_dir /outputs
+docker-train: docker-build  ## make docker-train CONFIG=configs/x.yaml DATA=/data OUT=/out [ARGS=...]
+	mkdir -p $(OUT)
+	docker run --rm --gpus all --ipc=host --shm-size 16g -e WANDB_MODE -e WANDB_API_KEY \
+		-v $(abspath $(DATA)):/workspace/queryocc/data:ro \
+		-v $(abspath $(OUT)):/workspace/queryocc/outputs \
+		$(IMAGE) fit --config $(CONFIG) $(ARGS)
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

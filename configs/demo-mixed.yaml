@@ -23,9 +23,14 @@ trainer:
   limit_val_batches: 8
   log_every_n_steps: 10
   default_root_dir: outputs/demo-mixed
+  # Logger: wandb, offline unless WANDB_MODE=online and WANDB_API_KEY are set in the environment
+  # (`wandb sync <run dir>` uploads an offline run later). Alternatives, same place:
+  #   class_path: lightning.pytorch.loggers.TensorBoardLogger  (init_args: save_dir, name)
+  #   class_path: lightning.pytorch.loggers.CSVLogger          (init_args: save_dir, name)
   logger:
-    class_path: lightning.pytorch.loggers.CSVLogger
+    class_path: lightning.pytorch.loggers.WandbLogger
     init_args:
+      project: queryocc
       save_dir: outputs/demo-mixed
       name: simtown-mixed
   callbacks:
@@ -38,6 +43,10 @@ trainer:
     - class_path: lightning.pytorch.callbacks.LearningRateMonitor
       init_args:
         logging_interval: step
+    - class_path: queryocc_pl.callbacks.Throughput
+    - class_path: queryocc_pl.callbacks.OccupancyPictures
+      init_args:
+        every_n_steps: 100
 model: model/tiny.yaml
 data:
   class_path: queryocc_pl.data.mixed_datamodule.MixedDataModule

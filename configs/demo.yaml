@@ -11,9 +11,14 @@ trainer:
   limit_val_batches: 8
   log_every_n_steps: 10
   default_root_dir: outputs/demo
+  # Logger: wandb, offline unless WANDB_MODE=online and WANDB_API_KEY are set in the environment
+  # (`wandb sync <run dir>` uploads an offline run later). Alternatives, same place:
+  #   class_path: lightning.pytorch.loggers.TensorBoardLogger  (init_args: save_dir, name)
+  #   class_path: lightning.pytorch.loggers.CSVLogger          (init_args: save_dir, name)
   logger:
-    class_path: lightning.pytorch.loggers.CSVLogger
+    class_path: lightning.pytorch.loggers.WandbLogger
     init_args:
+      project: queryocc
       save_dir: outputs/demo
       name: simtown
   callbacks:
@@ -26,6 +31,10 @@ trainer:
     - class_path: lightning.pytorch.callbacks.LearningRateMonitor
       init_args:
         logging_interval: step
+    - class_path: queryocc_pl.callbacks.Throughput
+    - class_path: queryocc_pl.callbacks.OccupancyPictures
+      init_args:
+        every_n_steps: 100
 model: model/tiny.yaml
 data:
   class_path: queryocc_pl.data.nuscenes_datamodule.NuScenesDataModule
@@ -45,3 +54,5 @@ data:
       offsets: [-2, -1, 0, 1, 2]
       points_per_frame: 6000
       n_queries: 40000
+      free_ray_length_m: 50.0   # sky rays end at 50 m: their negatives land in the evaluated volume
+      negative_sampling: volume # as many negatives per m^3 far away as near (see SupervisionConfig)

@@ -15,6 +15,16 @@ trainer:
   log_every_n_steps: 50
   gradient_clip_val: 35.0
   default_root_dir: outputs/queryocc_plus
+  # Logger: wandb, offline unless WANDB_MODE=online and WANDB_API_KEY are set in the environment
+  # (`wandb sync <run dir>` uploads an offline run later). Alternatives, same place:
+  #   class_path: lightning.pytorch.loggers.TensorBoardLogger  (init_args: save_dir, name)
+  #   class_path: lightning.pytorch.loggers.CSVLogger          (init_args: save_dir, name)
+  logger:
+    class_path: lightning.pytorch.loggers.WandbLogger
+    init_args:
+      project: queryocc
+      save_dir: outputs/queryocc_plus
+      name: queryocc_plus
   callbacks:
     - class_path: lightning.pytorch.callbacks.ModelCheckpoint
       init_args:
@@ -25,6 +35,10 @@ trainer:
     - class_path: lightning.pytorch.callbacks.LearningRateMonitor
       init_args:
         logging_interval: step
+    - class_path: queryocc_pl.callbacks.Throughput
+    - class_path: queryocc_pl.callbacks.OccupancyPictures
+      init_args:
+        every_n_steps: 5000
 model: model/queryocc_plus.yaml
 data:
   class_path: queryocc_pl.data.nuscenes_datamodule.NuScenesDataModule

@@ -1,16 +1,30 @@
 # queryocc training image: CUDA PyTorch base, the project installed, queryocc-cli as entry point.
-# Build and run through `make docker-train CONFIG=... DATA=... OUT=...` (see README).
-FROM pytorch/pytorch:2.9.1-cuda12.8-cudnn9-runtime
+# Build and run through `make docker-train CONFIG=... DATA=... OUT=...` (docs/operations.md).
+#
+# torch/torchvision come from the base image (pick one whose CUDA matches the host driver:
+# `make docker-build BASE_IMAGE=pytorch/pytorch:<version>-cuda<x>-cudnn9-runtime`). The other
+# dependencies are generated from pyproject.toml (docker/requirements.py) and installed under a
+# constraints file that pins the base image's torch, and the project itself goes in with
+# --no-deps, so pip never replaces the CUDA torch with pyproject's CPU pin.
+ARG BASE_IMAGE=pytorch/pytorch:2.9.1-cuda12.8-cudnn9-runtime
+FROM ${BASE_IMAGE}
 
-ENV PIP_NO_CACHE_DIR=1 WANDB_MODE=offline PYTHONUNBUFFERED=1
+ENV PIP_NO_CACHE_DIR=1 WANDB_MODE=offline HF_HUB_OFFLINE=1 PYTHONUNBUFFERED=1
 WORKDIR /workspace/queryocc
+
+# dependencies first (a layer that survives source edits)
 COPY pyproject.toml README.md ./
+COPY docker/requirements.py docker/requirements.py
+RUN python docker/requirements.py pyproject.toml > /tmp/requirements.txt && \
+    python -c "import torch, torchvision; print(f'torch=={torch.__version__}'); print(f'torchvision=={torchvision.__version__}')" > /tmp/constraints.txt && \
+    pip install -c /tmp/constraints.txt -r /tmp/requirements.txt && \
+    python -c "import torch; print('torch', torch.__version__, 'cuda', torch.version.cuda)"
+
 COPY src ./src
 COPY configs ./configs
-# The base image already ships torch/torchvision; do not let pip replace them.
-RUN pip install --no-deps -e . && \
-    pip install "timm>=1.0.20" "lightning>=2.5,<3" "torchmetrics>=1.4" "jsonargparse[signatures]>=4.35" \
-        tensorboard wandb jaxtyping tqdm rich "numpy>=1.24,<2" nuscenes-devkit==1.2.0 \
-        "opencv-python-headless>=4.8,<4.12" "pyarrow>=15,<26" av2==0.3.6 pillow pyyaml
+RUN pip install --no-deps -e . && queryocc-cli --help > /dev/null
+
+# configs use paths relative to this folder: data/ is mounted read-only, outputs/ writable
+VOLUME ["/workspace/queryocc/data", "/workspace/queryocc/outputs"]
 ENTRYPOINT ["queryocc-cli"]
 CMD ["--help"]

@@ -196,6 +196,7 @@ def test_volume_negative_sampling_is_uniform_in_the_swept_cone() -> None:
     # density 3 r^2 on (0, 1): mean 3/4, P(r < 1/2) = 1/8
     assert abs(volume.mean().item() - 0.75) < 0.003
     assert abs((volume < 0.5).float().mean().item() - 0.125) < 0.003
-    assert (volume > 0).all() and (volume < 1).all()
+    assert (volume > 0).all()
+    assert (volume < 1).all()
     with pytest.raises(ValueError, match="negative_sampling"):
         negative_fraction(u, "sphere")

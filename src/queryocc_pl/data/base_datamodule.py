@@ -3,17 +3,24 @@
 Subclasses build their ``Dataset``s in :meth:`setup` (never in ``__init__``: Lightning may build
 the datamodule on every rank before the data is reachable) and set ``train_set``, ``val_set``,
 ``test_set`` and ``predict_set``.
+
+Under DDP every loader shards through :class:`~queryocc_pl.data.sampling.EpochIndexSampler`
+(rank and world size from the trainer): training shares are padded to equal lengths, evaluation
+shares partition the set exactly, so metrics equal a single-process run. The training loader is
+a :class:`~queryocc_pl.data.sampling.ResumableDataLoader`, so a checkpoint stores the sampler's
+position and ``fit --ckpt_path last`` continues mid-epoch with the same batches.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
+import torch
 from lightning.pytorch import LightningDataModule
 from torch.utils.data import DataLoader, Dataset
 
 from queryocc_pl.data.batch import collate_samples
-from queryocc_pl.data.sampling import EpochIndexSampler
+from queryocc_pl.data.sampling import EpochIndexSampler, ResumableDataLoader
 
 
 class QueryOccDataModule(LightningDataModule):
@@ -51,22 +58,50 @@ class QueryOccDataModule(LightningDataModule):
         self.test_set: Dataset[Any] | None = None
         self.predict_set: Dataset[Any] | None = None
 
+    def _rank_and_world_size(self) -> tuple[int, int]:
+        """This process's rank and the world size: the trainer's, else torch.distributed's."""
+        trainer = getattr(self, "trainer", None)
+        if trainer is not None:
+            return int(trainer.global_rank), int(trainer.world_size)
+        if torch.distributed.is_available() and torch.distributed.is_initialized():
+            return torch.distributed.get_rank(), torch.distributed.get_world_size()
+        return 0, 1
+
+    def _train_batches_done(self) -> int:
+        """Batches of the current epoch the trainer has trained on (0 without a trainer)."""
+        trainer = getattr(self, "trainer", None)
+        if trainer is None:
+            return 0
+        return int(trainer.fit_loop.epoch_loop.batch_progress.current.processed)
+
     def _loader(self, dataset: Dataset[Any] | None, stage: str, shuffle: bool) -> DataLoader[Any]:
         if dataset is None:
             raise RuntimeError(
                 f"{type(self).__name__}: no {stage} set; was setup() called for this stage?"
             )
         workers = self.num_workers
-        return DataLoader(
-            dataset,
-            batch_size=self.batch_size if stage == "train" else self.eval_batch_size,
-            sampler=EpochIndexSampler(len(dataset), shuffle=shuffle, seed=self.seed),  # type: ignore[arg-type]
-            num_workers=workers,
-            persistent_workers=self.persistent_workers and workers > 0,
-            pin_memory=self.pin_memory,
-            collate_fn=collate_samples,
-            drop_last=stage == "train",
+        rank, world_size = self._rank_and_world_size()
+        train = stage == "train"
+        sampler = EpochIndexSampler(
+            len(dataset),  # type: ignore[arg-type]
+            shuffle=shuffle,
+            seed=self.seed,
+            rank=rank,
+            world_size=world_size,
+            pad=train,
         )
+        kwargs: dict[str, Any] = {
+            "batch_size": self.batch_size if train else self.eval_batch_size,
+            "sampler": sampler,
+            "num_workers": workers,
+            "persistent_workers": self.persistent_workers and workers > 0,
+            "pin_memory": self.pin_memory,
+            "collate_fn": collate_samples,
+            "drop_last": train,
+        }
+        if train:
+            return ResumableDataLoader(dataset, batches_done=self._train_batches_done, **kwargs)
+        return DataLoader(dataset, **kwargs)
 
     def train_dataloader(self) -> DataLoader[Any]:
         return self._loader(self.train_set, "train", shuffle=True)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import logging
 from pathlib import Path
+from typing import Literal
 
 from queryocc_pl.data.base_datamodule import QueryOccDataModule
 from queryocc_pl.data.nuscenes_dataset import NuScenesDataset, NuScenesSampleConfig
@@ -50,6 +51,10 @@ class NuScenesDataModule(QueryOccDataModule):
         supervision: how queries are made (source, window, counts); paper defaults if None.
         max_train_samples, max_val_samples: keep only the first N keyframes (quick runs).
         dataset_name: provenance written into each sample.
+        on_bad_sample: ``raise`` (default) stops at a missing/corrupt image, lidar or
+            pseudo-label file with an error naming it; ``skip`` replaces such a sample by the
+            next readable one, logs a warning and counts it (``data/bad_samples``).
+        max_bad_samples: with ``skip``, raise once more samples than this were replaced.
         **loader: see :class:`QueryOccDataModule`.
     """
 
@@ -67,6 +72,8 @@ class NuScenesDataModule(QueryOccDataModule):
         max_train_samples: int | None = None,
         max_val_samples: int | None = None,
         dataset_name: str = "nuscenes",
+        on_bad_sample: Literal["raise", "skip"] = "raise",
+        max_bad_samples: int = 100,
         batch_size: int = 4,
         eval_batch_size: int = 1,
         num_workers: int = 4,
@@ -89,6 +96,8 @@ class NuScenesDataModule(QueryOccDataModule):
         self.max_train_samples = max_train_samples
         self.max_val_samples = max_val_samples
         self.dataset_name = dataset_name
+        self.on_bad_sample = on_bad_sample
+        self.max_bad_samples = max_bad_samples
         self._nusc = None
 
     def _index(self, split: str) -> NuScenesIndex:
@@ -112,6 +121,8 @@ class NuScenesDataModule(QueryOccDataModule):
             if Path(pseudo_root).is_dir() or self.supervision.uses_pseudo
             else None,
             seed=self.seed,
+            on_bad_sample=self.on_bad_sample,
+            max_bad_samples=self.max_bad_samples,
         )
         index = self._index(split)
         # a limit keeps the whole scenes indexed (temporal neighbours, RayIoU origins) and only

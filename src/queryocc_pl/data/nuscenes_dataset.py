@@ -10,8 +10,10 @@ origins of the scene.
 from __future__ import annotations
 
 import logging
+import multiprocessing
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Final, Literal
 
 import numpy as np
 import torch
@@ -31,6 +33,13 @@ from queryocc_pl.metrics.ray_origins import load_occ3d_labels, rayiou_origins_fr
 from queryocc_pl.pseudolabels import PseudoLabelCache
 
 log = logging.getLogger(__name__)
+
+#: Errors of one sample's files (missing/corrupt image, lidar or pseudo-label entry, a size
+#: mismatch) that ``on_bad_sample="skip"`` replaces; anything else is a bug and always raises.
+BAD_SAMPLE_ERRORS: Final[tuple[type[Exception], ...]] = (OSError, ValueError)
+#: Further items tried, in order, before a skip gives up (a whole run of bad files is a setup
+#: problem, not a bad sample).
+MAX_SUBSTITUTE_TRIES: Final[int] = 8
 
 
 def read_nuscenes_lidar(path: Path) -> np.ndarray:
@@ -58,6 +67,8 @@ class NuScenesSampleConfig:
     feature_stride: int = 16
     seed: int = 0
     min_lidar_range_m: float = 1.0  # drop returns from the ego vehicle's own body
+    on_bad_sample: Literal["raise", "skip"] = "raise"
+    max_bad_samples: int = 100
 
 
 class NuScenesDataset(Dataset[QueryOccSample]):
@@ -92,6 +103,17 @@ class NuScenesDataset(Dataset[QueryOccSample]):
             raise ValueError(
                 "supervision source needs pseudo-labels but no pseudolabel_root was given"
             )
+        if config.on_bad_sample not in ("raise", "skip"):
+            raise ValueError(
+                f"on_bad_sample must be 'raise' or 'skip', got {config.on_bad_sample!r}"
+            )
+        # shared with DataLoader workers, so the main process (and the Throughput callback)
+        # sees the count of every worker
+        self._bad_samples = multiprocessing.Value("q", 0)
+
+    def bad_sample_count(self) -> int:
+        """Samples replaced so far because their files could not be read (all workers)."""
+        return int(self._bad_samples.value)
 
     def __len__(self) -> int:
         return len(self.items)
@@ -153,7 +175,41 @@ class NuScenesDataset(Dataset[QueryOccSample]):
 
     # ----------------------------------------------------------------------------- sample
     def __getitem__(self, item: int | tuple[int, int]) -> QueryOccSample:
+        """The sample at ``item``; with ``on_bad_sample="skip"`` a sample whose files cannot be
+        read is replaced by the next readable item (deterministic: positions ``p+1, p+2, ...``
+        modulo the length, same epoch) and counted; past ``max_bad_samples`` it raises."""
         position, epoch = unpack_index(item)
+        if self.config.on_bad_sample == "raise":
+            return self._sample(position, epoch)
+        tries = min(MAX_SUBSTITUTE_TRIES, len(self.items) - 1)
+        for attempt in range(tries + 1):
+            candidate = (position + attempt) % len(self.items)
+            try:
+                return self._sample(candidate, epoch)
+            except BAD_SAMPLE_ERRORS as err:
+                with self._bad_samples.get_lock():
+                    self._bad_samples.value += 1
+                    count = self._bad_samples.value
+                token = self.index.keyframes[self.items[candidate]].token
+                log.warning(
+                    "%s: bad sample %s (item %d) skipped, %d so far: %s",
+                    self.dataset_name,
+                    token,
+                    candidate,
+                    count,
+                    err,
+                )
+                if count > self.config.max_bad_samples:
+                    raise RuntimeError(
+                        f"{self.dataset_name}: {count} bad samples exceed max_bad_samples="
+                        f"{self.config.max_bad_samples}; last: {token}: {err}"
+                    ) from err
+        raise RuntimeError(
+            f"{self.dataset_name}: items {position}..{position + tries} (mod {len(self.items)}) "
+            "are all unreadable; check the dataroot and the pseudo-label cache"
+        )
+
+    def _sample(self, position: int, epoch: int) -> QueryOccSample:
         i = self.items[position]
         info = self.index.keyframes[i]
         t0_inv = np.linalg.inv(info.global_SE3_ego)

@@ -5,7 +5,11 @@ masked by the loss), per-term and per-dataset logging, non-finite steps skipped 
 Validation/test: the 640k Occ3D voxel centres are queried at t = 0 in chunks, thresholded
 (occupancy) and arg-maxed (semantics) into Occ3D labels, and fed to ``OccupancyIoU`` and
 ``RayIoU``; ``test`` prints a per-class table and writes ``test_metrics.json`` into the log
-directory. ``predict`` writes Occ3D submission files ``<token>.npz`` (key ``pred``).
+directory. ``predict`` writes Occ3D submission files ``<token>.npz`` (key ``pred``) and, with
+``predict_pictures``, ``<token>_top.png`` / ``<token>_cam.png`` (:mod:`queryocc_pl.viz`).
+
+Checkpoints hold only tensors, containers and the network-config dataclasses (registered as
+safe globals below), so ``fit/test --ckpt_path ... --weights_only true`` loads them.
 """
 
 from __future__ import annotations
@@ -33,11 +37,26 @@ from queryocc_pl.data.batch import QueryOccBatch
 from queryocc_pl.geometry import OCC3D_GRID
 from queryocc_pl.metrics import OccupancyIoU, RayIoU
 from queryocc_pl.metrics.report import format_class_table
+from queryocc_pl.model import config as network_config_module
 from queryocc_pl.model.config import NetworkConfig
 from queryocc_pl.model.network import QueryOccNetwork, SceneEncoding
 from queryocc_pl.supervision import QueryOccLoss
 
 log = logging.getLogger(__name__)
+
+# --- ops: weights_only checkpoint loading -------------------------------------------------------
+# The hyper-parameters saved in a checkpoint include the NetworkConfig dataclass tree; allowing
+# exactly these classes lets ``torch.load(weights_only=True)`` (Lightning's ``weights_only``) read
+# our checkpoints without unpickling arbitrary code.
+torch.serialization.add_safe_globals(
+    [
+        network_config_module.NetworkConfig,
+        network_config_module.EncoderConfig,
+        network_config_module.LCSConfig,
+        network_config_module.BEVConfig,
+        network_config_module.DecoderConfig,
+    ]
+)
 
 
 class NonFiniteLossError(RuntimeError):
@@ -60,6 +79,8 @@ class QueryOccModule(LightningModule):
         eval_chunk_size: queries decoded at a time at evaluation (bounded memory).
         max_nonfinite_steps: abort after this many consecutive non-finite losses.
         predict_dir: where ``predict`` writes ``<token>.npz`` (default ``<log dir>/predictions``).
+        predict_pictures: also write ``<token>_top.png`` (semantic top view) and
+            ``<token>_cam.png`` (occupancy over the first camera) beside the ``.npz`` files.
     """
 
     def __init__(
@@ -79,6 +100,7 @@ class QueryOccModule(LightningModule):
         eval_chunk_size: int = 160_000,
         max_nonfinite_steps: int = 50,
         predict_dir: str | None = None,
+        predict_pictures: bool = False,
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
@@ -213,21 +235,28 @@ class QueryOccModule(LightningModule):
                 prog_bar=name in ("mIoU", "RayIoU"),
             )
 
+    def _any_updates(self, metric: OccupancyIoU) -> bool:
+        """Whether any rank updated ``metric`` (every rank must take the same branch under DDP,
+        since ``compute`` is collective; an evaluation share can be empty on some ranks)."""
+        count = torch.tensor(float(metric.update_count), device=self.device)
+        return bool(self.trainer.strategy.reduce(count, reduce_op="sum") > 0)
+
     def on_validation_epoch_end(self) -> None:
-        if self.val_iou.update_count == 0:
+        if not self._any_updates(self.val_iou):
             return
         self._log_metrics(self._metrics(self.val_iou, self.val_rayiou), "val")
 
     def on_test_epoch_end(self) -> None:
-        if self.test_iou.update_count == 0:
+        if not self._any_updates(self.test_iou):
             return
         metrics = self._metrics(self.test_iou, self.test_rayiou)
         self._log_metrics(metrics, "test")
-        if self.trainer.is_global_zero:
-            self._write_test_report(metrics)
-
-    def _write_test_report(self, metrics: dict[str, Any]) -> None:
+        # ops/DDP: trainer.log_dir broadcasts from rank 0, so every rank must ask for it
         log_dir = Path(self.trainer.log_dir or self.trainer.default_root_dir)
+        if self.trainer.is_global_zero:
+            self._write_test_report(metrics, log_dir)
+
+    def _write_test_report(self, metrics: dict[str, Any], log_dir: Path) -> None:
         log_dir.mkdir(parents=True, exist_ok=True)
         report = {
             **metrics["scalars"],
@@ -263,7 +292,38 @@ class QueryOccModule(LightningModule):
             np.savez_compressed(tmp, pred=labels.astype(np.uint8))
             os.replace(tmp, path)
             written.append(str(path))
+        if self.hparams.get("predict_pictures", False):
+            written += self._write_predict_pictures(batch, pred, out_dir)
         return written
+
+    def _write_predict_pictures(
+        self, batch: QueryOccBatch, pred: np.ndarray, out_dir: Path
+    ) -> list[str]:
+        """``<token>_top.png`` and ``<token>_cam.png`` per sample (ops: predict pictures)."""
+        from queryocc_pl.viz import camera_overlay, denormalise_image, semantic_top_view, write_png
+
+        written = []
+        for i, token in enumerate(batch.token):
+            top = out_dir / f"{token}_top.png"
+            write_png(top, semantic_top_view(pred[i]))
+            cam = out_dir / f"{token}_cam.png"
+            overlay = camera_overlay(
+                denormalise_image(batch.images[i, 0]),
+                pred[i],
+                batch.intrinsics[i, 0].cpu().numpy(),
+                batch.ego_SE3_cam[i, 0].cpu().numpy(),
+            )
+            write_png(cam, overlay)
+            written += [str(top), str(cam)]
+        return written
+
+    # ------------------------------------------------------------------------------- checkpoints
+    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        # ops: exact resume also continues the non-finite streak towards max_nonfinite_steps
+        checkpoint["nonfinite_streak"] = int(self._nonfinite_streak)
+
+    def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        self._nonfinite_streak = int(checkpoint.get("nonfinite_streak", 0))
 
     # ------------------------------------------------------------------------------- optimiser
     def configure_optimizers(self) -> dict[str, Any]:

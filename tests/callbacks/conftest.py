@@ -1,0 +1,6 @@
+"""Make the synthetic samples of ``tests/ops/ops_synthetic.py`` importable here."""
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parents[1] / "ops"))

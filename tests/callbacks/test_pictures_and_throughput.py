@@ -1,0 +1,108 @@
+"""OccupancyPictures and Throughput through a real Trainer on synthetic samples, and the demo
+config end to end writing an offline wandb run with the pictures."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import lightning.pytorch as pl
+import numpy as np
+import pytest
+from ops_synthetic import SyntheticDataModule, _make_network_config
+from PIL import Image
+
+from queryocc_pl.callbacks import OccupancyPictures, Throughput
+from queryocc_pl.model.lightning_module import QueryOccModule
+
+DEMO = str(Path(__file__).parents[2] / "configs" / "demo.yaml")
+
+
+def _make_trainer(tmp_path: Path, logger: pl.loggers.Logger, callbacks: list) -> pl.Trainer:
+    return pl.Trainer(
+        default_root_dir=tmp_path,
+        accelerator="cpu",
+        max_steps=2,
+        val_check_interval=2,
+        limit_val_batches=1,
+        num_sanity_val_steps=0,
+        log_every_n_steps=1,
+        logger=logger,
+        callbacks=callbacks,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+    )
+
+
+def test_pictures_go_to_png_with_a_csv_logger_and_throughput_is_logged(tmp_path: Path) -> None:
+    module = QueryOccModule(network=_make_network_config(), warmup_steps=1)
+    pictures, throughput = OccupancyPictures(every_n_steps=2, panel_px=64), Throughput()
+    trainer = _make_trainer(tmp_path, pl.loggers.CSVLogger(tmp_path), [pictures, throughput])
+    trainer.fit(module, datamodule=SyntheticDataModule(n_train=4, batch_size=2))
+
+    assert [(k, s) for k, s, _ in pictures.sent] == [("pictures/train", 2), ("pictures/val", 2)]
+    files = sorted((Path(trainer.log_dir) / "pictures").glob("*.png"))
+    assert [f.name for f in files] == [
+        "pictures_train_step0000002.png",
+        "pictures_val_step0000002.png",
+    ]
+    strip = np.asarray(Image.open(files[1]))
+    assert strip.shape == (64, 4 * 64 + 3 * 4, 3)  # prediction | GT | PCA of G | PCA of Z
+    gt_panel = strip[:, 68:132]
+    assert (gt_panel == [255, 0, 255]).all(axis=-1).mean() > 0.5  # the driveable ground layer
+    assert module.training  # drawing restored the training mode
+    # one interval (step 1 -> step 2) of 2 samples x 256 queries
+    assert throughput.last["train/queries_per_s"] == pytest.approx(
+        256 * throughput.last["train/samples_per_s"]
+    )
+    assert throughput.last["train/samples_per_s"] > 0
+    assert "train/samples_per_s" in trainer.logged_metrics
+
+
+def test_pictures_go_to_tensorboard(tmp_path: Path) -> None:
+    module = QueryOccModule(network=_make_network_config(), warmup_steps=1)
+    pictures = OccupancyPictures(every_n_steps=0, panel_px=32)
+    logger = pl.loggers.TensorBoardLogger(tmp_path, name="tb")
+    trainer = _make_trainer(tmp_path, logger, [pictures])
+    trainer.fit(module, datamodule=SyntheticDataModule(n_train=4, batch_size=2))
+    assert pictures.sent == [("pictures/val", 2, ["tensorboard"])]
+    assert list(Path(logger.log_dir).glob("events.out.tfevents.*"))
+
+
+def test_bad_arguments_are_clear_errors() -> None:
+    with pytest.raises(ValueError, match="every_n_steps must be >= 0"):
+        OccupancyPictures(every_n_steps=-1)
+
+
+def test_demo_config_writes_an_offline_wandb_run_with_pictures(
+    simtown_root: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from queryocc_pl.cli.main import cli_main
+
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    fit = cli_main(
+        [
+            "fit",
+            "--config",
+            DEMO,
+            f"--data.init_args.dataroot={simtown_root}",
+            "--data.init_args.num_workers=0",
+            "--data.init_args.supervision.n_queries=2048",
+            "--data.init_args.supervision.points_per_frame=1000",
+            f"--trainer.default_root_dir={tmp_path}",
+            f"--trainer.logger.init_args.save_dir={tmp_path}",
+            "--trainer.enable_progress_bar=false",
+            "--trainer.max_steps=2",
+            "--trainer.val_check_interval=2",
+            "--trainer.limit_val_batches=1",
+            "--trainer.num_sanity_val_steps=0",
+        ]
+    )
+    logger = fit.trainer.logger
+    assert isinstance(logger, pl.loggers.WandbLogger)
+    run_dir = Path(logger.experiment.dir).parent
+    logger.experiment.finish()
+    assert run_dir.name.startswith("offline-run-")
+    images = sorted((run_dir / "files" / "media" / "images" / "pictures").glob("val_*.png"))
+    assert len(images) == 1
+    assert np.asarray(Image.open(images[0])).shape == (200, 4 * 200 + 3 * 4, 3)

@@ -1,0 +1,69 @@
+"""The docker targets: `make -n docker-train` prints the documented build and run commands, and
+the image's dependency list is pyproject's minus the torch pair the base image provides."""
+
+from __future__ import annotations
+
+import importlib.util
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+import tomllib
+
+ROOT = Path(__file__).parents[2]
+
+
+def _make_dry_run(**variables: str) -> list[str]:
+    if shutil.which("make") is None:
+        pytest.skip("make is not installed")
+    args = [f"{k}={v}" for k, v in variables.items()]
+    out = subprocess.run(
+        ["make", "-n", "docker-train", *args], cwd=ROOT, capture_output=True, text=True, check=True
+    ).stdout
+    return [" ".join(line.split()) for line in out.replace("\\\n", " ").splitlines()]
+
+
+def test_make_n_docker_train_prints_build_and_run_lines() -> None:
+    lines = _make_dry_run(
+        CONFIG="configs/demo.yaml", DATA="/srv/data", OUT="/srv/out", ARGS="--trainer.devices=2"
+    )
+    assert lines[0] == (
+        "docker build -f docker/Dockerfile --build-arg "
+        "BASE_IMAGE=pytorch/pytorch:2.9.1-cuda12.8-cudnn9-runtime -t queryocc:latest ."
+    )
+    assert lines[1] == "mkdir -p /srv/out"
+    assert lines[2] == (
+        "docker run --rm --gpus all --ipc=host --shm-size 16g -e WANDB_MODE -e WANDB_API_KEY "
+        "-v /srv/data:/workspace/queryocc/data:ro -v /srv/out:/workspace/queryocc/outputs "
+        "queryocc:latest fit --config configs/demo.yaml --trainer.devices=2"
+    )
+
+
+def test_operations_doc_shows_the_same_commands() -> None:
+    doc = " ".join((ROOT / "docs" / "operations.md").read_text().replace("\\\n", " ").split())
+    lines = _make_dry_run(
+        CONFIG="configs/queryocc.yaml", DATA="/srv/queryocc-data", OUT="/srv/queryocc-out"
+    )
+    assert lines[0] in doc
+    assert lines[2].strip() in doc
+    assert "make docker-train CONFIG=configs/queryocc.yaml DATA=" in doc
+
+
+def test_image_requirements_are_pyproject_minus_torch() -> None:
+    spec = importlib.util.spec_from_file_location(
+        "requirements", ROOT / "docker" / "requirements.py"
+    )
+    assert spec is not None
+    assert spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    listed = module.requirements(ROOT / "pyproject.toml")
+    declared = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dependencies"]
+    assert [d for d in declared if d.split("==")[0] not in ("torch", "torchvision")] == listed
+    assert not any(r.startswith(("torch=", "torchvision=")) for r in listed)
+    assert "timm>=1.0.20" in listed
+    dockerfile = (ROOT / "docker" / "Dockerfile").read_text()
+    assert "pip install -c /tmp/constraints.txt -r /tmp/requirements.txt" in dockerfile
+    assert "pip install --no-deps -e ." in dockerfile
+    assert 'ENTRYPOINT ["queryocc-cli"]' in dockerfile
