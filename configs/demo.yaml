@@ -5,8 +5,8 @@ seed_everything: 0
 trainer:
   accelerator: cpu
   devices: 1
-  max_steps: 500
-  val_check_interval: 250
+  max_steps: 400
+  val_check_interval: 200
   check_val_every_n_epoch: null
   limit_val_batches: 8
   log_every_n_steps: 10

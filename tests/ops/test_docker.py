@@ -41,7 +41,7 @@ def test_make_n_docker_train_prints_build_and_run_lines() -> None:
 
 
 def test_operations_doc_shows_the_same_commands() -> None:
-    doc = " ".join((ROOT / "docs" / "operations.md").read_text().replace("\\\n", " ").split())
+    doc = " ".join((ROOT / "README.md").read_text().replace("\\\n", " ").split())
     lines = _make_dry_run(
         CONFIG="configs/queryocc.yaml", DATA="/srv/queryocc-data", OUT="/srv/queryocc-out"
     )
