@@ -4,6 +4,7 @@ the image's dependency list is pyproject's minus the torch pair the base image p
 from __future__ import annotations
 
 import importlib.util
+import os
 import shutil
 import subprocess
 from pathlib import Path
@@ -18,8 +19,16 @@ def _make_dry_run(**variables: str) -> list[str]:
     if shutil.which("make") is None:
         pytest.skip("make is not installed")
     args = [f"{k}={v}" for k, v in variables.items()]
+    # `make test` runs this test inside make: drop the parent's make variables so the dry run
+    # prints only its own recipe (no "Entering directory" lines, no inherited flags).
+    env = {k: v for k, v in os.environ.items() if k not in ("MAKEFLAGS", "MAKELEVEL", "MFLAGS")}
     out = subprocess.run(
-        ["make", "-n", "docker-train", *args], cwd=ROOT, capture_output=True, text=True, check=True
+        ["make", "--no-print-directory", "-n", "docker-train", *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        check=True,
+        env=env,
     ).stdout
     return [" ".join(line.split()) for line in out.replace("\\\n", " ").splitlines()]
 
