@@ -21,18 +21,15 @@ from typing import Final
 import numpy as np
 import torch
 from torch import Tensor
-from torch.utils.data import Dataset
 
 from queryocc_pl.data.av2_dataset import LIDAR_SUPERVISION, pseudo_maps, sensor_to_ego_t0
-from queryocc_pl.data.batch import QueryOccSample
 from queryocc_pl.data.image_transform import ResizeCrop, normalise, read_rgb
+from queryocc_pl.data.keyframe_dataset import KeyframeDataset
 from queryocc_pl.data.nuplan_db import NuPlanIndex, NuPlanKeyframe
 from queryocc_pl.data.nuscenes_index import CameraInfo
-from queryocc_pl.data.sampling import unpack_index
 from queryocc_pl.data.supervision_builder import (
     FrameObservation,
     SupervisionConfig,
-    build_supervision,
 )
 from queryocc_pl.pseudolabels import PseudoLabelCache
 
@@ -134,7 +131,7 @@ class NuPlanSampleConfig:
     min_lidar_range_m: float = 1.0
 
 
-class NuPlanDataset(Dataset[QueryOccSample]):
+class NuPlanDataset(KeyframeDataset):
     """Keyframes of a :class:`NuPlanIndex` as unified samples.
 
     Args:
@@ -165,9 +162,6 @@ class NuPlanDataset(Dataset[QueryOccSample]):
             raise ValueError(
                 "nuPlan: supervision source needs pseudo-labels but no pseudolabel_root was given"
             )
-
-    def __len__(self) -> int:
-        return len(self.items)
 
     def _frame(
         self, info: NuPlanKeyframe, t0: NuPlanKeyframe, t0_inv: np.ndarray
@@ -209,44 +203,5 @@ class NuPlanDataset(Dataset[QueryOccSample]):
         intrinsics = transform.intrinsics(torch.from_numpy(cam.intrinsics).float())
         return normalise(transform.apply(image)), intrinsics
 
-    def __getitem__(self, item: int | tuple[int, int]) -> QueryOccSample:
-        position, epoch = unpack_index(item)
-        i = self.items[position]
-        info = self.index.keyframes[i]
-        t0_inv = np.linalg.inv(info.global_SE3_ego)
-        generator = torch.Generator().manual_seed(
-            (self.config.seed * 1_000_003 + epoch * 7919 + i) % (2**63)
-        )
-        images, intrinsics = zip(*(self._input_camera(c) for c in info.cameras), strict=True)
-        current = self._frame(info, info, t0_inv)
-        frames = [current]
-        for offset in self.config.supervision.offsets:
-            j = self.index.neighbour(i, offset)
-            if offset != 0 and j is not None:
-                frames.append(self._frame(self.index.keyframes[j], info, t0_inv))
-        input_intrinsics = torch.stack(intrinsics)
-        targets = build_supervision(
-            frames,
-            current=0,
-            input_ego_SE3_cam=current.ego_SE3_cam,
-            input_intrinsics=input_intrinsics,
-            input_hw=self.config.image_hw,
-            config=self.config.supervision,
-            generator=generator,
-            feature_stride=self.config.feature_stride,
-            where=f"{self.dataset_name} sample {info.token}",
-        )
-        return QueryOccSample(
-            images=torch.stack(images),
-            intrinsics=input_intrinsics,
-            ego_SE3_cam=current.ego_SE3_cam,
-            cam_time_s=current.cam_time_s.float(),
-            queries=targets.queries,
-            occ=targets.occ,
-            sem=targets.sem,
-            depth=targets.depth,
-            vfm=targets.vfm,
-            vfm_mask=targets.vfm_mask,
-            dataset=self.dataset_name,
-            token=info.token,
-        )
+    def _reference_pose(self, info: NuPlanKeyframe) -> np.ndarray:
+        return info.global_SE3_ego

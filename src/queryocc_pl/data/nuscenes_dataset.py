@@ -18,16 +18,15 @@ from typing import Final, Literal
 import numpy as np
 import torch
 from torch import Tensor
-from torch.utils.data import Dataset
 
 from queryocc_pl.data.batch import QueryOccSample
 from queryocc_pl.data.image_transform import ResizeCrop, normalise, read_rgb
+from queryocc_pl.data.keyframe_dataset import KeyframeDataset
 from queryocc_pl.data.nuscenes_index import CameraInfo, KeyframeInfo, NuScenesIndex
 from queryocc_pl.data.sampling import unpack_index
 from queryocc_pl.data.supervision_builder import (
     FrameObservation,
     SupervisionConfig,
-    build_supervision,
 )
 from queryocc_pl.metrics.ray_origins import load_occ3d_labels, rayiou_origins_from_poses
 from queryocc_pl.pseudolabels import PseudoLabelCache
@@ -71,7 +70,7 @@ class NuScenesSampleConfig:
     max_bad_samples: int = 100
 
 
-class NuScenesDataset(Dataset[QueryOccSample]):
+class NuScenesDataset(KeyframeDataset):
     """Keyframes of a :class:`NuScenesIndex` as unified samples.
 
     Args:
@@ -114,9 +113,6 @@ class NuScenesDataset(Dataset[QueryOccSample]):
     def bad_sample_count(self) -> int:
         """Samples replaced so far because their files could not be read (all workers)."""
         return int(self._bad_samples.value)
-
-    def __len__(self) -> int:
-        return len(self.items)
 
     # ----------------------------------------------------------------------------- geometry
     @staticmethod
@@ -209,48 +205,11 @@ class NuScenesDataset(Dataset[QueryOccSample]):
             "are all unreadable; check the dataroot and the pseudo-label cache"
         )
 
-    def _sample(self, position: int, epoch: int) -> QueryOccSample:
-        i = self.items[position]
-        info = self.index.keyframes[i]
-        t0_inv = np.linalg.inv(info.global_SE3_ego)
-        generator = torch.Generator().manual_seed(
-            (self.config.seed * 1_000_003 + epoch * 7919 + i) % (2**63)
-        )
-        images, intrinsics = zip(*(self._input_camera(c) for c in info.cameras), strict=True)
-        current = self._frame(info, info, t0_inv)
-        frames = [current]
-        for offset in self.config.supervision.offsets:
-            j = self.index.neighbour(i, offset)
-            if offset != 0 and j is not None:
-                frames.append(self._frame(self.index.keyframes[j], info, t0_inv))
-        input_intrinsics = torch.stack(intrinsics)
-        targets = build_supervision(
-            frames,
-            current=0,
-            input_ego_SE3_cam=current.ego_SE3_cam,
-            input_intrinsics=input_intrinsics,
-            input_hw=self.config.image_hw,
-            config=self.config.supervision,
-            generator=generator,
-            feature_stride=self.config.feature_stride,
-            where=f"{self.dataset_name} sample {info.token}",
-        )
-        eval_fields = self._eval_targets(i) if self.config.with_eval_targets else {}
-        return QueryOccSample(
-            images=torch.stack(images),
-            intrinsics=input_intrinsics,
-            ego_SE3_cam=current.ego_SE3_cam,
-            cam_time_s=current.cam_time_s.float(),
-            queries=targets.queries,
-            occ=targets.occ,
-            sem=targets.sem,
-            depth=targets.depth,
-            vfm=targets.vfm,
-            vfm_mask=targets.vfm_mask,
-            dataset=self.dataset_name,
-            token=info.token,
-            **eval_fields,
-        )
+    def _reference_pose(self, info: KeyframeInfo) -> np.ndarray:
+        return info.global_SE3_ego
+
+    def _eval_fields(self, keyframe: int) -> dict[str, Tensor]:
+        return self._eval_targets(keyframe) if self.config.with_eval_targets else {}
 
     def _eval_targets(self, i: int) -> dict[str, Tensor]:
         info = self.index.keyframes[i]

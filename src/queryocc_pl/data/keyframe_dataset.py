@@ -1,0 +1,105 @@
+"""The sample assembly shared by every dataset: one keyframe and its window -> one sample.
+
+A dataset (nuScenes, AV2, nuPlan) provides four hooks — the reference pose of a keyframe, a
+:class:`FrameObservation` of any frame of the window expressed in ego t0, the input image of a
+camera with its intrinsics, and optional evaluation fields — and this base class does the rest
+identically for all of them: per-sample seeding from ``(seed, epoch, keyframe)``, the temporal
+window, :func:`build_supervision`, and the :class:`QueryOccSample`.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+from torch.utils.data import Dataset
+
+from queryocc_pl.data.batch import QueryOccSample
+from queryocc_pl.data.sampling import unpack_index
+from queryocc_pl.data.supervision_builder import FrameObservation, build_supervision
+
+
+def sample_seed(seed: int, epoch: int, keyframe: int) -> int:
+    """The query-generation seed of one keyframe in one epoch (same in every worker and rank)."""
+    return (seed * 1_000_003 + epoch * 7919 + keyframe) % (2**63)
+
+
+class KeyframeDataset(Dataset[QueryOccSample]):
+    """Base of the keyframe datasets.
+
+    Subclasses set ``index`` (with ``keyframes`` and ``neighbour(i, offset)``), ``items`` (the
+    keyframe indices served), ``config`` (with ``seed``, ``image_hw``, ``feature_stride`` and
+    ``supervision``) and ``dataset_name``, and implement the hooks below.
+    """
+
+    index: Any
+    items: list[int]
+    config: Any
+    dataset_name: str
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    # ----------------------------------------------------------------------------- hooks
+    def _reference_pose(self, info: Any) -> np.ndarray:
+        """``(4, 4)`` float64 world_SE3_ego of the keyframe at t0 (global or city frame)."""
+        raise NotImplementedError
+
+    def _frame(self, info: Any, t0: Any, t0_inv: np.ndarray) -> FrameObservation:
+        """Frame ``info`` of the window with its geometry in the ego frame of keyframe ``t0``."""
+        raise NotImplementedError
+
+    def _input_camera(self, cam: Any) -> tuple[Tensor, Tensor]:
+        """Normalised, resized/cropped image ``(3, H, W)`` and its intrinsics ``(3, 3)``."""
+        raise NotImplementedError
+
+    def _eval_fields(self, keyframe: int) -> dict[str, Tensor]:
+        """Evaluation keys of the sample (Occ3D GT, RayIoU origins); none by default."""
+        return {}
+
+    # ----------------------------------------------------------------------------- sample
+    def __getitem__(self, item: int | tuple[int, int]) -> QueryOccSample:
+        position, epoch = unpack_index(item)
+        return self._sample(position, epoch)
+
+    def _sample(self, position: int, epoch: int) -> QueryOccSample:
+        i = self.items[position]
+        info = self.index.keyframes[i]
+        t0_inv = np.linalg.inv(self._reference_pose(info))
+        generator = torch.Generator().manual_seed(sample_seed(self.config.seed, epoch, i))
+        images, intrinsics = zip(*(self._input_camera(c) for c in info.cameras), strict=True)
+        current = self._frame(info, info, t0_inv)
+        frames = [current]
+        for offset in self.config.supervision.offsets:
+            j = self.index.neighbour(i, offset)
+            if offset != 0 and j is not None:
+                frames.append(self._frame(self.index.keyframes[j], info, t0_inv))
+        input_intrinsics = torch.stack(intrinsics)
+        targets = build_supervision(
+            frames,
+            current=0,
+            input_ego_SE3_cam=current.ego_SE3_cam,
+            input_intrinsics=input_intrinsics,
+            input_hw=self.config.image_hw,
+            config=self.config.supervision,
+            generator=generator,
+            feature_stride=self.config.feature_stride,
+            where=f"{self.dataset_name} sample {info.token}",
+        )
+        return QueryOccSample(
+            images=torch.stack(images),
+            intrinsics=input_intrinsics,
+            ego_SE3_cam=current.ego_SE3_cam,
+            cam_time_s=current.cam_time_s.float(),
+            queries=targets.queries,
+            occ=targets.occ,
+            sem=targets.sem,
+            depth=targets.depth,
+            vfm=targets.vfm,
+            vfm_mask=targets.vfm_mask,
+            dataset=self.dataset_name,
+            token=info.token,
+            **self._eval_fields(i),
+        )
