@@ -297,7 +297,7 @@ def test_clear_errors(av2_root: Path, tmp_path: Path) -> None:
 
 
 def test_pseudo_labels_are_taken_where_the_cache_has_them(av2_root: Path, tmp_path: Path) -> None:
-    from queryocc_pl.data.av2_dataset import pseudo_maps
+    from queryocc_pl.data.keyframe_dataset import pseudo_maps
     from queryocc_pl.data.supervision_builder import FrameObservation
     from queryocc_pl.pseudolabels import PseudoLabelCache
 
@@ -308,11 +308,13 @@ def test_pseudo_labels_are_taken_where_the_cache_has_them(av2_root: Path, tmp_pa
     cache.record("semantics", "test", {}, 1)
     sup = SupervisionConfig(source="lidar", offsets=(0,), use_semantics=True)
     frame = FrameObservation(0.0, torch.eye(4)[None], torch.eye(3)[None], [(1, 1)], torch.zeros(1))
-    pseudo_maps(cache, sup, cams, frame)
+    pseudo_maps(cache, cache.products(), sup, cams, frame)
     assert [s is not None for s in frame.semantics] == [False, True] + [False] * 5
     assert frame.semantics[1].shape == (97, 128)
     assert int(frame.semantics[1][0, 0]) == 3
     assert frame.depth_m == [None] * 7
     assert frame.vfm == [None] * 7
     with pytest.raises(FileNotFoundError, match="depth"):  # the pseudo source requires depth
-        pseudo_maps(cache, SupervisionConfig(source="pseudo", offsets=(0,)), cams, frame)
+        pseudo_maps(
+            cache, cache.products(), SupervisionConfig(source="pseudo", offsets=(0,)), cams, frame
+        )

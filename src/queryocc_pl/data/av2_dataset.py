@@ -33,13 +33,12 @@ from torch import Tensor
 
 from queryocc_pl.data.av2_index import LASERS_PER_LIDAR, AV2Index, AV2Keyframe
 from queryocc_pl.data.image_transform import ResizeCrop, normalise, read_rgb
-from queryocc_pl.data.keyframe_dataset import KeyframeDataset
+from queryocc_pl.data.keyframe_dataset import KeyframeDataset, pseudo_maps, sensor_to_ego_t0
 from queryocc_pl.data.nuscenes_index import CameraInfo
 from queryocc_pl.data.supervision_builder import (
     FrameObservation,
     SupervisionConfig,
 )
-from queryocc_pl.pseudolabels import PseudoLabelCache
 
 log = logging.getLogger(__name__)
 
@@ -132,38 +131,6 @@ class AV2SampleConfig:
     horizon_fraction: float = 0.3
 
 
-def pseudo_maps(
-    cache: PseudoLabelCache | None,
-    sup: SupervisionConfig,
-    cams: tuple[CameraInfo, ...],
-    frame: FrameObservation,
-) -> None:
-    """Attach the cache's maps of ``cams`` to ``frame``.
-
-    Depth is required when the source uses pseudo-labels (a missing entry raises, naming it);
-    semantics and VFM features are taken for the images that have them and left ``None`` for the
-    others, so a dataset with partial pseudo-labels still trains (their loss terms are masked).
-    """
-    if cache is None or not (sup.uses_pseudo or sup.use_semantics or sup.use_vfm):
-        return
-    products = cache.products()
-    for c in cams:
-        frame.depth_m.append(cache.read_depth(c.filename) if sup.uses_pseudo else None)
-        want_sem = (
-            sup.use_semantics and "semantics" in products and cache.has("semantics", c.filename)
-        )
-        frame.semantics.append(cache.read_semantics(c.filename) if want_sem else None)
-        want_vfm = sup.use_vfm and "vfm" in products and cache.has("vfm", c.filename)
-        frame.vfm.append(cache.read_vfm(c.filename) if want_vfm else None)
-
-
-def sensor_to_ego_t0(
-    t0_inv: np.ndarray, world_SE3_ego: np.ndarray, ego_SE3_sensor: np.ndarray
-) -> Tensor:
-    """sensor -> ego t0, composed in float64 (world coordinates are kilometres) then cast."""
-    return torch.from_numpy(t0_inv @ world_SE3_ego @ ego_SE3_sensor).float()
-
-
 class AV2Dataset(KeyframeDataset):
     """Keyframes of an :class:`AV2Index` as unified samples.
 
@@ -187,15 +154,7 @@ class AV2Dataset(KeyframeDataset):
         self.dataset_name = dataset_name
         self.items = list(range(len(index.keyframes))) if items is None else list(items)
         self.root = Path(index.root)
-        self.cache = (
-            PseudoLabelCache(config.pseudolabel_root)
-            if config.pseudolabel_root is not None
-            else None
-        )
-        if config.supervision.uses_pseudo and self.cache is None:
-            raise ValueError(
-                "AV2: supervision source needs pseudo-labels but no pseudolabel_root was given"
-            )
+        self._open_cache(config.pseudolabel_root)
 
     def _frame(self, info: AV2Keyframe, t0: AV2Keyframe, t0_inv: np.ndarray) -> FrameObservation:
         sup = self.config.supervision
@@ -210,7 +169,7 @@ class AV2Dataset(KeyframeDataset):
             image_hw=[(c.height_px, c.width_px) for c in cams],
             cam_time_s=torch.tensor([(c.timestamp_us - t0_us) * 1e-6 for c in cams]),
         )
-        pseudo_maps(self.cache, sup, cams, frame)
+        pseudo_maps(self.cache, self.cache_products, sup, cams, frame)
         if sup.uses_lidar:
             points, lidar_id = read_av2_sweep(self.root / info.lidar_filename)
             ego_SE3_lidars = self.index.ego_SE3_lidars[info.log_id]  # (2, 4, 4) up, down

@@ -9,6 +9,7 @@ window, :func:`build_supervision`, and the :class:`QueryOccSample`.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -18,7 +19,48 @@ from torch.utils.data import Dataset
 
 from queryocc_pl.data.batch import QueryOccSample
 from queryocc_pl.data.sampling import unpack_index
-from queryocc_pl.data.supervision_builder import FrameObservation, build_supervision
+from queryocc_pl.data.supervision_builder import (
+    FrameObservation,
+    SupervisionConfig,
+    build_supervision,
+)
+from queryocc_pl.pseudolabels import PseudoLabelCache
+
+
+def sensor_to_ego_t0(
+    t0_inv: np.ndarray, world_SE3_ego: np.ndarray, ego_SE3_sensor: np.ndarray
+) -> Tensor:
+    """sensor -> ego t0, composed in float64 (world coordinates are kilometres) then cast."""
+    return torch.from_numpy(t0_inv @ world_SE3_ego @ ego_SE3_sensor).float()
+
+
+def pseudo_maps(
+    cache: PseudoLabelCache | None,
+    products: set[str],
+    sup: SupervisionConfig,
+    cams: Sequence[Any],
+    frame: FrameObservation,
+    require_all: bool = False,
+) -> None:
+    """Attach the cache's maps of ``cams`` (objects with a ``filename``) to ``frame``.
+
+    Depth is required when the source uses pseudo-labels (a missing entry raises, naming it).
+    ``products`` are the cache's recorded products, read once when the dataset is built rather
+    than from the manifest for every frame. With ``require_all`` a recorded product must exist
+    for every image (a missing entry raises); otherwise semantics and VFM features are taken for
+    the images that have them and left ``None`` for the others, so a dataset with partial
+    pseudo-labels still trains (their loss terms are masked).
+    """
+    if cache is None or not (sup.uses_pseudo or sup.use_semantics or sup.use_vfm):
+        return
+    for c in cams:
+        frame.depth_m.append(cache.read_depth(c.filename) if sup.uses_pseudo else None)
+        want_sem = sup.use_semantics and "semantics" in products
+        want_sem = want_sem and (require_all or cache.has("semantics", c.filename))
+        frame.semantics.append(cache.read_semantics(c.filename) if want_sem else None)
+        want_vfm = sup.use_vfm and "vfm" in products
+        want_vfm = want_vfm and (require_all or cache.has("vfm", c.filename))
+        frame.vfm.append(cache.read_vfm(c.filename) if want_vfm else None)
 
 
 def sample_seed(seed: int, epoch: int, keyframe: int) -> int:
@@ -31,16 +73,29 @@ class KeyframeDataset(Dataset[QueryOccSample]):
 
     Subclasses set ``index`` (with ``keyframes`` and ``neighbour(i, offset)``), ``items`` (the
     keyframe indices served), ``config`` (with ``seed``, ``image_hw``, ``feature_stride`` and
-    ``supervision``) and ``dataset_name``, and implement the hooks below.
+    ``supervision``) and ``dataset_name``, call :meth:`_open_cache`, and implement the hooks
+    below.
     """
 
     index: Any
     items: list[int]
     config: Any
     dataset_name: str
+    cache: PseudoLabelCache | None
+    cache_products: set[str]
 
     def __len__(self) -> int:
         return len(self.items)
+
+    def _open_cache(self, pseudolabel_root: str | None) -> None:
+        """Set ``cache`` and ``cache_products`` (the manifest is read here, once, not per frame)."""
+        self.cache = PseudoLabelCache(pseudolabel_root) if pseudolabel_root is not None else None
+        self.cache_products = self.cache.products() if self.cache is not None else set()
+        if self.config.supervision.uses_pseudo and self.cache is None:
+            raise ValueError(
+                f"{self.dataset_name}: supervision source needs pseudo-labels but no "
+                "pseudolabel_root was given"
+            )
 
     # ----------------------------------------------------------------------------- hooks
     def _reference_pose(self, info: Any) -> np.ndarray:

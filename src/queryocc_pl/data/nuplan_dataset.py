@@ -22,16 +22,15 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from queryocc_pl.data.av2_dataset import LIDAR_SUPERVISION, pseudo_maps, sensor_to_ego_t0
+from queryocc_pl.data.av2_dataset import LIDAR_SUPERVISION
 from queryocc_pl.data.image_transform import ResizeCrop, normalise, read_rgb
-from queryocc_pl.data.keyframe_dataset import KeyframeDataset
+from queryocc_pl.data.keyframe_dataset import KeyframeDataset, pseudo_maps, sensor_to_ego_t0
 from queryocc_pl.data.nuplan_db import NuPlanIndex, NuPlanKeyframe
 from queryocc_pl.data.nuscenes_index import CameraInfo
 from queryocc_pl.data.supervision_builder import (
     FrameObservation,
     SupervisionConfig,
 )
-from queryocc_pl.pseudolabels import PseudoLabelCache
 
 #: PCD ``TYPE`` letter -> numpy kind.
 _PCD_KINDS: Final[dict[str, str]] = {"F": "f", "I": "i", "U": "u"}
@@ -153,15 +152,7 @@ class NuPlanDataset(KeyframeDataset):
         self.dataset_name = dataset_name
         self.items = list(range(len(index.keyframes))) if items is None else list(items)
         self.root = Path(index.sensor_root)
-        self.cache = (
-            PseudoLabelCache(config.pseudolabel_root)
-            if config.pseudolabel_root is not None
-            else None
-        )
-        if config.supervision.uses_pseudo and self.cache is None:
-            raise ValueError(
-                "nuPlan: supervision source needs pseudo-labels but no pseudolabel_root was given"
-            )
+        self._open_cache(config.pseudolabel_root)
 
     def _frame(
         self, info: NuPlanKeyframe, t0: NuPlanKeyframe, t0_inv: np.ndarray
@@ -177,7 +168,7 @@ class NuPlanDataset(KeyframeDataset):
             image_hw=[(c.height_px, c.width_px) for c in cams],
             cam_time_s=torch.tensor([(c.timestamp_us - t0.timestamp_us) * 1e-6 for c in cams]),
         )
-        pseudo_maps(self.cache, sup, cams, frame)
+        pseudo_maps(self.cache, self.cache_products, sup, cams, frame)
         if sup.uses_lidar:
             points = read_nuplan_lidar(self.root / info.lidar_filename)
             points = points[np.linalg.norm(points, axis=1) > self.config.min_lidar_range_m]

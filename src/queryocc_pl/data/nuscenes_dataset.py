@@ -21,7 +21,7 @@ from torch import Tensor
 
 from queryocc_pl.data.batch import QueryOccSample
 from queryocc_pl.data.image_transform import ResizeCrop, normalise, read_rgb
-from queryocc_pl.data.keyframe_dataset import KeyframeDataset
+from queryocc_pl.data.keyframe_dataset import KeyframeDataset, pseudo_maps, sensor_to_ego_t0
 from queryocc_pl.data.nuscenes_index import CameraInfo, KeyframeInfo, NuScenesIndex
 from queryocc_pl.data.sampling import unpack_index
 from queryocc_pl.data.supervision_builder import (
@@ -29,7 +29,6 @@ from queryocc_pl.data.supervision_builder import (
     SupervisionConfig,
 )
 from queryocc_pl.metrics.ray_origins import load_occ3d_labels, rayiou_origins_from_poses
-from queryocc_pl.pseudolabels import PseudoLabelCache
 
 log = logging.getLogger(__name__)
 
@@ -93,15 +92,7 @@ class NuScenesDataset(KeyframeDataset):
         self.config = config
         self.dataset_name = dataset_name
         self.root = Path(index.dataroot)
-        self.cache = (
-            PseudoLabelCache(config.pseudolabel_root)
-            if config.pseudolabel_root is not None
-            else None
-        )
-        if config.supervision.uses_pseudo and self.cache is None:
-            raise ValueError(
-                "supervision source needs pseudo-labels but no pseudolabel_root was given"
-            )
+        self._open_cache(config.pseudolabel_root)
         if config.on_bad_sample not in ("raise", "skip"):
             raise ValueError(
                 f"on_bad_sample must be 'raise' or 'skip', got {config.on_bad_sample!r}"
@@ -115,41 +106,25 @@ class NuScenesDataset(KeyframeDataset):
         return int(self._bad_samples.value)
 
     # ----------------------------------------------------------------------------- geometry
-    @staticmethod
-    def _to_ego_t0(
-        global_SE3_ego_t0_inv: np.ndarray, global_SE3_ego: np.ndarray, ego_SE3_sensor: np.ndarray
-    ) -> Tensor:
-        """sensor -> ego t0, composed in float64 (global coordinates are kilometres)."""
-        return torch.from_numpy(global_SE3_ego_t0_inv @ global_SE3_ego @ ego_SE3_sensor).float()
-
     def _frame(self, info: KeyframeInfo, t0: KeyframeInfo, t0_inv: np.ndarray) -> FrameObservation:
         sup = self.config.supervision
         cams = info.cameras
         frame = FrameObservation(
             time_s=(info.timestamp_us - t0.timestamp_us) * 1e-6,
             ego_SE3_cam=torch.stack(
-                [self._to_ego_t0(t0_inv, c.global_SE3_ego, c.ego_SE3_cam) for c in cams]
+                [sensor_to_ego_t0(t0_inv, c.global_SE3_ego, c.ego_SE3_cam) for c in cams]
             ),
             intrinsics=torch.from_numpy(np.stack([c.intrinsics for c in cams])).float(),
             image_hw=[(c.height_px, c.width_px) for c in cams],
             cam_time_s=torch.tensor([(c.timestamp_us - t0.timestamp_us) * 1e-6 for c in cams]),
         )
-        if self.cache is not None and (sup.uses_pseudo or sup.use_semantics or sup.use_vfm):
-            products = self.cache.products()
-            for c in cams:
-                frame.depth_m.append(self.cache.read_depth(c.filename) if sup.uses_pseudo else None)
-                frame.semantics.append(
-                    self.cache.read_semantics(c.filename)
-                    if sup.use_semantics and "semantics" in products
-                    else None
-                )
-                frame.vfm.append(
-                    self.cache.read_vfm(c.filename) if sup.use_vfm and "vfm" in products else None
-                )
+        # nuScenes-format caches are complete by construction: a recorded product must cover
+        # every image
+        pseudo_maps(self.cache, self.cache_products, sup, cams, frame, require_all=True)
         if sup.uses_lidar:
             points = read_nuscenes_lidar(self.root / info.lidar_filename)
             points = points[np.linalg.norm(points[:, :2], axis=1) > self.config.min_lidar_range_m]
-            ego_t0_SE3_lidar = self._to_ego_t0(t0_inv, info.global_SE3_ego, info.ego_SE3_lidar)
+            ego_t0_SE3_lidar = sensor_to_ego_t0(t0_inv, info.global_SE3_ego, info.ego_SE3_lidar)
             pts = torch.from_numpy(points).float()
             frame.lidar_points = pts @ ego_t0_SE3_lidar[:3, :3].T + ego_t0_SE3_lidar[:3, 3]
             frame.lidar_origin = ego_t0_SE3_lidar[:3, 3].clone()
