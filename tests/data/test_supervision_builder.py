@@ -115,3 +115,17 @@ def test_free_space_queries_lie_on_their_rays() -> None:
     assert torch.equal(q[on_y, 3], torch.full((int(on_y.sum()),), 0.5))
     with pytest.raises(ValueError, match="no free-space ray"):
         free_space_queries(PointCloud.empty(), 4)
+
+
+@pytest.mark.parametrize("stride", [16, 8])
+def test_depth_targets_follow_depth_stride(stride: int) -> None:
+    targets = _build(SupervisionConfig(n_queries=100, depth_stride=stride), _make_frame())
+    assert targets.depth.shape == (1, 32 // stride, 64 // stride)
+    # the lower half sees the wall at 10 m (z-depth), the sky half gives no target
+    lower = targets.depth[0, (32 // stride) // 2 :]
+    assert torch.allclose(lower, torch.full_like(lower, WALL_X_M), atol=1e-3)
+
+
+def test_depth_stride_must_be_an_encoder_stride() -> None:
+    with pytest.raises(ValueError, match="depth_stride must be 8 or 16"):
+        SupervisionConfig(depth_stride=32)

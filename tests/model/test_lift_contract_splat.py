@@ -48,6 +48,22 @@ def test_frustum_centre_pixel_lifts_along_ego_x() -> None:
     assert torch.allclose(points[0, 0, 2, 5, :, 1], -0.32 * lcs.depth_bins_m, atol=1e-4)
 
 
+def test_stride_8_frustum_lifts_stride_8_pixel_centres() -> None:
+    config = LCSConfig(n_depth_bins=8, grid_size=32, fourier_bands=2)
+    lcs = LiftContractSplat(config, channels=4, feature_stride=8)
+    # (68, 36) = 8 * (8.5, 4.5): the centre of stride-8 cell (row 4, col 8).
+    intrinsics, ego_SE3_cam = _make_forward_camera(cx=68.0, cy=36.0)
+    points = lcs.frustum_points((8, 16), intrinsics, ego_SE3_cam)  # image 64 x 128
+    assert points.shape == (1, 1, 8, 16, 8, 3)
+    axis = points[0, 0, 4, 8]
+    expected = torch.stack([lcs.depth_bins_m, torch.zeros(8), torch.full((8,), 1.6)], -1)
+    assert torch.allclose(axis, expected, atol=1e-4)
+    # One cell to the right is 8 px: 8 / 50 of the depth to the ego right; one row down, 8 / 50
+    # of the depth lower.
+    assert torch.allclose(points[0, 0, 4, 9, :, 1], -0.16 * lcs.depth_bins_m, atol=1e-4)
+    assert torch.allclose(points[0, 0, 5, 8, :, 2], 1.6 - 0.16 * lcs.depth_bins_m, atol=1e-4)
+
+
 def test_raw_lss_splat_equals_per_point_python_loop() -> None:
     lcs = _make_lcs(point_encoding=False, z_range_m=(-1.0, 3.0))
     intrinsics, ego_SE3_cam = _make_forward_camera()

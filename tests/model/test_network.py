@@ -160,3 +160,31 @@ def test_config_forward_with_far_queries_is_finite(
     assert scene.bev.shape == (1, 32, 96, 96)
     assert all(bool(v.isfinite().all()) for v in out.values())
     assert bool(scene.lifted_bev.isfinite().all())
+
+
+def test_feature_stride_8_lifts_four_times_the_cells(
+    make_tiny_config: Callable, make_rig: Callable, make_queries: Callable
+) -> None:
+    torch.manual_seed(0)
+    config = make_tiny_config()
+    config.encoder.feature_stride = 8
+    network = QueryOccNetwork(config).eval()
+    assert network.feature_stride == 8
+    scene, out = network(**make_rig(cameras=6), queries=make_queries(n=50))
+    assert scene.depth_logits.shape == (1, 6, 8, 8, 16)  # 64 x 128 input at stride 8
+    assert scene.bev.shape == (1, 16, 32, 32)
+    assert out["occ_logit"].shape == (1, 50)
+    # denser lifting: strictly more BEV cells receive frustum points than at stride 16
+    torch.manual_seed(0)
+    network16 = QueryOccNetwork(make_tiny_config()).eval()
+    scene16, _ = network16(**make_rig(cameras=6), queries=make_queries(n=50))
+    filled8 = int((scene.lifted_bev.abs().sum(1) > 0).sum())
+    filled16 = int((scene16.lifted_bev.abs().sum(1) > 0).sum())
+    assert filled8 > filled16
+
+
+def test_unsupported_feature_stride_is_rejected(make_tiny_config: Callable) -> None:
+    config = make_tiny_config()
+    config.encoder.feature_stride = 4
+    with pytest.raises(ValueError, match=r"encoder\.feature_stride must be one of"):
+        config.__post_init__()

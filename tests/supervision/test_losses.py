@@ -169,6 +169,9 @@ def test_bad_inputs_raise_clear_errors() -> None:
         loss(outputs, occ=t["occ"], sem=t["sem"], vfm=t["vfm"], vfm_mask=t["vfm_mask"])
     with pytest.raises(ValueError, match="depth_logits, depth_target_m and depth_bins_m together"):
         loss(outputs, occ=t["occ"], sem=t["sem"], depth_logits=t["depth_logits"])
+    coarse = {**t, "depth_target_m": t["depth_target_m"][..., ::2, ::2]}
+    with pytest.raises(ValueError, match=r"supervision\.depth_stride must equal"):
+        loss(_make_outputs(), **coarse)
     with pytest.raises(ValueError, match=r"sem must have shape \(2, 12\)"):
         loss(outputs, occ=t["occ"], sem=t["sem"][:, :5])
     with pytest.raises(ValueError, match=r"outputs\['sem_logits'\] is missing"):

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from queryocc_pl.data.av2_dataset import LIDAR_SUPERVISION, AV2Dataset, AV2SampleConfig
 from queryocc_pl.data.av2_index import AV2_RING_CAMERAS, AV2Index, build_av2_index
-from queryocc_pl.data.base_datamodule import QueryOccDataModule
+from queryocc_pl.data.base_datamodule import QueryOccDataModule, spread_items
 from queryocc_pl.data.nuplan_db import read_log_list
 from queryocc_pl.data.supervision_builder import SupervisionConfig
 
@@ -30,7 +30,8 @@ class AV2DataModule(QueryOccDataModule):
         image_size: network input ``[H, W]``.
         supervision: how queries are made (default lidar).
         horizon_fraction: where the principal-point row lands in the crop (see ``av2_dataset``).
-        max_train_samples, max_val_samples: keep only the first N keyframes (quick runs).
+        max_train_samples, max_val_samples: keep only N keyframes, spread evenly over the
+            split's scenes (quick runs).
         dataset_name: provenance written into each sample.
         **loader: see :class:`QueryOccDataModule`.
     """
@@ -104,7 +105,7 @@ class AV2DataModule(QueryOccDataModule):
             horizon_fraction=self.horizon_fraction,
         )
         index = self._index(stage)
-        items = None if limit is None else list(range(min(limit, len(index.keyframes))))
+        items = spread_items(len(index.keyframes), limit)
         return AV2Dataset(index, config, dataset_name=self.dataset_name, items=items)
 
     def setup(self, stage: str | None = None) -> None:

@@ -116,7 +116,6 @@ class AV2SampleConfig:
         image_hw: network input ``(H, W)``.
         supervision: how queries are made; ``lidar`` is the natural source for AV2.
         pseudolabel_root: the AV2 pseudo-label cache, or None.
-        feature_stride: stride of the depth targets.
         seed: seeds the per-sample query draws.
         min_lidar_range_m: drop returns nearer than this to their own lidar (own body, rain).
         horizon_fraction: see :func:`horizon_resize_crop`.
@@ -125,7 +124,6 @@ class AV2SampleConfig:
     image_hw: tuple[int, int] = (224, 704)
     supervision: SupervisionConfig = LIDAR_SUPERVISION
     pseudolabel_root: str | None = None
-    feature_stride: int = 16
     seed: int = 0
     min_lidar_range_m: float = 1.0
     horizon_fraction: float = 0.3

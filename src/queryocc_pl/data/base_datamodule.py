@@ -23,6 +23,21 @@ from queryocc_pl.data.batch import collate_samples
 from queryocc_pl.data.sampling import EpochIndexSampler, ResumableDataLoader
 
 
+def spread_items(n_keyframes: int, limit: int | None) -> list[int] | None:
+    """``limit`` keyframe indices spread evenly over ``range(n_keyframes)`` (``None``: all).
+
+    A quick run's ``max_*_samples`` keyframes then come from every scene of the split instead of
+    the first scene only (keyframes are indexed scene by scene).
+    """
+    if limit is None:
+        return None
+    if limit < 1:
+        raise ValueError(f"max_*_samples must be >= 1 or null, got {limit}")
+    if limit >= n_keyframes:
+        return list(range(n_keyframes))
+    return [i * n_keyframes // limit for i in range(limit)]
+
+
 class QueryOccDataModule(LightningDataModule):
     """Loader settings shared by all datasets.
 

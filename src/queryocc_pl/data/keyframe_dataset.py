@@ -72,7 +72,7 @@ class KeyframeDataset(Dataset[QueryOccSample]):
     """Base of the keyframe datasets.
 
     Subclasses set ``index`` (with ``keyframes`` and ``neighbour(i, offset)``), ``items`` (the
-    keyframe indices served), ``config`` (with ``seed``, ``image_hw``, ``feature_stride`` and
+    keyframe indices served), ``config`` (with ``seed``, ``image_hw`` and
     ``supervision``) and ``dataset_name``, call :meth:`_open_cache`, and implement the hooks
     below.
     """
@@ -140,7 +140,6 @@ class KeyframeDataset(Dataset[QueryOccSample]):
             input_hw=self.config.image_hw,
             config=self.config.supervision,
             generator=generator,
-            feature_stride=self.config.feature_stride,
             where=f"{self.dataset_name} sample {info.token}",
         )
         return QueryOccSample(

@@ -17,7 +17,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from queryocc_pl.data.av2_dataset import LIDAR_SUPERVISION
-from queryocc_pl.data.base_datamodule import QueryOccDataModule
+from queryocc_pl.data.base_datamodule import QueryOccDataModule, spread_items
 from queryocc_pl.data.nuplan_dataset import NuPlanDataset, NuPlanSampleConfig
 from queryocc_pl.data.nuplan_db import (
     NUPLAN_CAMERAS,
@@ -41,7 +41,8 @@ class NuPlanDataModule(QueryOccDataModule):
         pseudolabel_root: pseudo-label cache (default ``<root>/pseudolabels`` when it exists).
         image_size: network input ``[H, W]``.
         supervision: how queries are made (default lidar).
-        max_train_samples, max_val_samples: keep only the first N keyframes (quick runs).
+        max_train_samples, max_val_samples: keep only N keyframes, spread evenly over the
+            split's scenes (quick runs).
         dataset_name: provenance written into each sample.
         **loader: see :class:`QueryOccDataModule`.
     """
@@ -117,7 +118,7 @@ class NuPlanDataModule(QueryOccDataModule):
             seed=self.seed,
         )
         index = self._index(stage)
-        items = None if limit is None else list(range(min(limit, len(index.keyframes))))
+        items = spread_items(len(index.keyframes), limit)
         return NuPlanDataset(index, config, dataset_name=self.dataset_name, items=items)
 
     def setup(self, stage: str | None = None) -> None:

@@ -117,7 +117,6 @@ class NuPlanSampleConfig:
         image_hw: network input ``(H, W)``.
         supervision: how queries are made; ``lidar`` is the natural source for nuPlan.
         pseudolabel_root: the nuPlan pseudo-label cache, or None.
-        feature_stride: stride of the depth targets.
         seed: seeds the per-sample query draws.
         min_lidar_range_m: drop returns nearer than this to the lidar (the ego vehicle's body).
     """
@@ -125,7 +124,6 @@ class NuPlanSampleConfig:
     image_hw: tuple[int, int] = (224, 704)
     supervision: SupervisionConfig = LIDAR_SUPERVISION
     pseudolabel_root: str | None = None
-    feature_stride: int = 16
     seed: int = 0
     min_lidar_range_m: float = 1.0
 

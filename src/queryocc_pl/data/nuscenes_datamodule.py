@@ -12,7 +12,7 @@ import logging
 from pathlib import Path
 from typing import Literal
 
-from queryocc_pl.data.base_datamodule import QueryOccDataModule
+from queryocc_pl.data.base_datamodule import QueryOccDataModule, spread_items
 from queryocc_pl.data.nuscenes_dataset import NuScenesDataset, NuScenesSampleConfig
 from queryocc_pl.data.nuscenes_index import NuScenesIndex, build_nuscenes_index, load_nuscenes
 from queryocc_pl.data.supervision_builder import SupervisionConfig
@@ -49,7 +49,8 @@ class NuScenesDataModule(QueryOccDataModule):
         occ3d_root: Occ3D ``gts`` folder (default ``<dataroot>/gts``).
         image_size: network input ``[H, W]``.
         supervision: how queries are made (source, window, counts); paper defaults if None.
-        max_train_samples, max_val_samples: keep only the first N keyframes (quick runs).
+        max_train_samples, max_val_samples: keep only N keyframes, spread evenly over the
+            split's scenes (quick runs).
         dataset_name: provenance written into each sample.
         on_bad_sample: ``raise`` (default) stops at a missing/corrupt image, lidar or
             pseudo-label file with an error naming it; ``skip`` replaces such a sample by the
@@ -127,7 +128,7 @@ class NuScenesDataModule(QueryOccDataModule):
         index = self._index(split)
         # a limit keeps the whole scenes indexed (temporal neighbours, RayIoU origins) and only
         # restricts which keyframes are items
-        items = None if limit is None else list(range(min(limit, len(index.keyframes))))
+        items = spread_items(len(index.keyframes), limit)
         return NuScenesDataset(index, config, dataset_name=self.dataset_name, items=items)
 
     def setup(self, stage: str | None = None) -> None:

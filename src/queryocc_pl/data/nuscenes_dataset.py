@@ -62,7 +62,6 @@ class NuScenesSampleConfig:
     with_eval_targets: bool = False
     occ3d_root: str | None = None
     pseudolabel_root: str | None = None
-    feature_stride: int = 16
     seed: int = 0
     min_lidar_range_m: float = 1.0  # drop returns from the ego vehicle's own body
     on_bad_sample: Literal["raise", "skip"] = "raise"

@@ -65,6 +65,8 @@ class SupervisionConfig:
             (uniform in the swept volume, more negatives in far free space).
         use_semantics: take semantic labels from the cache when it has them.
         use_vfm: take VFM features from the cache when it has them.
+        depth_stride: input pixels per depth-target cell; must equal the network's
+            ``encoder.feature_stride`` (16, or 8 for a denser frustum at small inputs).
     """
 
     source: SupervisionSource = "pseudo"
@@ -84,6 +86,7 @@ class SupervisionConfig:
     negative_sampling: Literal["ray", "volume"] = "ray"
     use_semantics: bool = True
     use_vfm: bool = False
+    depth_stride: int = 16
 
     def __post_init__(self) -> None:
         if self.source not in ("pseudo", "lidar", "union"):
@@ -96,6 +99,11 @@ class SupervisionConfig:
             )
         if self.points_per_frame < 1 or self.n_queries < 2:
             raise ValueError("supervision.points_per_frame must be >= 1 and n_queries >= 2")
+        if self.depth_stride not in (8, 16):
+            raise ValueError(
+                f"supervision.depth_stride must be 8 or 16 (the encoder's feature_stride), got "
+                f"{self.depth_stride}"
+            )
 
     @property
     def uses_pseudo(self) -> bool:
@@ -238,7 +246,6 @@ def build_supervision(
     input_hw: tuple[int, int],
     config: SupervisionConfig,
     generator: torch.Generator,
-    feature_stride: int = 16,
     where: str = "sample",
 ) -> SupervisionTargets:
     """Queries, targets and depth targets of one sample.
@@ -247,7 +254,7 @@ def build_supervision(
         frames: the window's frames (any order); ``frames[current]`` is the input frame.
         input_ego_SE3_cam, input_intrinsics: ``(n, 4, 4)``, ``(n, 3, 3)`` of the network input
             images (after resize/crop), for the depth targets.
-        input_hw: network input ``(H, W)``.
+        input_hw: network input ``(H, W)``; depth targets are at ``config.depth_stride``.
         where: names the sample in error messages.
 
     Raises:
@@ -306,6 +313,7 @@ def build_supervision(
                 PointCloud.concat(free_rays), n_free, generator, config.negative_sampling
             )
     n_cams = input_ego_SE3_cam.shape[0]
+    feature_stride = config.depth_stride
     hf, wf = input_hw[0] // feature_stride, input_hw[1] // feature_stride
     if depth_source is not None and len(depth_source):
         depth = depth_targets(

@@ -23,10 +23,13 @@ from typing import Any, Literal
 
 import yaml
 
+#: Strides the encoder can fuse its stages to (the input must be divisible by 16 either way).
+FEATURE_STRIDES: tuple[int, ...] = (8, 16)
+
 
 @dataclass
 class EncoderConfig:
-    """Image encoder E: a timm backbone fused to one stride-16 map plus a calibration MLP.
+    """Image encoder E: a timm backbone fused to one stride-16 (or 8) map plus a calibration MLP.
 
     Attributes:
         backbone: timm model name, optionally with a pretrained tag
@@ -39,6 +42,9 @@ class EncoderConfig:
         calib_hidden_dim: width of the camera-calibration MLP.
         skip_padded_cameras: run the backbone only on real cameras, so padded cameras cannot
             touch BatchNorm statistics in training (costs one host sync per forward).
+        feature_stride: input pixels per feature cell: 16 (the paper) or 8, four times the
+            frustum points for small CPU inputs (the data's ``supervision.depth_stride`` must
+            match).
         zero_init_last: keep timm's zero init of the last norm in each residual block when
             training from scratch (off by default: with it, the rest of each block gets no
             gradient on the first step).
@@ -51,6 +57,7 @@ class EncoderConfig:
     calib_hidden_dim: int = 64
     skip_padded_cameras: bool = True
     zero_init_last: bool = False
+    feature_stride: int = 16
 
 
 @dataclass
@@ -164,6 +171,11 @@ class NetworkConfig:
             )
         if self.lcs.grid_size < 8:
             raise ValueError(f"network.lcs.grid_size must be >= 8, got {self.lcs.grid_size}")
+        if self.encoder.feature_stride not in FEATURE_STRIDES:
+            raise ValueError(
+                f"network.encoder.feature_stride must be one of {FEATURE_STRIDES}, got "
+                f"{self.encoder.feature_stride}"
+            )
         if self.bev.n_deformable_layers > 0 and self.hidden_dim % self.bev.n_heads != 0:
             raise ValueError(
                 f"network.hidden_dim ({self.hidden_dim}) must be divisible by "

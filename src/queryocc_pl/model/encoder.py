@@ -3,7 +3,8 @@
 Any timm model that supports ``features_only=True`` works (ResNet-18/34/50/101, ConvNeXt-T/S/B).
 Stages of stride 8, 16 and 32 are projected to the hidden width by 1x1 laterals, resized to the
 stride-16 grid (area-pooling from stride 8, bilinear from stride 32) and summed, then mixed by a
-3x3 convolution. Images of any H, W divisible by 16 are accepted: the stride-32 stage of an
+3x3 convolution. With ``feature_stride: 8`` the same stages are fused on the stride-8 grid
+(bilinear from 16 and 32) instead, for four times the lifted frustum points at small inputs. Images of any H, W divisible by 16 are accepted: the stride-32 stage of an
 odd ``H/16`` is simply resized to ``H/16``.
 
 Camera calibration: a small MLP reads each camera's intrinsics normalised by the image size
@@ -24,6 +25,7 @@ from torch import Tensor, nn
 
 from queryocc_pl.model.config import EncoderConfig
 
+#: The paper's feature stride (``EncoderConfig.feature_stride`` may choose 8 instead).
 FEATURE_STRIDE: Final = 16
 _FUSED_STRIDES: Final = (8, 16, 32)
 
@@ -145,7 +147,7 @@ class CalibrationFiLM(nn.Module):
 
 
 class ImageEncoder(nn.Module):
-    """E: per-view stride-16 features of width ``channels``, conditioned on the calibration."""
+    """E: per-view stride-16 (or 8) features of width ``channels``, conditioned on the calibration."""
 
     def __init__(self, config: EncoderConfig, channels: int) -> None:
         super().__init__()
@@ -160,17 +162,18 @@ class ImageEncoder(nn.Module):
             nn.SiLU(),
         )
         self.calibration = CalibrationFiLM(channels, config.calib_hidden_dim)
+        self.feature_stride = config.feature_stride
 
     def _backbone_features(self, images: Float[Tensor, "m 3 H W"]) -> Float[Tensor, "m c h w"]:
         height, width = images.shape[-2:]
-        size = (height // FEATURE_STRIDE, width // FEATURE_STRIDE)
+        size = (height // self.feature_stride, width // self.feature_stride)
         fused = None
         levels = self.backbone(images)
         for lateral, stride, index in zip(self.laterals, self.strides, self.selected, strict=True):
             level = levels[index]
             x = lateral(level)
             if x.shape[-2:] != size:
-                if stride < FEATURE_STRIDE:
+                if stride < self.feature_stride:
                     x = F.adaptive_avg_pool2d(x, size)
                 else:
                     x = F.interpolate(x, size=size, mode="bilinear", align_corners=False)

@@ -1,8 +1,8 @@
 """Lift-contract-splat G (paper sec. 3.1): depth head, lifting, point encoding, contraction, splat.
 
-Per camera and stride-16 pixel, a categorical depth head predicts ``p_d`` over the depth bins
-(log-linear with an infinity bin, or uniform for the LSS ablation) beside a context feature
-``eps``. Each pixel centre (``16 * (j + 0.5)`` px in the pinhole convention of
+Per camera and feature pixel (stride 16, or 8), a categorical depth head predicts ``p_d`` over
+the depth bins (log-linear with an infinity bin, or uniform for the LSS ablation) beside a
+context feature ``eps``. Each pixel centre (``stride * (j + 0.5)`` px in the pinhole convention of
 :mod:`queryocc_pl.geometry.pinhole`) is lifted to one point per bin centre (z-depth), moved to
 ego(t0) by ``ego_SE3_cam``, and carries either the point encoding ``P`` or LSS's raw
 ``p_d * eps``. Points of padded cameras or outside ``z_range_m`` are masked (bin centres are
@@ -73,13 +73,16 @@ class LiftedFrustum:
 
 
 class LiftContractSplat(nn.Module):
-    """G: from per-view stride-16 features to the contracted BEV grid."""
+    """G: from per-view stride-16 (or 8) features to the contracted BEV grid."""
 
     depth_bins_m: Tensor
 
-    def __init__(self, config: LCSConfig, channels: int) -> None:
+    def __init__(
+        self, config: LCSConfig, channels: int, feature_stride: int = FEATURE_STRIDE
+    ) -> None:
         super().__init__()
         self.config = config
+        self.feature_stride = feature_stride
         self.grid = grid_spec(config)
         self.channels = channels
         self.register_buffer("depth_bins_m", make_depth_bins(config))
@@ -109,8 +112,8 @@ class LiftContractSplat(nn.Module):
         """Ego(t0) position of every (pixel centre, depth bin) point, metres."""
         h, w = feature_hw
         device = intrinsics.device
-        v_px = (torch.arange(h, device=device, dtype=torch.float32) + 0.5) * FEATURE_STRIDE
-        u_px = (torch.arange(w, device=device, dtype=torch.float32) + 0.5) * FEATURE_STRIDE
+        v_px = (torch.arange(h, device=device, dtype=torch.float32) + 0.5) * self.feature_stride
+        u_px = (torch.arange(w, device=device, dtype=torch.float32) + 0.5) * self.feature_stride
         depth_m = self.depth_bins_m.float()
         d = depth_m.numel()
         vv, uu, dd = torch.meshgrid(v_px, u_px, depth_m, indexing="ij")  # (h, w, d) each
@@ -132,7 +135,7 @@ class LiftContractSplat(nn.Module):
         """Lift, encode, contract and splat all cameras of the batch.
 
         Args:
-            features: stride-16 image features (padded cameras are masked here anyway).
+            features: image features at ``feature_stride`` (padded cameras are masked here anyway).
             camera_mask: real cameras.
             intrinsics: px, of the full-resolution input image.
             ego_SE3_cam: camera -> ego(t0).

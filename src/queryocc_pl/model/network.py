@@ -17,7 +17,7 @@ from torch import Tensor, nn
 from queryocc_pl.model.bev import BEVProcessor
 from queryocc_pl.model.config import NetworkConfig
 from queryocc_pl.model.decoder import QueryDecoder
-from queryocc_pl.model.encoder import FEATURE_STRIDE, ImageEncoder
+from queryocc_pl.model.encoder import ImageEncoder
 from queryocc_pl.model.lift_contract_splat import LiftContractSplat
 
 
@@ -44,14 +44,14 @@ class QueryOccNetwork(nn.Module):
         self.config = config
         c = config.hidden_dim
         self.encoder = ImageEncoder(config.encoder, c)
-        self.lcs = LiftContractSplat(config.lcs, c)
+        self.lcs = LiftContractSplat(config.lcs, c, config.encoder.feature_stride)
         self.bev = BEVProcessor(config.bev, c, self.lcs.grid)
         self.decoder = QueryDecoder(config.decoder, c, self.lcs.grid, config.lcs.z_range_m)
 
     @property
     def feature_stride(self) -> int:
-        """Image pixels per depth-logit / feature pixel (16)."""
-        return FEATURE_STRIDE
+        """Image pixels per depth-logit / feature pixel (``encoder.feature_stride``, 16 or 8)."""
+        return self.config.encoder.feature_stride
 
     @property
     def depth_bins_m(self) -> Float[Tensor, " n_bins"]:

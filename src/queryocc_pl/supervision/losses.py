@@ -192,6 +192,12 @@ class QueryOccLoss(nn.Module):
                 )
             n, _, h, w = depth_logits.shape[1:]
             _expect("depth_logits", depth_logits, (b, n, depth_bins_m.shape[0], h, w))
+            if tuple(depth_target_m.shape[2:]) != (h, w):
+                raise ValueError(
+                    f"QueryOccLoss: depth targets are {tuple(depth_target_m.shape[2:])} cells per "
+                    f"camera but the depth head predicts {(h, w)}: the data's "
+                    "supervision.depth_stride must equal the network's encoder.feature_stride"
+                )
             _expect("depth_target_m", depth_target_m, (b, n, h, w))
             valid = torch.isfinite(depth_target_m) & (depth_target_m > 0)
             if camera_mask is not None:
