@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -121,9 +123,23 @@ def test_free_space_queries_lie_on_their_rays() -> None:
 def test_depth_targets_follow_depth_stride(stride: int) -> None:
     targets = _build(SupervisionConfig(n_queries=100, depth_stride=stride), _make_frame())
     assert targets.depth.shape == (1, 32 // stride, 64 // stride)
-    # the lower half sees the wall at 10 m (z-depth), the sky half gives no target
-    lower = targets.depth[0, (32 // stride) // 2 :]
+    # the lower half sees the wall at 10 m (z-depth); the sky half keeps its far pseudo depth,
+    # so the depth head learns the infinity bin there
+    rows = 32 // stride
+    lower, upper = targets.depth[0, rows // 2 :], targets.depth[0, : rows // 2]
     assert torch.allclose(lower, torch.full_like(lower, WALL_X_M), atol=1e-3)
+    assert torch.allclose(upper, torch.full_like(upper, 300.0), rtol=1e-3)
+
+
+def test_lidar_source_has_no_sky_depth_target() -> None:
+    frame = replace(
+        _make_frame(),
+        lidar_points=torch.tensor([[WALL_X_M, 0.0, -1.0]]),
+        lidar_origin=torch.zeros(3),
+        lidar_time_s=0.0,
+    )
+    targets = _build(SupervisionConfig(source="lidar", n_queries=100), frame)
+    assert int((targets.depth > 0).sum()) == 1  # the one lidar return, no sky target
 
 
 def test_depth_stride_must_be_an_encoder_stride() -> None:

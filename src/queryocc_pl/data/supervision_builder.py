@@ -165,8 +165,9 @@ def _map_intrinsics(
 
 def _pseudo_cloud(
     frame: FrameObservation, config: SupervisionConfig
-) -> tuple[PointCloud, PointCloud]:
-    """(surface points, free-space rays truncated at ``max_depth_m``) lifted from pseudo depth."""
+) -> tuple[PointCloud, PointCloud, PointCloud]:
+    """Lifted pseudo depth: (surface points, free-space rays truncated at ``free_ray_length_m``,
+    the points of those rays at their own far depth)."""
     clouds = []
     n_cams = frame.ego_SE3_cam.shape[0]
     for i in range(n_cams):
@@ -192,18 +193,18 @@ def _pseudo_cloud(
             )
         )
     if not clouds:
-        return PointCloud.empty(), PointCloud.empty()
+        return PointCloud.empty(), PointCloud.empty(), PointCloud.empty()
     cloud = PointCloud.concat(clouds)
     ray = cloud.points_ego - cloud.origins_ego
     range_m = ray.norm(dim=1)
     far = range_m > config.max_depth_m
     if not bool(far.any()):
-        return cloud, PointCloud.empty()
-    free = cloud.select(far)
+        return cloud, PointCloud.empty(), PointCloud.empty()
+    far_points = cloud.select(far)
     length_m = config.max_depth_m if config.free_ray_length_m is None else config.free_ray_length_m
     scale = (min(length_m, config.max_depth_m) / range_m[far]).unsqueeze(1)
-    free = replace(free, points_ego=free.origins_ego + ray[far] * scale)
-    return cloud.select(~far), free
+    free = replace(far_points, points_ego=far_points.origins_ego + ray[far] * scale)
+    return cloud.select(~far), free, far_points
 
 
 def _lidar_cloud(frame: FrameObservation, config: SupervisionConfig) -> PointCloud:
@@ -266,8 +267,9 @@ def build_supervision(
     depth_source: PointCloud | None = None
     for f, frame in enumerate(frames):
         parts = []
+        far_points = PointCloud.empty()
         if config.uses_pseudo:
-            surface, free = _pseudo_cloud(frame, config)
+            surface, free, far_points = _pseudo_cloud(frame, config)
             parts.append(surface)
             n_surface_px += len(surface)
             n_free_px += len(free)
@@ -277,8 +279,14 @@ def build_supervision(
             parts.append(_lidar_cloud(frame, config))
         cloud = PointCloud.concat(parts) if len(parts) > 1 else parts[0]
         if f == current:
-            # The paper supervises depth with lidar when lidar is the source, else with pseudo depth.
-            depth_source = parts[-1] if config.uses_lidar else parts[0]
+            # The paper supervises depth with lidar when lidar is the source, else with pseudo
+            # depth, including the far limit of sky pixels: they train the infinity bin.
+            if config.uses_lidar:
+                depth_source = parts[-1]
+            else:
+                depth_source = (
+                    PointCloud.concat([parts[0], far_points]) if len(far_points) else parts[0]
+                )
         if len(cloud):
             per_frame.append(
                 subsample(
