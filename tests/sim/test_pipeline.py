@@ -275,10 +275,12 @@ def test_noise_models() -> None:
 
 
 def test_every_trained_class_appears_in_a_default_scene() -> None:
-    """All 15 classes in the Occ3D GT of one default-length scene (5 of its 20 keyframes)."""
-    world = generate_world(np.random.default_rng(np.random.SeedSequence([0, 0, 0])), 20)
+    """All 15 classes in the Occ3D GT of one default-length scene (4 of its 10 keyframes)."""
+    frames = SimConfig().frames
+    assert frames == 10
+    world = generate_world(np.random.default_rng(np.random.SeedSequence([0, 0, 0])), frames)
     seen: set[int] = set()
-    for k in (0, 5, 10, 15, 19):
+    for k in (0, 3, 6, 9):
         t = k * KEYFRAME_PERIOD_S
         sem = occupancy_semantics(world.primitives_at(t), world.ground, world.town_SE3_ego(t))
         seen |= set(np.unique(sem).tolist())

@@ -3,7 +3,7 @@
 It runs exactly the commands a user would type (``queryocc-sim``, ``queryocc-cli fit``,
 ``queryocc-cli test``), in one process so the best checkpoint of the fit is known to the test::
 
-    queryocc-sim --out data/simtown --scenes 8 --frames 20 --seed 0 --val-scenes 2
+    queryocc-sim --out data/simtown --scenes 16 --frames 10 --seed 0 --val-scenes 4
     queryocc-cli fit  --config configs/demo.yaml
     queryocc-cli test --config configs/demo.yaml --ckpt_path <best checkpoint of the fit>
 """
@@ -18,7 +18,12 @@ from pathlib import Path
 
 from queryocc_pl.cli.main import cli_main
 
-DEFAULT_SIM_ARGS = ["--scenes", "8", "--frames", "20", "--seed", "0", "--val-scenes", "2"]
+#: The demo's simtown split: many short scenes, so that built blocks, parks and plazas all occur in
+#: training (8 scenes x 20 frames left the val parks unlike anything trained on).
+DEMO_SIM = {"scenes": 16, "frames": 10, "seed": 0, "val_scenes": 4}
+DEFAULT_SIM_ARGS = [
+    arg for key, value in DEMO_SIM.items() for arg in (f"--{key.replace('_', '-')}", str(value))
+]
 SUMMARY_KEYS = ("RayIoU", "RayIoU@1", "RayIoU@2", "RayIoU@4", "mIoU", "mIoU_dynamic", "IoU_geo")
 
 
@@ -35,6 +40,10 @@ def main(argv: list[str] | None = None) -> int:
     start = time.perf_counter()
 
     data = Path(args.data)
+    mismatch = _other_simtown(data)
+    if mismatch:
+        print(f"[demo] {mismatch}", file=sys.stderr)
+        return 2
     if not (data / "v1.0-simtown" / "sample.json").is_file():
         from queryocc_pl.sim.cli import main as sim_main
 
@@ -64,6 +73,24 @@ def main(argv: list[str] | None = None) -> int:
     print(f"[demo] checkpoint: {best}")
     print(f"[demo] total time {time.perf_counter() - start:.0f} s")
     return 0
+
+
+def _other_simtown(data: Path) -> str | None:
+    """Why ``data`` cannot serve as the demo's simtown split (None if it can, or is absent)."""
+    record = data / "SIMTOWN.json"
+    if not record.is_file():
+        return None
+    try:
+        params = json.loads(record.read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        return f"{record} is unreadable ({err}); delete {data} to regenerate it"
+    found = {key: params.get(key) for key in DEMO_SIM}
+    if found == DEMO_SIM:
+        return None
+    return (
+        f"{data} holds a simtown generated with {found}, but the demo trains on {DEMO_SIM}: "
+        f"move or delete {data} to regenerate it, or pass --data DIR for a new folder"
+    )
 
 
 if __name__ == "__main__":

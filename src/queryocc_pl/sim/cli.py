@@ -2,7 +2,7 @@
 
 Example::
 
-    queryocc-sim --out data/simtown --scenes 8 --frames 20 --seed 0 --val-scenes 2
+    queryocc-sim --out data/simtown --scenes 16 --frames 10 --seed 0 --val-scenes 4
 
 Cameras are rendered at keyframes only (2 Hz); the lidar also at ``--sweeps`` non-key sweeps
 between keyframes. A rerun with the same parameters skips finished scenes; the tables are
@@ -12,7 +12,7 @@ written after the last scene.
 nuPlan layout instead (``queryocc_pl.sim.export_av2`` / ``export_nuplan``: their own camera rigs,
 lidar only unless ``--pseudolabels``)::
 
-    queryocc-sim --format av2 --out data/simtown-av2 --scenes 8 --frames 20 --seed 0 --val-scenes 2
+    queryocc-sim --format av2 --out data/simtown-av2 --scenes 16 --frames 10 --seed 0 --val-scenes 4
 """
 
 from __future__ import annotations

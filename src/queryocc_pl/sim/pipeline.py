@@ -41,13 +41,14 @@ STREAM_NOISE: Final[int] = 1
 class SimConfig:
     """All parameters of a simtown dataset (recorded in ``SIMTOWN.json``)."""
 
-    scenes: int = 8
-    frames: int = 20
+    # the demo's split: many short scenes, so every block type (built, park, plaza) is trained on
+    scenes: int = 16
+    frames: int = 10
     seed: int = 0
     image_width: int = 400
     image_height: int = 225
     sweeps: int = 1
-    val_scenes: int = 2
+    val_scenes: int = 4
     depth_noise: float = 0.0
     label_flip: float = 0.0
     label_scale: float = 1.0

@@ -1,0 +1,34 @@
+"""``make demo`` refuses a cached simtown of other parameters instead of training on it."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from queryocc_pl.cli.demo import DEFAULT_SIM_ARGS, DEMO_SIM, _other_simtown, main
+
+
+def test_absent_or_matching_simtown_is_accepted(tmp_path: Path) -> None:
+    assert _other_simtown(tmp_path / "missing") is None
+    (tmp_path / "SIMTOWN.json").write_text(json.dumps({**DEMO_SIM, "image_width": 400}))
+    assert _other_simtown(tmp_path) is None
+    assert DEFAULT_SIM_ARGS[:2] == ["--scenes", str(DEMO_SIM["scenes"])]
+    assert "--val-scenes" in DEFAULT_SIM_ARGS
+
+
+def test_other_parameters_are_refused_with_the_folder_named(tmp_path: Path, capsys) -> None:
+    (tmp_path / "SIMTOWN.json").write_text(json.dumps({**DEMO_SIM, "scenes": 8, "frames": 20}))
+    why = _other_simtown(tmp_path)
+    assert why is not None
+    assert str(tmp_path) in why
+    assert "'scenes': 8" in why
+    assert main(["--data", str(tmp_path)]) == 2  # refused before any generation or training
+    assert "move or delete" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["SIMTOWN.json"]  # nothing touched
+
+
+def test_unreadable_record_is_reported(tmp_path: Path) -> None:
+    (tmp_path / "SIMTOWN.json").write_text("{not json")
+    why = _other_simtown(tmp_path)
+    assert why is not None
+    assert "unreadable" in why
