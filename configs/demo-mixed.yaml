@@ -83,6 +83,7 @@ data:
             offsets: [-2, -1, 0, 1, 2]
             points_per_frame: 6000
             n_queries: 40000
+            depth_stride: 8  # model/tiny.yaml lifts stride-8 features
       - class_path: queryocc_pl.data.av2_datamodule.AV2DataModule
         init_args:
           root: data/simtown-mixed/av2
@@ -94,6 +95,7 @@ data:
             offsets: [-2, -1, 0, 1, 2]
             points_per_frame: 6000
             n_queries: 40000
+            depth_stride: 8  # model/tiny.yaml lifts stride-8 features
       - class_path: queryocc_pl.data.nuplan_datamodule.NuPlanDataModule
         init_args:
           root: data/simtown-mixed/nuplan
@@ -107,3 +109,4 @@ data:
             offsets: [-2, -1, 0, 1, 2]
             points_per_frame: 6000
             n_queries: 40000
+            depth_stride: 8  # model/tiny.yaml lifts stride-8 features

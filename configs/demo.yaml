@@ -5,8 +5,8 @@ seed_everything: 0
 trainer:
   accelerator: cpu
   devices: 1
-  max_steps: 400
-  val_check_interval: 200
+  max_steps: 800
+  val_check_interval: 400
   check_val_every_n_epoch: null
   limit_val_batches: 8
   log_every_n_steps: 10
@@ -34,7 +34,7 @@ trainer:
     - class_path: queryocc_pl.callbacks.Throughput
     - class_path: queryocc_pl.callbacks.OccupancyPictures
       init_args:
-        every_n_steps: 100
+        every_n_steps: 200
 model: model/tiny.yaml
 data:
   class_path: queryocc_pl.data.nuscenes_datamodule.NuScenesDataModule
@@ -44,7 +44,7 @@ data:
     train_split: train
     val_split: val
     image_size: [96, 256]
-    batch_size: 2
+    batch_size: 1             # 800 updates of one sample learn more than 400 of two, same time
     eval_batch_size: 1
     num_workers: 1
     pin_memory: false
@@ -54,5 +54,6 @@ data:
       offsets: [-2, -1, 0, 1, 2]
       points_per_frame: 6000
       n_queries: 40000
+      depth_stride: 8           # model/tiny.yaml lifts stride-8 features (encoder.feature_stride)
       free_ray_length_m: 50.0   # sky rays end at 50 m: their negatives land in the evaluated volume
       negative_sampling: volume # as many negatives per m^3 far away as near (see SupervisionConfig)

@@ -8,12 +8,17 @@ init_args:
   lr: 3.0e-3
   encoder_lr: 3.0e-3
   warmup_steps: 30
+  # voxels above this probability are occupied; chosen on the simtown *train* split, where
+  # RayIoU peaks at 0.7-0.75 (queries are half free, half occupied, but free voxels outnumber
+  # occupied ones ~20:1 in the evaluated volume, so an unsure model's 0.5 is far too eager)
+  occ_threshold: 0.7
   network:
     hidden_dim: 32
     encoder:
       backbone: regnetx_002
       pretrained: false
       calib_hidden_dim: 32
+      feature_stride: 8       # as tiny.yaml: only the lifting differs
     lcs:
       depth_bins: uniform
       n_depth_bins: 24
@@ -24,7 +29,7 @@ init_args:
       grid_size: 96          # 0.83 m cells over +-40 m
       point_encoding: false
     bev:
-      n_resblocks: 2
+      n_resblocks: 4
       n_deformable_layers: 1
       attention_strides: [2, 4]
       n_heads: 4
@@ -32,6 +37,6 @@ init_args:
       dynamic_kernels: 2
     decoder:
       n_offsets: 2
-      n_refine_blocks: 1
+      n_refine_blocks: 2
       fourier_bands: 8
       vfm_dim: 0

@@ -8,12 +8,17 @@ init_args:
   lr: 3.0e-3
   encoder_lr: 3.0e-3
   warmup_steps: 30
+  # voxels above this probability are occupied; chosen on the simtown *train* split, where
+  # RayIoU peaks at 0.7-0.75 (queries are half free, half occupied, but free voxels outnumber
+  # occupied ones ~20:1 in the evaluated volume, so an unsure model's 0.5 is far too eager)
+  occ_threshold: 0.7
   network:
     hidden_dim: 32
     encoder:
       backbone: regnetx_002   # 2.3 M params; resnet18 also works (about 0.2 s slower per CPU step)
       pretrained: false
       calib_hidden_dim: 32
+      feature_stride: 8       # 12x32 cells per 96x256 camera: 4x the frustum points of stride 16
     lcs:
       depth_bins: log_linear
       n_depth_bins: 24
@@ -22,7 +27,7 @@ init_args:
       point_encoding: true
       fourier_bands: 8
     bev:
-      n_resblocks: 2
+      n_resblocks: 4
       n_deformable_layers: 1
       attention_strides: [2, 4]
       n_heads: 4
@@ -30,6 +35,6 @@ init_args:
       dynamic_kernels: 2
     decoder:
       n_offsets: 2
-      n_refine_blocks: 1
+      n_refine_blocks: 2
       fourier_bands: 8
       vfm_dim: 0

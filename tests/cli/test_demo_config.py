@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from queryocc_pl.cli.main import cli_main
+from queryocc_pl.model.lightning_module import run_report_dir
 
 CONFIG = str(Path(__file__).parents[2] / "configs" / "demo.yaml")
 
@@ -52,7 +53,11 @@ def test_demo_config_fits_and_tests(simtown_root: Path, tmp_path: Path) -> None:
             "--trainer.limit_test_batches=1",
         ]
     )
-    report = json.loads((Path(test.trainer.log_dir) / "test_metrics.json").read_text())
+    report_dir = run_report_dir(test.trainer)
+    # the WandbLogger's log_dir is the save_dir all runs share; the report goes to the run's own
+    assert report_dir != Path(test.trainer.log_dir)
+    assert report_dir.parent.parent == tmp_path
+    report = json.loads((report_dir / "test_metrics.json").read_text())
     for key in ("RayIoU", "RayIoU@1", "RayIoU@2", "RayIoU@4", "mIoU", "mIoU_dynamic", "IoU_geo"):
         assert key in report
 

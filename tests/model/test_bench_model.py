@@ -34,7 +34,7 @@ def test_bench_reports_stage_timings_on_cpu() -> None:
     assert result["peak_mem_kind"] == "process_max_rss"
     assert result["peak_mem_mb"] > 10
     assert result["device"] == "cpu"
-    assert result["params_m"] == pytest.approx(2.43, abs=0.01)
+    assert result["params_m"] == pytest.approx(2.45, abs=0.01)
     assert result["config"]["lcs"]["grid_size"] == 96
     json.dumps(result)
 

@@ -80,7 +80,8 @@ def test_every_parameter_of_tiny_config_gets_a_gradient(
     scene, out = network(**rig, queries=queries)
     occ = torch.randint(0, 2, (1, 2000), generator=torch.Generator().manual_seed(0)).float()
     sem = torch.randint(0, 15, (1, 2000), generator=torch.Generator().manual_seed(1))
-    depth_target = torch.randint(0, 24, (1, 6, 4, 8), generator=torch.Generator().manual_seed(2))
+    hf, wf = 64 // network.feature_stride, 128 // network.feature_stride
+    depth_target = torch.randint(0, 24, (1, 6, hf, wf), generator=torch.Generator().manual_seed(2))
     loss = (
         torch.nn.functional.binary_cross_entropy_with_logits(out["occ_logit"], occ)
         + torch.nn.functional.cross_entropy(out["sem_logits"].flatten(0, 1), sem.flatten())

@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 
 from queryocc_pl.cli.main import cli_main
+from queryocc_pl.model.lightning_module import run_report_dir
 
 #: The demo's simtown split: many short scenes, so that built blocks, parks and plazas all occur in
 #: training (8 scenes x 20 frames left the val parks unlike anything trained on).
@@ -63,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
         f"[demo] testing: queryocc-cli test --config {args.config} --ckpt_path {best}", flush=True
     )
     test = cli_main(["test", "--config", args.config, "--ckpt_path", best, *overrides])
-    report_path = Path(test.trainer.log_dir) / "test_metrics.json"
+    report_path = run_report_dir(test.trainer) / "test_metrics.json"
     report = json.loads(report_path.read_text())
     print("\n[demo] summary (simtown val, 15-class self-supervised protocol):")
     for key in SUMMARY_KEYS:

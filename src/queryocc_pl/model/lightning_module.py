@@ -63,6 +63,23 @@ class NonFiniteLossError(RuntimeError):
     """Too many consecutive training steps had a non-finite loss."""
 
 
+def run_report_dir(trainer: Any, log_dir: Path | None = None) -> Path:
+    """The folder ``test_metrics.json`` is written to: the run's own log directory.
+
+    That is ``trainer.log_dir`` (``log_dir`` if already known), except under a ``WandbLogger``,
+    whose ``log_dir`` is the ``save_dir`` every run shares: there it is
+    ``<save_dir>/<project>/<run id>``, the folder Lightning gives the run's checkpoints, so
+    consecutive tests do not overwrite each other's report.
+    """
+    from lightning.pytorch.loggers import WandbLogger
+
+    base = Path(log_dir or trainer.log_dir or trainer.default_root_dir)
+    logger = trainer.logger
+    if isinstance(logger, WandbLogger) and logger.save_dir and logger.version:
+        return Path(logger.save_dir) / str(logger.name) / str(logger.version)
+    return base
+
+
 class QueryOccModule(LightningModule):
     """QueryOcc in Lightning.
 
@@ -254,7 +271,7 @@ class QueryOccModule(LightningModule):
         # ops/DDP: trainer.log_dir broadcasts from rank 0, so every rank must ask for it
         log_dir = Path(self.trainer.log_dir or self.trainer.default_root_dir)
         if self.trainer.is_global_zero:
-            self._write_test_report(metrics, log_dir)
+            self._write_test_report(metrics, run_report_dir(self.trainer, log_dir))
 
     def _write_test_report(self, metrics: dict[str, Any], log_dir: Path) -> None:
         log_dir.mkdir(parents=True, exist_ok=True)
