@@ -96,7 +96,7 @@ def test_every_parameter_of_tiny_config_gets_a_gradient(
         if p.requires_grad and (p.grad is None or p.grad.abs().max().item() == 0.0)
     ]
     assert missing == []
-    assert network.feature_stride == 16
+    assert network.feature_stride == 8  # tiny.yaml lifts stride-8 features
     assert network.depth_bins_m.shape == (24,)
     assert network.depth_bins_m[-1].item() == 180.0
 
