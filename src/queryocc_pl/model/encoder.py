@@ -4,7 +4,8 @@ Any timm model that supports ``features_only=True`` works (ResNet-18/34/50/101, 
 Stages of stride 8, 16 and 32 are projected to the hidden width by 1x1 laterals, resized to the
 stride-16 grid (area-pooling from stride 8, bilinear from stride 32) and summed, then mixed by a
 3x3 convolution. With ``feature_stride: 8`` the same stages are fused on the stride-8 grid
-(bilinear from 16 and 32) instead, for four times the lifted frustum points at small inputs. Images of any H, W divisible by 16 are accepted: the stride-32 stage of an
+(bilinear from 16 and 32) instead, for four times the lifted frustum points at small inputs.
+Images of any H, W divisible by 16 are accepted: the stride-32 stage of an
 odd ``H/16`` is simply resized to ``H/16``.
 
 Camera calibration: a small MLP reads each camera's intrinsics normalised by the image size
@@ -147,7 +148,7 @@ class CalibrationFiLM(nn.Module):
 
 
 class ImageEncoder(nn.Module):
-    """E: per-view stride-16 (or 8) features of width ``channels``, conditioned on the calibration."""
+    """E: per-view features (stride 16 or 8) of width ``channels``, conditioned on calibration."""
 
     def __init__(self, config: EncoderConfig, channels: int) -> None:
         super().__init__()
