@@ -12,6 +12,8 @@ init_args:
   # RayIoU peaks at 0.7-0.75 (queries are half free, half occupied, but free voxels outnumber
   # occupied ones ~20:1 in the evaluated volume, so an unsure model's 0.5 is far too eager)
   occ_threshold: 0.7
+  # class weights stay the paper's (`pseudo`), as in the README's ablation row; tiny.yaml uses
+  # none since then: compare this config with tiny.yaml + class_weights: pseudo
   network:
     hidden_dim: 32
     encoder:
