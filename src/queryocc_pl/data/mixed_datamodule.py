@@ -33,7 +33,6 @@ from __future__ import annotations
 import logging
 from typing import Any
 
-import torch
 from torch.utils.data import DataLoader
 
 from queryocc_pl.data.base_datamodule import QueryOccDataModule
@@ -159,15 +158,6 @@ class MixedDataModule(QueryOccDataModule):
             self.predict_set = evaluator.predict_set
 
     # ------------------------------------------------------------------ loaders
-    def _rank_and_world_size(self) -> tuple[int, int]:
-        """This process's rank and the world size: the trainer's, else torch.distributed's."""
-        trainer = getattr(self, "trainer", None)
-        if trainer is not None:
-            return int(trainer.global_rank), int(trainer.world_size)
-        if torch.distributed.is_available() and torch.distributed.is_initialized():
-            return torch.distributed.get_rank(), torch.distributed.get_world_size()
-        return 0, 1
-
     def train_sampler(self) -> WeightedMixSampler:
         """The sampler of :meth:`train_dataloader` (after ``setup("fit")``)."""
         if not isinstance(self.train_set, MixedDataset):

@@ -29,6 +29,7 @@ from queryocc_pl.supervision import (
     lift_depth_map,
     subsample,
 )
+from queryocc_pl.supervision.depth_targets import FEATURE_STRIDES
 from queryocc_pl.supervision.lidar_source import (
     DEFAULT_MIN_DEPTH_MARGIN_M,
     DEFAULT_NEIGHBOURHOOD_PX,
@@ -99,10 +100,10 @@ class SupervisionConfig:
             )
         if self.points_per_frame < 1 or self.n_queries < 2:
             raise ValueError("supervision.points_per_frame must be >= 1 and n_queries >= 2")
-        if self.depth_stride not in (8, 16):
+        if self.depth_stride not in FEATURE_STRIDES:
             raise ValueError(
-                f"supervision.depth_stride must be 8 or 16 (the encoder's feature_stride), got "
-                f"{self.depth_stride}"
+                f"supervision.depth_stride must be {' or '.join(map(str, FEATURE_STRIDES))} (the "
+                f"encoder's feature_stride), got {self.depth_stride}"
             )
 
     @property

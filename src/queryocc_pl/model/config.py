@@ -23,8 +23,7 @@ from typing import Any, Literal
 
 import yaml
 
-#: Strides the encoder can fuse its stages to (the input must be divisible by 16 either way).
-FEATURE_STRIDES: tuple[int, ...] = (8, 16)
+from queryocc_pl.supervision.depth_targets import FEATURE_STRIDES
 
 
 @dataclass
