@@ -5,10 +5,10 @@ seed_everything: 0
 trainer:
   accelerator: cpu
   devices: 1
-  max_steps: 800
-  val_check_interval: 400
+  max_steps: 1200
+  val_check_interval: 600
   check_val_every_n_epoch: null
-  limit_val_batches: 8
+  limit_val_batches: 20
   log_every_n_steps: 10
   default_root_dir: outputs/demo
   # Logger: wandb, offline unless WANDB_MODE=online and WANDB_API_KEY are set in the environment
@@ -34,7 +34,7 @@ trainer:
     - class_path: queryocc_pl.callbacks.Throughput
     - class_path: queryocc_pl.callbacks.OccupancyPictures
       init_args:
-        every_n_steps: 200
+        every_n_steps: 300
 model: model/tiny.yaml
 data:
   class_path: queryocc_pl.data.nuscenes_datamodule.NuScenesDataModule
@@ -44,16 +44,19 @@ data:
     train_split: train
     val_split: val
     image_size: [96, 256]
-    batch_size: 1             # 800 updates of one sample learn more than 400 of two, same time
+    batch_size: 1             # 800 updates of one sample learned more than 400 of two, same time
     eval_batch_size: 1
-    num_workers: 1
+    # on 2 cores a loader worker competes with the 2 torch threads: 0.54 s per step in-process
+    # vs 0.63 s with one worker (measured); raise it where there are spare cores
+    num_workers: 0
     pin_memory: false
-    max_val_samples: 8
+    max_val_samples: 20         # 5 keyframes from each of the 4 val scenes
     supervision:
       source: pseudo
-      offsets: [-2, -1, 0, 1, 2]
-      points_per_frame: 6000
-      n_queries: 40000
+      # 3 frames (paper: 5): the tiny model answers t = 0 better (RayIoU 17.7 vs 15.5, README)
+      offsets: [-1, 0, 1]
+      points_per_frame: 8000
+      n_queries: 20000          # half the queries: 0.46 vs 0.57 s per step, no loss in RayIoU
       depth_stride: 8           # model/tiny.yaml lifts stride-8 features (encoder.feature_stride)
       free_ray_length_m: 50.0   # sky rays end at 50 m: their negatives land in the evaluated volume
       negative_sampling: volume # as many negatives per m^3 far away as near (see SupervisionConfig)

@@ -5,15 +5,15 @@ class_path: queryocc_pl.model.lightning_module.QueryOccModule
 init_args:
   # trained from scratch on CPU (no pretrained weights offline), so the encoder gets the full
   # learning rate; the paper's 1e-6 is for a pretrained DINOv3 backbone
-  lr: 3.0e-3
-  encoder_lr: 3.0e-3
+  lr: 5.0e-3
+  encoder_lr: 5.0e-3
   warmup_steps: 30
   # voxels above this probability are occupied; chosen on the simtown *train* split, where
   # RayIoU peaks at 0.7-0.75 (queries are half free, half occupied, but free voxels outnumber
   # occupied ones ~20:1 in the evaluated volume, so an unsure model's 0.5 is far too eager)
   occ_threshold: 0.7
-  # class weights stay the paper's (`pseudo`), as in the README's ablation row; tiny.yaml uses
-  # none since then: compare this config with tiny.yaml + class_weights: pseudo
+  # as tiny.yaml: unweighted semantics (the paper's weights are nuScenes frequencies)
+  class_weights: none
   network:
     hidden_dim: 32
     encoder:

@@ -5,8 +5,8 @@ class_path: queryocc_pl.model.lightning_module.QueryOccModule
 init_args:
   # trained from scratch on CPU (no pretrained weights offline), so the encoder gets the full
   # learning rate; the paper's 1e-6 is for a pretrained DINOv3 backbone
-  lr: 3.0e-3
-  encoder_lr: 3.0e-3
+  lr: 5.0e-3
+  encoder_lr: 5.0e-3
   warmup_steps: 30
   # voxels above this probability are occupied; chosen on the simtown *train* split, where
   # RayIoU peaks at 0.7-0.75 (queries are half free, half occupied, but free voxels outnumber
