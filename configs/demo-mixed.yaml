@@ -55,7 +55,7 @@ data:
     eval_dataset: 0              # validation/test on simtown-as-nuScenes (it has Occ3D GT)
     batch_size: 2
     eval_batch_size: 1
-    num_workers: 1
+    num_workers: 0               # as demo.yaml: on 2 cores a worker competes with torch
     pin_memory: false
     seed: 0
     prepare_simtown:
@@ -80,9 +80,9 @@ data:
           dataset_name: simtown-nuscenes
           supervision:
             source: pseudo
-            offsets: [-2, -1, 0, 1, 2]
-            points_per_frame: 6000
-            n_queries: 40000
+            offsets: [-1, 0, 1]        # as demo.yaml
+            points_per_frame: 8000
+            n_queries: 20000
             depth_stride: 8  # model/tiny.yaml lifts stride-8 features
       - class_path: queryocc_pl.data.av2_datamodule.AV2DataModule
         init_args:
@@ -92,9 +92,9 @@ data:
           dataset_name: simtown-av2
           supervision:
             source: lidar
-            offsets: [-2, -1, 0, 1, 2]
-            points_per_frame: 6000
-            n_queries: 40000
+            offsets: [-1, 0, 1]        # as demo.yaml
+            points_per_frame: 8000
+            n_queries: 20000
             depth_stride: 8  # model/tiny.yaml lifts stride-8 features
       - class_path: queryocc_pl.data.nuplan_datamodule.NuPlanDataModule
         init_args:
@@ -106,7 +106,7 @@ data:
           dataset_name: simtown-nuplan
           supervision:
             source: lidar
-            offsets: [-2, -1, 0, 1, 2]
-            points_per_frame: 6000
-            n_queries: 40000
+            offsets: [-1, 0, 1]        # as demo.yaml
+            points_per_frame: 8000
+            n_queries: 20000
             depth_stride: 8  # model/tiny.yaml lifts stride-8 features

@@ -1,9 +1,12 @@
-"""Shared tiny builders for the network tests (small enough for a 2-core CPU)."""
+"""Shared tiny builders for the network tests (small enough for a 2-core CPU); the synthetic
+samples of ``tests/ops/ops_synthetic.py`` are importable here too."""
 
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Callable
+from pathlib import Path
 
 import pytest
 import torch
@@ -15,6 +18,8 @@ from queryocc_pl.model.config import (
     LCSConfig,
     NetworkConfig,
 )
+
+sys.path.insert(0, str(Path(__file__).parents[1] / "ops"))
 
 
 def _make_tiny_config(**lcs_overrides: object) -> NetworkConfig:

@@ -9,92 +9,11 @@ import lightning.pytorch as pl
 import numpy as np
 import pytest
 import torch
-from torch.utils.data import Dataset
+from ops_synthetic import SyntheticDataModule, _make_network_config, _make_sample
 
 from queryocc_pl.classes import TRAIN_TO_OCC3D
-from queryocc_pl.data import QueryOccSample
-from queryocc_pl.data.base_datamodule import QueryOccDataModule
-from queryocc_pl.data.sampling import unpack_index
-from queryocc_pl.model.config import (
-    BEVConfig,
-    DecoderConfig,
-    EncoderConfig,
-    LCSConfig,
-    NetworkConfig,
-)
 from queryocc_pl.model.lightning_module import NonFiniteLossError, QueryOccModule
 from queryocc_pl.supervision.losses import LossOutput
-
-
-def _make_network_config() -> NetworkConfig:
-    return NetworkConfig(
-        hidden_dim=16,
-        encoder=EncoderConfig(backbone="regnetx_002", pretrained=False, calib_hidden_dim=8),
-        lcs=LCSConfig(n_depth_bins=8, grid_size=32, fourier_bands=4),
-        bev=BEVConfig(
-            n_resblocks=1, n_deformable_layers=1, attention_strides=(2,), n_heads=2, n_points=2
-        ),
-        decoder=DecoderConfig(n_offsets=2, n_refine_blocks=1, fourier_bands=4, vfm_dim=0),
-    )
-
-
-def _make_sample(
-    i: int, n_cams: int = 2, q: int = 512, eval_targets: bool = True
-) -> QueryOccSample:
-    g = torch.Generator().manual_seed(i)
-    intrinsics = torch.tensor([[40.0, 0.0, 32.0], [0.0, 40.0, 16.0], [0.0, 0.0, 1.0]]).repeat(
-        n_cams, 1, 1
-    )
-    ego_SE3_cam = torch.eye(4).repeat(n_cams, 1, 1)
-    # camera looking along ego +x: cam z = ego x, cam x = -ego y, cam y = -ego z
-    ego_SE3_cam[:, :3, :3] = torch.tensor([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
-    ego_SE3_cam[:, 2, 3] = 1.5
-    semantics = torch.full((200, 200, 16), 17, dtype=torch.uint8)
-    semantics[:, :, 2] = 11  # a driveable ground layer at z in [-0.2, 0.2)
-    extra = (
-        {
-            "occ3d_semantics": semantics,
-            "mask_camera": torch.ones(200, 200, 16, dtype=torch.bool),
-            "ray_origins": torch.tensor([[0.9, 0.0, 1.8]], dtype=torch.float64),
-        }
-        if eval_targets
-        else {}
-    )
-    return QueryOccSample(
-        images=torch.randn(n_cams, 3, 32, 64, generator=g),
-        intrinsics=intrinsics,
-        ego_SE3_cam=ego_SE3_cam,
-        cam_time_s=torch.zeros(n_cams),
-        queries=torch.randn(q, 4, generator=g) * torch.tensor([20.0, 20.0, 1.0, 0.5]),
-        occ=(torch.arange(q) % 2).float(),
-        sem=torch.where(torch.arange(q) % 2 == 1, torch.randint(0, 15, (q,), generator=g), -1),
-        depth=torch.rand(n_cams, 2, 4, generator=g) * 30,
-        dataset="nuscenes" if i % 2 == 0 else "av2",
-        token=f"token{i}",
-        **extra,
-    )
-
-
-class _ListDataset(Dataset):
-    def __init__(self, samples: list[QueryOccSample]) -> None:
-        self.samples = samples
-
-    def __len__(self) -> int:
-        return len(self.samples)
-
-    def __getitem__(self, item: int | tuple[int, int]) -> QueryOccSample:
-        return self.samples[unpack_index(item)[0]]
-
-
-class _ListDataModule(QueryOccDataModule):
-    def __init__(self) -> None:
-        super().__init__(batch_size=2, eval_batch_size=1, num_workers=0, pin_memory=False)
-
-    def setup(self, stage: str | None = None) -> None:
-        self.train_set = _ListDataset([_make_sample(i, eval_targets=False) for i in range(4)])
-        self.val_set = _ListDataset([_make_sample(10)])
-        self.test_set = _ListDataset([_make_sample(11)])
-        self.predict_set = _ListDataset([_make_sample(12, eval_targets=False)])
 
 
 def _make_trainer(tmp_path: Path, **kw) -> pl.Trainer:
@@ -115,7 +34,7 @@ def test_fit_test_and_predict_through_the_trainer(tmp_path: Path) -> None:
     module = QueryOccModule(network=_make_network_config(), warmup_steps=1, eval_chunk_size=100_000)
     before = [p.detach().clone() for p in module.parameters()]
     trainer = _make_trainer(tmp_path)
-    datamodule = _ListDataModule()
+    datamodule = SyntheticDataModule(n_train=4, n_val=1, n_test=1, batch_size=2)
     trainer.fit(module, datamodule=datamodule)
     changed = sum(
         not torch.equal(a, b.detach()) for a, b in zip(before, module.parameters(), strict=True)
@@ -143,7 +62,7 @@ def test_fit_test_and_predict_through_the_trainer(tmp_path: Path) -> None:
     out = tmp_path / "preds"
     module.hparams.predict_dir = str(out)
     trainer.predict(module, datamodule=datamodule)
-    pred = np.load(out / "token12.npz")["pred"]
+    pred = np.load(out / "token200.npz")["pred"]
     assert pred.dtype == np.uint8
     assert pred.shape == (200, 200, 16)
     assert set(np.unique(pred)) <= set(TRAIN_TO_OCC3D) | {17}
