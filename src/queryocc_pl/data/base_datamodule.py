@@ -1,8 +1,9 @@
 """The base of every QueryOcc datamodule: loaders, collation and the epoch-carrying sampler.
 
 Subclasses build their ``Dataset``s in :meth:`setup` (never in ``__init__``: Lightning may build
-the datamodule on every rank before the data is reachable) and set ``train_set``, ``val_set``,
-``test_set`` and ``predict_set``.
+the datamodule on every rank before the data is reachable): the base's :meth:`setup` asks
+:meth:`_split_dataset` for the sets a stage needs and sets ``train_set``, ``val_set``,
+``test_set`` and ``predict_set``; a datamodule with another structure overrides :meth:`setup`.
 
 Under DDP every loader shards through :class:`~queryocc_pl.data.sampling.EpochIndexSampler`
 (rank and world size from the trainer): training shares are padded to equal lengths, evaluation
@@ -21,6 +22,15 @@ from torch.utils.data import DataLoader, Dataset
 
 from queryocc_pl.data.batch import collate_samples
 from queryocc_pl.data.sampling import EpochIndexSampler, ResumableDataLoader
+
+# the sets each Lightning stage needs (``None``: every set)
+STAGE_SETS: dict[str | None, tuple[str, ...]] = {
+    None: ("train", "val", "test", "predict"),
+    "fit": ("train", "val"),
+    "validate": ("val",),
+    "test": ("test",),
+    "predict": ("predict",),
+}
 
 
 def spread_items(n_keyframes: int, limit: int | None) -> list[int] | None:
@@ -72,6 +82,22 @@ class QueryOccDataModule(LightningDataModule):
         self.val_set: Dataset[Any] | None = None
         self.test_set: Dataset[Any] | None = None
         self.predict_set: Dataset[Any] | None = None
+
+    def setup(self, stage: str | None = None) -> None:
+        """Build the sets ``stage`` needs (:data:`STAGE_SETS`) with :meth:`_split_dataset`."""
+        if stage not in STAGE_SETS:
+            raise ValueError(
+                f"{type(self).__name__}.setup: unknown stage {stage!r}, expected one of "
+                f"{sorted(s for s in STAGE_SETS if s)} or None"
+            )
+        for role in STAGE_SETS[stage]:
+            setattr(self, f"{role}_set", self._split_dataset(role))
+
+    def _split_dataset(self, role: str) -> Dataset[Any]:
+        """The dataset of ``role`` (``train``, ``val``, ``test`` or ``predict``)."""
+        raise NotImplementedError(
+            f"{type(self).__name__} must implement _split_dataset(role) or override setup()"
+        )
 
     def _rank_and_world_size(self) -> tuple[int, int]:
         """This process's rank and the world size: the trainer's, else torch.distributed's."""

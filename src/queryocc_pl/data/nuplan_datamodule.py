@@ -121,12 +121,6 @@ class NuPlanDataModule(QueryOccDataModule):
         items = spread_items(len(index.keyframes), limit)
         return NuPlanDataset(index, config, dataset_name=self.dataset_name, items=items)
 
-    def setup(self, stage: str | None = None) -> None:
-        if stage in (None, "fit"):
-            self.train_set = self._dataset("train", self.max_train_samples)
-        if stage in (None, "fit", "validate"):
-            self.val_set = self._dataset("val", self.max_val_samples)
-        if stage in (None, "test"):
-            self.test_set = self._dataset("test", self.max_val_samples)
-        if stage in (None, "predict"):
-            self.predict_set = self._dataset("test", self.max_val_samples)
+    def _split_dataset(self, role: str) -> NuPlanDataset:
+        limit = self.max_train_samples if role == "train" else self.max_val_samples
+        return self._dataset("test" if role == "predict" else role, limit)

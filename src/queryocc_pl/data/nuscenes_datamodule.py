@@ -131,15 +131,11 @@ class NuScenesDataModule(QueryOccDataModule):
         items = spread_items(len(index.keyframes), limit)
         return NuScenesDataset(index, config, dataset_name=self.dataset_name, items=items)
 
+    def _split_dataset(self, role: str) -> NuScenesDataset:
+        split = {"train": self.train_split, "val": self.val_split}.get(role, self.test_split)
+        limit = self.max_train_samples if role == "train" else self.max_val_samples
+        return self._dataset(split, limit, with_eval=role in ("val", "test"))
+
     def setup(self, stage: str | None = None) -> None:
-        if stage in (None, "fit"):
-            self.train_set = self._dataset(
-                self.train_split, self.max_train_samples, with_eval=False
-            )
-        if stage in (None, "fit", "validate"):
-            self.val_set = self._dataset(self.val_split, self.max_val_samples, with_eval=True)
-        if stage in (None, "test"):
-            self.test_set = self._dataset(self.test_split, self.max_val_samples, with_eval=True)
-        if stage in (None, "predict"):
-            self.predict_set = self._dataset(self.test_split, self.max_val_samples, with_eval=False)
+        super().setup(stage)
         self._nusc = None  # the index holds what workers need; free the devkit tables
