@@ -99,6 +99,7 @@ class SyntheticDataModule(QueryOccDataModule):
     ) -> None:
         super().__init__(batch_size, eval_batch_size, num_workers=0, pin_memory=False, seed=seed)
         self.n_train, self.n_val, self.n_test = n_train, n_val, n_test
+        self.image_size = (32, 64)  # of _make_sample's images (MixedDataModule checks it)
 
     def setup(self, stage: str | None = None) -> None:
         self.train_set = SyntheticDataset(self.n_train, 0, eval_targets=False)

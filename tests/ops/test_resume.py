@@ -10,6 +10,8 @@ import pytest
 import torch
 from ops_synthetic import SyntheticDataModule, _make_network_config
 
+from queryocc_pl.data.mixed_datamodule import MixedDataModule
+from queryocc_pl.data.mixed_sampler import WeightedMixSampler
 from queryocc_pl.data.sampling import EpochIndexSampler, ResumableDataLoader, unpack_index
 from queryocc_pl.model.lightning_module import QueryOccModule
 
@@ -44,10 +46,28 @@ class _StopAt(pl.Callback):
             trainer.should_stop = True
 
 
-def _fit(root: Path, max_steps: int, ckpt_path: str | None = None, stop_at: int = 0):
+def _single() -> SyntheticDataModule:
+    return SyntheticDataModule(n_train=6, batch_size=2)  # 3 steps per epoch
+
+
+def _mixed() -> MixedDataModule:
+    """Two children of 6 and 4 samples drawn 2:1, 6 samples (3 steps) per epoch."""
+    return MixedDataModule(
+        [SyntheticDataModule(n_train=6), SyntheticDataModule(n_train=4)],
+        weights=[2.0, 1.0],
+        batch_size=2,
+        num_workers=0,
+        pin_memory=False,
+        samples_per_epoch=6,
+    )
+
+
+def _fit(
+    root: Path, max_steps: int, ckpt_path: str | None = None, stop_at: int = 0, make_data=_single
+):
     pl.seed_everything(0)
     module = _make_module()
-    data = SyntheticDataModule(n_train=6, batch_size=2)  # 3 steps per epoch
+    data = make_data()
     callbacks: list[pl.Callback] = []
     if stop_at:
         callbacks.append(_StopAt(stop_at))
@@ -62,21 +82,36 @@ def _fit(root: Path, max_steps: int, ckpt_path: str | None = None, stop_at: int 
     return module, trainer, data
 
 
-@pytest.mark.parametrize("stop_at", [2, 3], ids=["mid_epoch", "epoch_end"])
-def test_resume_from_step_k_matches_an_uninterrupted_run(tmp_path: Path, stop_at: int) -> None:
-    total = 5
-    reference, ref_trainer, ref_data = _fit(tmp_path / "ref", total)
+def _seen(data: SyntheticDataModule | MixedDataModule) -> list[list[tuple[int, int]]]:
+    """The ``(index, epoch)`` pairs each synthetic train set was asked for, in order."""
+    children = data.datasets if isinstance(data, MixedDataModule) else [data]
+    return [dm.train_set.seen for dm in children]
 
-    _, stopped, _ = _fit(tmp_path / "run", total, stop_at=stop_at)
+
+@pytest.mark.parametrize("make_data", [_single, _mixed], ids=["single", "mixed"])
+@pytest.mark.parametrize("stop_at", [2, 3], ids=["mid_epoch", "epoch_end"])
+def test_resume_from_step_k_matches_an_uninterrupted_run(
+    tmp_path: Path, stop_at: int, make_data
+) -> None:
+    total = 5
+    reference, ref_trainer, ref_data = _fit(tmp_path / "ref", total, make_data=make_data)
+
+    _, stopped, stopped_data = _fit(tmp_path / "run", total, stop_at=stop_at, make_data=make_data)
     assert stopped.global_step == stop_at
     last = tmp_path / "run" / "ckpt" / "last.ckpt"
     assert last.is_file()
-    resumed, trainer, data = _fit(tmp_path / "resumed", total, ckpt_path=str(last))
+    resumed, trainer, data = _fit(
+        tmp_path / "resumed", total, ckpt_path=str(last), make_data=make_data
+    )
 
     assert trainer.global_step == ref_trainer.global_step == total
-    # the resumed run trained on exactly the samples the reference saw after step k
-    ref_seen = ref_data.train_set.seen
-    assert data.train_set.seen == ref_seen[2 * stop_at :]
+    # the resumed run trained on exactly the samples the reference saw after step k: per train
+    # set, the reference's requests minus those the stopped run made
+    for ref_seen, before, after in zip(
+        _seen(ref_data), _seen(stopped_data), _seen(data), strict=True
+    ):
+        assert before + after == ref_seen
+    assert sum(len(s) for s in _seen(data)) == 2 * (total - stop_at)
     lr = trainer.optimizers[0].param_groups[1]["lr"]
     assert lr == pytest.approx(ref_trainer.optimizers[0].param_groups[1]["lr"], rel=1e-12)
     for (name, a), b in zip(
@@ -97,6 +132,21 @@ def test_sampler_state_skips_the_consumed_share_once() -> None:
         sampler.load_state_dict({"epoch": 0, "consumed": 1, "seed": 5})
     with pytest.raises(ValueError, match="key 'consumed' missing"):
         sampler.load_state_dict({"epoch": 0})
+
+
+def test_mixture_sampler_state_skips_the_consumed_share_once() -> None:
+    sampler = WeightedMixSampler([5, 3], [1.0, 1.0], num_samples=9, seed=4, rank=1, world_size=2)
+    sampler.set_epoch(1)
+    full = list(sampler)
+    assert len(full) == 5
+    sampler.load_state_dict({"epoch": 1, "consumed": 2, "seed": 4})
+    assert list(sampler) == full[2:]
+    assert list(sampler) == full
+    sampler.load_state_dict({"epoch": 0, "consumed": 2, "seed": 4})
+    sampler.set_epoch(1)  # the saved epoch ended: the next one starts from its beginning
+    assert list(sampler) == full
+    with pytest.raises(ValueError, match="seed 1 but the datamodule has seed 4"):
+        sampler.load_state_dict({"epoch": 0, "consumed": 1, "seed": 1})
 
 
 class _Positions(torch.utils.data.Dataset):

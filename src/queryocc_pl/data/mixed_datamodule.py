@@ -17,7 +17,8 @@ Training draws each sample's dataset by weight and its item uniformly within tha
 (:class:`~queryocc_pl.data.mixed_sampler.WeightedMixSampler`), so a batch mixes datasets and
 rigs (6/7/8 cameras are padded by ``collate_samples``; every child must use one ``image_size``,
 checked at construction). Under DDP every rank takes its own slice of one seeded global stream
-(rank and world size from the trainer), so the weights hold over all ranks together. Validation,
+(rank and world size from the trainer), so the weights hold over all ranks together; the
+training loader is resumable (``fit --ckpt_path last`` continues the stream mid-epoch). Validation,
 test and predict use the ``eval_dataset`` child alone (an Occ3D-format, nuScenes-style set).
 
 The loader settings of this module (batch size, workers, ...) apply; the children's own are
@@ -38,6 +39,7 @@ from torch.utils.data import DataLoader
 from queryocc_pl.data.base_datamodule import QueryOccDataModule
 from queryocc_pl.data.batch import collate_samples
 from queryocc_pl.data.mixed_sampler import MixedDataset, WeightedMixSampler
+from queryocc_pl.data.sampling import ResumableDataLoader
 from queryocc_pl.sim.exports import SimtownSpec
 
 log = logging.getLogger(__name__)
@@ -183,8 +185,9 @@ class MixedDataModule(QueryOccDataModule):
             sampler.rank,
             sampler.num_replicas,
         )
-        return DataLoader(
+        return ResumableDataLoader(
             self.train_set,  # type: ignore[arg-type]
+            batches_done=self._train_batches_done,
             batch_size=self.batch_size,
             sampler=sampler,
             num_workers=workers,

@@ -8,6 +8,8 @@ dataset and repeat only once all of its items were drawn. Rank ``r`` of ``world_
 the weights exactly as one process would, and no position is seen twice.
 
 The stream is a pure function of ``(seed, epoch)``; Lightning calls :meth:`set_epoch` each epoch.
+As a :class:`~queryocc_pl.data.sampling.ResumableSampler` it resumes mid-epoch in a
+``ResumableDataLoader``: the rank's share of the saved epoch is skipped up to its position.
 The sampler subclasses ``DistributedSampler`` only so that Lightning does not wrap it in a second
 distributed sampler (it replaces any sampler that is not one): the sharding is done here.
 """
@@ -21,7 +23,7 @@ from typing import Any
 import torch
 from torch.utils.data import Dataset, DistributedSampler
 
-from queryocc_pl.data.sampling import unpack_index
+from queryocc_pl.data.sampling import ResumableSampler, unpack_index
 
 
 class MixedDataset(Dataset[Any]):
@@ -59,7 +61,7 @@ class MixedDataset(Dataset[Any]):
         return self.datasets[d][(local, epoch)]
 
 
-class WeightedMixSampler(DistributedSampler):
+class WeightedMixSampler(ResumableSampler, DistributedSampler):
     """Yields ``(global index, epoch)`` of a :class:`MixedDataset`, by dataset weight, per rank.
 
     Args:
@@ -131,6 +133,6 @@ class WeightedMixSampler(DistributedSampler):
         return out
 
     def __iter__(self) -> Iterator[tuple[int, int]]:  # type: ignore[override]
-        stream = self.global_stream()[self.rank :: self.num_replicas]
+        stream = self.global_stream()[self.rank :: self.num_replicas][self._take_skip() :]
         epoch = self.epoch
         return iter([(i, epoch) for i in stream])

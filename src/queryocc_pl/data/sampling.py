@@ -15,7 +15,9 @@ single-process run.
 Resume: :class:`ResumableDataLoader` exposes ``state_dict`` / ``load_state_dict`` (Lightning
 stores them in the checkpoint for "stateful" loaders). The state is the epoch and the number of
 samples of that epoch this rank already trained on; on resume the sampler skips them once, so
-``fit --ckpt_path last`` sees exactly the batches an uninterrupted run would have seen.
+``fit --ckpt_path last`` sees exactly the batches an uninterrupted run would have seen. Any
+sampler whose epoch is a pure function of ``(seed, epoch)`` can resume this way by deriving from
+:class:`ResumableSampler` (:class:`EpochIndexSampler` here, the mixture's ``WeightedMixSampler``).
 """
 
 from __future__ import annotations
@@ -27,7 +29,46 @@ import torch
 from torch.utils.data import DataLoader, DistributedSampler
 
 
-class EpochIndexSampler(DistributedSampler):
+class ResumableSampler:
+    """The resume skip of an epoch sampler whose order is a pure function of ``(seed, epoch)``.
+
+    Subclasses set ``seed``, ``epoch`` and ``num_samples`` (this rank's share) and drop the first
+    :meth:`_take_skip` items of the share they iterate.
+    """
+
+    seed: int
+    epoch: int
+    num_samples: int
+    _skip: int = 0  # samples of epoch ``_skip_epoch`` to skip once (resume)
+    _skip_epoch: int = -1
+
+    def _take_skip(self) -> int:
+        """How many items of this pass to skip; the skip is used up by the call."""
+        # the skip belongs to the saved epoch only: a checkpoint written at an epoch's last
+        # batch resumes at the next epoch, which Lightning announces through set_epoch
+        skip = self._skip if self.epoch == self._skip_epoch else 0
+        self._skip, self._skip_epoch = 0, -1
+        return skip
+
+    def state_dict(self, consumed: int) -> dict[str, int]:
+        """The resume state after this rank trained on ``consumed`` samples of the epoch."""
+        return {"epoch": self.epoch, "consumed": int(consumed), "seed": self.seed}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Skip the ``consumed`` samples of ``epoch`` in the next pass (once)."""
+        for key in ("epoch", "consumed"):
+            if key not in state:
+                raise ValueError(f"sampler state: key {key!r} missing, got keys {sorted(state)}")
+        if int(state.get("seed", self.seed)) != self.seed:
+            raise ValueError(
+                f"sampler state: saved with seed {state['seed']} but the datamodule has seed "
+                f"{self.seed}; resume with the same data.seed"
+            )
+        self.epoch = self._skip_epoch = int(state["epoch"])
+        self._skip = min(max(int(state["consumed"]), 0), self.num_samples)
+
+
+class EpochIndexSampler(ResumableSampler, DistributedSampler):
     """Yields ``(index, epoch)`` of this rank's share; shuffles per epoch when asked.
 
     The global order of an epoch is a seeded permutation of ``range(num_samples)`` (or the
@@ -66,8 +107,6 @@ class EpochIndexSampler(DistributedSampler):
         self.pad = pad
         self.drop_last = False
         self.epoch = 0
-        self._skip = 0  # samples of epoch ``_skip_epoch`` to skip once (resume)
-        self._skip_epoch = -1
         if pad:
             self.num_samples = -(-num_samples // world_size)
         else:
@@ -98,38 +137,17 @@ class EpochIndexSampler(DistributedSampler):
         return order[self.rank :: self.num_replicas]
 
     def __iter__(self) -> Iterator[tuple[int, int]]:  # type: ignore[override]
-        # the skip belongs to the saved epoch only: a checkpoint written at an epoch's last
-        # batch resumes at the next epoch, which Lightning announces through set_epoch
-        skip = self._skip if self.epoch == self._skip_epoch else 0
-        self._skip, self._skip_epoch = 0, -1
-        share = self.indices()[skip:]
+        share = self.indices()[self._take_skip() :]
         epoch = self.epoch
         return iter([(i, epoch) for i in share])
 
-    # ------------------------------------------------------------------ resume
-    def state_dict(self, consumed: int) -> dict[str, int]:
-        """The resume state after this rank trained on ``consumed`` samples of the epoch."""
-        return {"epoch": self.epoch, "consumed": int(consumed), "seed": self.seed}
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Skip the ``consumed`` samples of ``epoch`` in the next pass (once)."""
-        for key in ("epoch", "consumed"):
-            if key not in state:
-                raise ValueError(f"sampler state: key {key!r} missing, got keys {sorted(state)}")
-        if int(state.get("seed", self.seed)) != self.seed:
-            raise ValueError(
-                f"sampler state: saved with seed {state['seed']} but the datamodule has seed "
-                f"{self.seed}; resume with the same data.seed"
-            )
-        self.epoch = self._skip_epoch = int(state["epoch"])
-        self._skip = min(max(int(state["consumed"]), 0), self.num_samples)
-
 
 class ResumableDataLoader(DataLoader):
-    """A ``DataLoader`` whose :class:`EpochIndexSampler` position is saved in checkpoints.
+    """A ``DataLoader`` whose sampler position is saved in checkpoints.
 
     Args:
-        *args, **kwargs: as ``DataLoader``; ``sampler`` must be an :class:`EpochIndexSampler`.
+        *args, **kwargs: as ``DataLoader``; ``sampler`` must be a :class:`ResumableSampler`
+            (:class:`EpochIndexSampler`, ``WeightedMixSampler``).
         batches_done: returns how many batches of the current epoch the training loop has
             finished (the datamodule reads it from the trainer). Counting batches handed out by
             the iterator instead would be off by the loop's and the workers' prefetch.
@@ -139,20 +157,20 @@ class ResumableDataLoader(DataLoader):
         self, *args: Any, batches_done: Callable[[], int] | None = None, **kwargs: Any
     ) -> None:
         super().__init__(*args, **kwargs)
-        if not isinstance(self.sampler, EpochIndexSampler):
+        if not isinstance(self.sampler, ResumableSampler):
             raise ValueError(
-                f"ResumableDataLoader: sampler must be an EpochIndexSampler, got "
-                f"{type(self.sampler).__name__}"
+                f"ResumableDataLoader: sampler must be an EpochIndexSampler or another "
+                f"ResumableSampler, got {type(self.sampler).__name__}"
             )
         self._batches_done = batches_done
 
     def state_dict(self) -> dict[str, int]:
         done = self._batches_done() if self._batches_done is not None else 0
-        sampler: EpochIndexSampler = self.sampler  # type: ignore[assignment]
+        sampler: ResumableSampler = self.sampler  # type: ignore[assignment]
         return sampler.state_dict(consumed=done * int(self.batch_size or 1))
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        sampler: EpochIndexSampler = self.sampler  # type: ignore[assignment]
+        sampler: ResumableSampler = self.sampler  # type: ignore[assignment]
         sampler.load_state_dict(state)
 
 
