@@ -51,8 +51,11 @@ def test_demo_config_fits_and_tests(simtown_root: Path, tmp_path: Path) -> None:
             *_overrides(simtown_root, tmp_path),
             f"--ckpt_path={last}",
             "--trainer.limit_test_batches=1",
+            # the checkpoint's hyper-parameters say 0.7: the command line still wins
+            "--model.init_args.occ_threshold=0.55",
         ]
     )
+    assert test.model.hparams.occ_threshold == 0.55
     report_dir = run_report_dir(test.trainer)
     # the WandbLogger's log_dir is the save_dir all runs share; the report goes to the run's own
     assert report_dir != Path(test.trainer.log_dir)
@@ -60,6 +63,7 @@ def test_demo_config_fits_and_tests(simtown_root: Path, tmp_path: Path) -> None:
     report = json.loads((report_dir / "test_metrics.json").read_text())
     for key in ("RayIoU", "RayIoU@1", "RayIoU@2", "RayIoU@4", "mIoU", "mIoU_dynamic", "IoU_geo"):
         assert key in report
+    assert report["occ_threshold"] == 0.55
 
 
 def test_predict_writes_occ3d_submission_files(simtown_root: Path, tmp_path: Path) -> None:

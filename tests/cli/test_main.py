@@ -3,7 +3,7 @@ import sys
 
 import pytest
 
-from queryocc_pl.cli.main import cli_main
+from queryocc_pl.cli.main import cli_main, model_override_keys
 
 
 def test_help_lists_the_four_subcommands() -> None:
@@ -21,3 +21,18 @@ def test_unknown_config_key_is_rejected_by_jsonargparse(capsys: pytest.CaptureFi
     with pytest.raises(SystemExit):
         cli_main(["fit", "--trainer.max_epochz=1"])
     assert "max_epochz" in capsys.readouterr().err
+
+
+def test_model_override_keys_reads_both_argument_forms() -> None:
+    args = [
+        "test",
+        "--config",
+        "c.yaml",
+        "--model.init_args.occ_threshold",
+        "0.6",
+        "--model.eval_chunk_size=5000",
+        "--trainer.max_steps=3",
+        "--model",  # a whole model config is not a key override
+        "m.yaml",
+    ]
+    assert model_override_keys(args) == ["model.init_args.occ_threshold", "model.eval_chunk_size"]
