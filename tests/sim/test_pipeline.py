@@ -13,10 +13,11 @@ from queryocc_pl.classes import OCC3D_FREE_ID, TRAIN_TO_OCC3D
 from queryocc_pl.pseudolabels import PseudoLabelCache
 from queryocc_pl.sim import nuscenes_writer as nw
 from queryocc_pl.sim.cli import main
+from queryocc_pl.sim.layout import generate_world
 from queryocc_pl.sim.occupancy import occupancy_semantics
 from queryocc_pl.sim.pipeline import SimConfig, flip_labels, noisy_depth
 from queryocc_pl.sim.rig import quaternion_wxyz_to_matrix, se3_matrix
-from queryocc_pl.sim.world import KEYFRAME_PERIOD_S, generate_world
+from queryocc_pl.sim.world import KEYFRAME_PERIOD_S
 
 ARGS = [
     "--scenes",

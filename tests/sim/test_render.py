@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from _helpers import TID, make_forward_camera, make_ground, make_prims, make_wall_world
 
+from queryocc_pl.sim.layout import generate_world
 from queryocc_pl.sim.primitives import BOX, intersect_all
 from queryocc_pl.sim.render import (
     GROUND_INDEX,
@@ -16,7 +17,6 @@ from queryocc_pl.sim.render import (
     render_lidar,
 )
 from queryocc_pl.sim.rig import make_rig
-from queryocc_pl.sim.world import generate_world
 
 
 def test_camera_depth_of_wall_and_ground_is_analytic() -> None:

@@ -24,6 +24,7 @@ from typing import Any, Final
 import numpy as np
 
 from queryocc_pl.pseudolabels import PseudoLabelCache
+from queryocc_pl.sim.layout import generate_world
 from queryocc_pl.sim.nuscenes_writer import write_json
 from queryocc_pl.sim.pipeline import (
     BASE_TIMESTAMP_US,
@@ -36,7 +37,7 @@ from queryocc_pl.sim.pipeline import (
 from queryocc_pl.sim.render import CameraImage, LidarSweep, render_camera, render_lidar
 from queryocc_pl.sim.rig import CameraCalibration, LidarCalibration, se3_matrix
 from queryocc_pl.sim.rig import quaternion_wxyz_to_matrix as quat_to_rotation
-from queryocc_pl.sim.world import KEYFRAME_PERIOD_S, World, generate_world
+from queryocc_pl.sim.world import KEYFRAME_PERIOD_S, World
 
 MANIFEST_NAME: Final[str] = "SIMTOWN.json"
 KEYFRAME_PERIOD_US: Final[int] = round(KEYFRAME_PERIOD_S * 1e6)
