@@ -5,8 +5,8 @@ seed_everything: 0
 trainer:
   accelerator: cpu
   devices: 1
-  max_steps: 1200
-  val_check_interval: 600
+  max_steps: 1000
+  val_check_interval: 500
   check_val_every_n_epoch: null
   limit_val_batches: 20
   log_every_n_steps: 10
@@ -34,7 +34,7 @@ trainer:
     - class_path: queryocc_pl.callbacks.Throughput
     - class_path: queryocc_pl.callbacks.OccupancyPictures
       init_args:
-        every_n_steps: 300
+        every_n_steps: 250
 model: model/tiny.yaml
 data:
   class_path: queryocc_pl.data.nuscenes_datamodule.NuScenesDataModule
