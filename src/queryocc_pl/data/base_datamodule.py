@@ -21,7 +21,7 @@ from lightning.pytorch import LightningDataModule
 from torch.utils.data import DataLoader, Dataset
 
 from queryocc_pl.data.batch import collate_samples
-from queryocc_pl.data.sampling import EpochIndexSampler, ResumableDataLoader
+from queryocc_pl.data.sampling import EpochIndexSampler, ResumableDataLoader, ResumableSampler
 
 # the sets each Lightning stage needs (``None``: every set)
 STAGE_SETS: dict[str | None, tuple[str, ...]] = {
@@ -120,7 +120,6 @@ class QueryOccDataModule(LightningDataModule):
             raise RuntimeError(
                 f"{type(self).__name__}: no {stage} set; was setup() called for this stage?"
             )
-        workers = self.num_workers
         rank, world_size = self._rank_and_world_size()
         train = stage == "train"
         sampler = EpochIndexSampler(
@@ -131,6 +130,13 @@ class QueryOccDataModule(LightningDataModule):
             world_size=world_size,
             pad=train,
         )
+        return self._loader_with(dataset, sampler, train)
+
+    def _loader_with(
+        self, dataset: Dataset[Any], sampler: ResumableSampler, train: bool
+    ) -> DataLoader[Any]:
+        """The loader of ``dataset`` drawn by ``sampler``; resumable when ``train``."""
+        workers = self.num_workers
         kwargs: dict[str, Any] = {
             "batch_size": self.batch_size if train else self.eval_batch_size,
             "sampler": sampler,

@@ -37,9 +37,7 @@ from typing import Any
 from torch.utils.data import DataLoader
 
 from queryocc_pl.data.base_datamodule import QueryOccDataModule
-from queryocc_pl.data.batch import collate_samples
 from queryocc_pl.data.mixed_sampler import MixedDataset, WeightedMixSampler
-from queryocc_pl.data.sampling import ResumableDataLoader
 from queryocc_pl.sim.exports import SimtownSpec
 
 log = logging.getLogger(__name__)
@@ -176,7 +174,6 @@ class MixedDataModule(QueryOccDataModule):
 
     def train_dataloader(self) -> DataLoader[Any]:
         sampler = self.train_sampler()
-        workers = self.num_workers
         log.info(
             "MixedDataModule: %s with weights %s, %d samples per epoch on rank %d of %d",
             [_describe(dm, i) for i, dm in enumerate(self.datasets)],
@@ -185,14 +182,4 @@ class MixedDataModule(QueryOccDataModule):
             sampler.rank,
             sampler.num_replicas,
         )
-        return ResumableDataLoader(
-            self.train_set,  # type: ignore[arg-type]
-            batches_done=self._train_batches_done,
-            batch_size=self.batch_size,
-            sampler=sampler,
-            num_workers=workers,
-            persistent_workers=self.persistent_workers and workers > 0,
-            pin_memory=self.pin_memory,
-            collate_fn=collate_samples,
-            drop_last=True,
-        )
+        return self._loader_with(self.train_set, sampler, train=True)  # type: ignore[arg-type]
