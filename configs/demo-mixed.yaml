@@ -22,6 +22,8 @@ trainer:
   check_val_every_n_epoch: null
   limit_val_batches: 8
   log_every_n_steps: 10
+  # bit-exact runs on CPU: a killed and resumed run ends with the weights of an uninterrupted one
+  deterministic: true
   default_root_dir: outputs/demo-mixed
   # Logger: wandb, offline unless WANDB_MODE=online and WANDB_API_KEY are set in the environment
   # (`wandb sync <run dir>` uploads an offline run later). Alternatives, same place:
@@ -38,7 +40,7 @@ trainer:
       init_args:
         monitor: val/RayIoU
         mode: max
-        save_last: true
+        save_last: false          # last.ckpt comes from LastCheckpoint, every N steps
         filename: "best-{step}"
     - class_path: lightning.pytorch.callbacks.LearningRateMonitor
       init_args:
@@ -47,6 +49,14 @@ trainer:
     - class_path: queryocc_pl.callbacks.OccupancyPictures
       init_args:
         every_n_steps: 100
+    # last.ckpt every N optimiser steps, whatever validation does (a kill loses < N steps);
+    # `--ckpt_path last` continues the newest run of this config's output folder
+    - class_path: queryocc_pl.callbacks.LastCheckpoint
+      init_args:
+        every_n_train_steps: 100
+  # checkpoints are written to a temp file beside the target and renamed: never a truncated last
+  plugins:
+    - class_path: queryocc_pl.callbacks.AtomicCheckpointIO
 model: model/tiny.yaml
 data:
   class_path: queryocc_pl.data.mixed_datamodule.MixedDataModule

@@ -32,7 +32,7 @@ trainer:
       init_args:
         monitor: val/RayIoU
         mode: max
-        save_last: true
+        save_last: false          # last.ckpt comes from LastCheckpoint, every N steps
         filename: "best-{step}"
     - class_path: lightning.pytorch.callbacks.LearningRateMonitor
       init_args:
@@ -41,6 +41,14 @@ trainer:
     - class_path: queryocc_pl.callbacks.OccupancyPictures
       init_args:
         every_n_steps: 5000
+    # last.ckpt every N optimiser steps, whatever validation does (a kill loses < N steps);
+    # `--ckpt_path last` continues the newest run of this config's output folder
+    - class_path: queryocc_pl.callbacks.LastCheckpoint
+      init_args:
+        every_n_train_steps: 2000
+  # checkpoints are written to a temp file beside the target and renamed: never a truncated last
+  plugins:
+    - class_path: queryocc_pl.callbacks.AtomicCheckpointIO
 model: model/queryocc.yaml
 data:
   class_path: queryocc_pl.data.nuscenes_datamodule.NuScenesDataModule

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
 
 os.environ.setdefault("WANDB_MODE", "offline")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
@@ -13,6 +16,10 @@ torch.set_num_threads(1)
 
 
 import pytest  # noqa: E402
+import yaml  # noqa: E402
+
+MIXED_CONFIG = Path(__file__).parents[1] / "configs" / "demo-mixed.yaml"
+MIXED_CONFIG_ROOT = "data/simtown-mixed"
 
 
 @pytest.fixture(scope="session")
@@ -35,3 +42,45 @@ def simtown_root(tmp_path_factory: pytest.TempPathFactory):
     ]
     assert sim_main([*args, "--image-size", "160", "90", "--workers", "1"]) == 0
     return root
+
+
+def _shrunk_mixed_data_block(root: Path) -> dict[str, Any]:
+    """``configs/demo-mixed.yaml``'s ``data`` block, shrunk, with every path moved under ``root``:
+    2 scenes x 2 keyframes at 160x90, one lidar sweep per keyframe (hence ``keyframe_hz`` 10 /
+    20, see the exporters), small query counts."""
+    data = yaml.safe_load(MIXED_CONFIG.read_text())["data"]
+    args = data["init_args"]
+    args.update(num_workers=0, batch_size=3)
+    args["prepare_simtown"].update(
+        root=str(root),
+        scenes=2,
+        frames=2,
+        image_size=[160, 90],
+        lidar_azimuth_steps=256,
+        sweeps_per_keyframe=1,
+    )
+    for child in args["datasets"]:
+        init = child["init_args"]
+        for key in ("dataroot", "root"):
+            if key in init:
+                assert init[key].startswith(MIXED_CONFIG_ROOT), init[key]
+                init[key] = init[key].replace(MIXED_CONFIG_ROOT, str(root), 1)
+        if "AV2" in child["class_path"]:
+            init["keyframe_hz"] = 10.0  # one sweep per keyframe period: every sweep is one
+        if "NuPlan" in child["class_path"]:
+            init["keyframe_hz"] = 20.0
+        init["supervision"].update(n_queries=2048, points_per_frame=1500, offsets=[-1, 0, 1])
+    return data
+
+
+@pytest.fixture
+def mixed_data_yaml(tmp_path: Path) -> Callable[[Path], Path]:
+    """``make(root)``: writes the shrunk ``demo-mixed`` data block for data under ``root`` to a
+    YAML file (pass it as ``--data FILE``) and returns the file."""
+
+    def make(root: Path) -> Path:
+        path = tmp_path / f"data-{root.name}.yaml"
+        path.write_text(yaml.safe_dump(_shrunk_mixed_data_block(root)))
+        return path
+
+    return make

@@ -1,16 +1,17 @@
 # QueryOcc, the paper's main model (sec. 3.3, supplement "Experiment Details").
 # Input images 224x704 (a data setting; the supplement's table says 256x704, which works too:
 # any H, W divisible by 16).
-# Backbone weights: ConvNeXt-Base pretrained with DINOv3. To load them set `pretrained: true`
-# (timm reads them from your Hugging Face hub cache; no download happens offline) or point
-# `pretrained_file:` at a local timm checkpoint (.safetensors / .pth) of convnext_base.
+# Backbone weights: ConvNeXt-Base pretrained with DINOv3 (`pretrained: true`: timm reads them
+# from your Hugging Face hub cache, `hf download timm/convnext_base.dinov3_lvd1689m` puts them
+# there), or set `pretrained_file:` to a local timm checkpoint (.safetensors / .pth) of
+# convnext_base. Without either, queryocc-cli stops before reading any data and says so.
 class_path: queryocc_pl.model.lightning_module.QueryOccModule
 init_args:
   network:
     hidden_dim: 160
     encoder:
       backbone: convnext_base.dinov3_lvd1689m
-      pretrained: false
+      pretrained: true         # DINOv3 from the hub cache; or pretrained_file below
       pretrained_file: null
       calib_hidden_dim: 64
     lcs:

@@ -1,8 +1,9 @@
 # QueryOcc+ (sec. 3.3): high-resolution input, camera + lidar supervision, VFM distillation.
 # Input images 900x1600 (a data setting; 900 is not divisible by 16: crop or pad to 896x1600).
-# Backbone weights: ConvNeXt-Base pretrained with DINOv3. To load them set `pretrained: true`
-# (timm reads them from your Hugging Face hub cache; no download happens offline) or point
-# `pretrained_file:` at a local timm checkpoint (.safetensors / .pth) of convnext_base.
+# Backbone weights: ConvNeXt-Base pretrained with DINOv3 (`pretrained: true`: timm reads them
+# from your Hugging Face hub cache, `hf download timm/convnext_base.dinov3_lvd1689m` puts them
+# there), or set `pretrained_file:` to a local timm checkpoint (.safetensors / .pth) of
+# convnext_base. Without either, queryocc-cli stops before reading any data and says so.
 class_path: queryocc_pl.model.lightning_module.QueryOccModule
 init_args:
   class_weights: lidar   # the paper uses the lidar frequencies for the union source
@@ -10,7 +11,7 @@ init_args:
     hidden_dim: 160
     encoder:
       backbone: convnext_base.dinov3_lvd1689m
-      pretrained: false
+      pretrained: true         # DINOv3 from the hub cache; or pretrained_file below
       pretrained_file: null
       calib_hidden_dim: 64
     lcs:

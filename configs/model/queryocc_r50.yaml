@@ -1,15 +1,15 @@
 # QueryOcc with a ResNet-50 image encoder (supplement, backbone ablation table).
 # Input images 224x704 (a data setting; any H, W divisible by 16 works).
-# Backbone weights: ImageNet ResNet-50 (timm tag resnet50.a1_in1k). To load them set
-# `pretrained: true` (timm reads them from your Hugging Face hub cache; no download happens
-# offline) or point `pretrained_file:` at a local timm checkpoint (.safetensors / .pth).
+# Backbone weights: ImageNet ResNet-50 (timm tag resnet50.a1_in1k; `pretrained: true` reads them
+# from your Hugging Face hub cache), or set `pretrained_file:` to a local timm checkpoint
+# (.safetensors / .pth). Without either, queryocc-cli stops before reading any data and says so.
 class_path: queryocc_pl.model.lightning_module.QueryOccModule
 init_args:
   network:
     hidden_dim: 160
     encoder:
       backbone: resnet50.a1_in1k
-      pretrained: false
+      pretrained: true
       pretrained_file: null
       calib_hidden_dim: 64
     lcs:

@@ -40,7 +40,8 @@ def test_demo_config_fits_and_tests(simtown_root: Path, tmp_path: Path) -> None:
     assert fit.trainer.global_step == 2
     assert np.isfinite(float(fit.trainer.logged_metrics["train/loss"]))
     assert "val/RayIoU" in fit.trainer.logged_metrics
-    last = Path(fit.trainer.checkpoint_callback.last_model_path)
+    (last_callback,) = [c for c in fit.trainer.checkpoint_callbacks if c.save_last]
+    last = Path(last_callback.last_model_path)  # LastCheckpoint wrote the final step
     assert last.is_file()
 
     test = cli_main(

@@ -8,48 +8,19 @@ small query counts.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
-
-import yaml
 
 from queryocc_pl.cli.main import cli_main
 
 CONFIG = Path(__file__).parents[2] / "configs" / "demo-mixed.yaml"
-CONFIG_ROOT = "data/simtown-mixed"
 
 
-def _make_data_config(root: Path) -> dict[str, Any]:
-    """The config's ``data`` block, shrunk, with every path moved under ``root``."""
-    data = yaml.safe_load(CONFIG.read_text())["data"]
-    args = data["init_args"]
-    args.update(num_workers=0, batch_size=3)
-    args["prepare_simtown"].update(
-        root=str(root),
-        scenes=2,
-        frames=2,
-        image_size=[160, 90],
-        lidar_azimuth_steps=256,
-        sweeps_per_keyframe=1,
-    )
-    for child in args["datasets"]:
-        init = child["init_args"]
-        for key in ("dataroot", "root"):
-            if key in init:
-                assert init[key].startswith(CONFIG_ROOT), init[key]
-                init[key] = init[key].replace(CONFIG_ROOT, str(root), 1)
-        if "AV2" in child["class_path"]:
-            init["keyframe_hz"] = 10.0  # one sweep per keyframe period: every sweep is one
-        if "NuPlan" in child["class_path"]:
-            init["keyframe_hz"] = 20.0
-        init["supervision"].update(n_queries=2048, points_per_frame=1500, offsets=[-1, 0, 1])
-    return data
-
-
-def test_fast_dev_run_generates_the_data_and_mixes_datasets_in_a_batch(tmp_path: Path) -> None:
+def test_fast_dev_run_generates_the_data_and_mixes_datasets_in_a_batch(
+    tmp_path: Path, mixed_data_yaml: Callable[[Path], Path]
+) -> None:
     root = tmp_path / "simtown-mixed"
-    data_yaml = tmp_path / "data.yaml"
-    data_yaml.write_text(yaml.safe_dump(_make_data_config(root)))
+    data_yaml = mixed_data_yaml(root)
     fit = cli_main(
         [
             "fit",

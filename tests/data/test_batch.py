@@ -1,7 +1,13 @@
 import pytest
 import torch
 
-from queryocc_pl.data import QueryOccBatch, QueryOccSample, collate_samples
+from queryocc_pl.data import (
+    BadSample,
+    QueryOccBatch,
+    QueryOccSample,
+    SkippedBatch,
+    collate_samples,
+)
 
 
 def _make_sample(
@@ -114,3 +120,29 @@ def test_to_and_pin_memory_keep_values() -> None:
     assert moved64.images.device.type == "meta"
     assert moved64.ray_origins[0].device.type == "meta"
     assert moved64.token == batch.token
+
+
+def test_collate_drops_bad_samples_and_lists_their_tokens() -> None:
+    good = [_make_sample(6, token="a"), _make_sample(6, token="c")]
+    bad = BadSample(dataset="nuscenes", token="b", error="OSError: x.jpg: cannot decode")
+    batch = collate_samples([good[0], bad, good[1]])
+    assert isinstance(batch, QueryOccBatch)
+    assert batch.batch_size == 2
+    assert batch.token == ["a", "c"]
+    assert batch.bad_tokens == ["b"]
+    assert torch.equal(batch.images[1], good[1].images)
+    assert collate_samples(good).bad_tokens == []
+    assert batch.to("cpu").bad_tokens == ["b"]
+
+
+def test_collate_of_only_bad_samples_is_a_skipped_batch() -> None:
+    batch = collate_samples(
+        [BadSample("nuscenes", "b", "ValueError: e"), BadSample("av2", "d", "OSError: e")]
+    )
+    assert isinstance(batch, SkippedBatch)
+    assert batch.bad_tokens == ["b", "d"]
+    assert batch.dataset == ["nuscenes", "av2"]
+    assert batch.batch_size == 0
+    assert not batch.has_eval_targets
+    assert batch.to("cpu") is batch
+    assert batch.pin_memory() is batch

@@ -35,7 +35,12 @@ def ref_ray_directions() -> np.ndarray:
 
 
 def ref_to_voxels(origin_m: np.ndarray, direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Origin and end point in voxel units, float32 (numpy promotion of the inputs' dtypes)."""
+    """Origin and end point in voxel units, float32; the arithmetic is float64.
+
+    The protocol's origins are float64 numpy arrays, so whatever dtype a caller holds them in,
+    they are float64 here, and numpy promotes the float32 direction, corner and voxel size.
+    """
+    origin_m = np.asarray(origin_m, dtype=np.float64)
     end_m = direction.astype(np.float32) + origin_m
     origin_v = ((origin_m - LOWER_M) / np.array([VOXEL_M] * 3)).astype(np.float32)
     end_v = ((end_m - LOWER_M) / np.array([VOXEL_M] * 3)).astype(np.float32)

@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -105,6 +108,65 @@ def test_malformed_prediction_and_origins_are_errors(tmp_path, capsys):
     origins.write_text(json.dumps({"other": ORIGINS}))
     assert _run(tmp_path, pred_dir, origins)[0] == 2
     assert f"no entry for {TOKEN}" in capsys.readouterr().err
+
+
+def _eval_script() -> str:
+    script = Path(sys.executable).parent / "queryocc-eval"
+    found = str(script) if script.is_file() else shutil.which("queryocc-eval")
+    assert found, "queryocc-eval is not installed beside the test interpreter nor on PATH"
+    return found
+
+
+@pytest.mark.parametrize(
+    ("array", "expected"),
+    [
+        # z-first: the same number of voxels, which reshaping scored as 0.49 % mIoU with exit 0
+        (np.full((16, 200, 200), 17, dtype=np.uint8), "has shape (16, 200, 200), expected"),
+        (np.full((200, 200, 16), 17.0, dtype=np.float32), "has dtype float32, expected integer"),
+    ],
+    ids=["z-first", "float"],
+)
+def test_installed_script_refuses_a_wrong_prediction_array(tmp_path, array, expected):
+    pred_dir, _ = _make_inputs(tmp_path, array)
+    out = tmp_path / "metrics.json"
+    argv = ["--pred-dir", str(pred_dir), "--gt-root", str(GT_ROOT), "--out", str(out)]
+    env = {**os.environ, "WANDB_MODE": "offline", "HF_HUB_OFFLINE": "1"}
+    proc = subprocess.run(
+        [_eval_script(), *argv], capture_output=True, text=True, timeout=120, env=env
+    )
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert "Traceback" not in proc.stderr
+    assert lines[-1].startswith("queryocc-eval: error: ")
+    assert str(pred_dir / f"{TOKEN}.npz") in lines[-1]
+    assert "key 'pred'" in lines[-1]
+    assert expected in lines[-1]
+    assert not out.exists()
+
+
+def test_flat_prediction_is_refused_not_reshaped(tmp_path, capsys):
+    pred_dir, origins = _make_inputs(tmp_path, _gt()["semantics"].reshape(-1), key="semantics")
+    assert _run(tmp_path, pred_dir, origins)[0] == 2
+    err = capsys.readouterr().err
+    assert "key 'semantics' has shape (640000,), expected (200, 200, 16)" in err
+
+
+def test_temp_files_of_an_atomic_write_are_not_predictions(tmp_path):
+    pred_dir, origins = _make_inputs(tmp_path, _gt()["semantics"])
+    np.savez(pred_dir / f".{TOKEN}.npz.1a2b3c4d.tmp.npz", pred=_gt()["semantics"])
+    rc, result = _run(tmp_path, pred_dir, origins)
+    assert rc == 0
+    assert result["num_samples"] == 1
+
+
+def test_unwritable_metrics_file_is_a_one_line_error(tmp_path, capsys):
+    pred_dir, origins = _make_inputs(tmp_path, _gt()["semantics"])
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder")
+    argv = ["--pred-dir", str(pred_dir), "--gt-root", str(GT_ROOT), "--origins", str(origins)]
+    assert main([*argv, "--out", str(blocker / "metrics.json")]) == 2
+    last_line = capsys.readouterr().err.strip().splitlines()[-1]
+    assert last_line == f"queryocc-eval: error: [Errno 20] Not a directory: '{blocker}'"
 
 
 def test_bench_reports_timing():

@@ -154,6 +154,33 @@ def test_random_scenes_with_several_origins_match_reference():
     assert 0.0 < ref_mean < 1.0
 
 
+def test_float32_and_float64_origins_give_identical_results_equal_to_the_reference():
+    gt = [_make_random_scene(7)]
+    pred = [_perturb(gt[0], 8)]
+    origins32 = torch.tensor(
+        [[0.98, 0.0, 1.84], [-9.5, 3.2, 1.9], [12.3, -4.7, 1.7]], dtype=torch.float32
+    )
+    origins64 = origins32.double()  # the same values: only the dtype differs
+    # All 14040 protocol rays: float32 arithmetic used to move some of them across voxel faces.
+    by_dtype = [rayiou(torch.stack(pred), torch.stack(gt), [o]) for o in (origins32, origins64)]
+    for key in ("RayIoU", "RayIoU@1", "RayIoU@2", "RayIoU@4", "RayIoU_dynamic", "RayIoU_geo"):
+        assert float(by_dtype[0][key]) == float(by_dtype[1][key]), key
+    assert torch.equal(
+        by_dtype[0]["per_class"].nan_to_num(-1), by_dtype[1]["per_class"].nan_to_num(-1)
+    )
+    assert 0.0 < float(by_dtype[0]["RayIoU"]) < 1.0
+    directions = _subset_directions(step=29)
+    counts32, ref = _assert_counts_equal_reference(pred, gt, [origins32], directions)
+    counts64, _ = _assert_counts_equal_reference(pred, gt, [origins64], directions)
+    for a, b in zip(counts32, counts64, strict=True):
+        assert torch.equal(a, b)
+    ref_iou, ref_per_tau, _ = ref_rayiou(*ref)
+    result = _rayiou_compute(*counts32)
+    np.testing.assert_array_equal(result["per_class"].numpy(), ref_iou)
+    per_tau = [float(result[f"RayIoU@{t}"]) for t in (1, 2, 4)]
+    np.testing.assert_allclose(per_tau, ref_per_tau, rtol=0, atol=1e-12)  # nanmean order
+
+
 def test_merged_halves_equal_one_pass():
     gt = torch.stack([_make_random_scene(3), _make_random_scene(4)])
     pred = torch.stack([_perturb(gt[0], 5), _perturb(gt[1], 6)])

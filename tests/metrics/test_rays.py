@@ -129,17 +129,21 @@ def test_origin_outside_the_grid():
     assert got == ref
 
 
-def test_voxel_units_follow_the_origin_dtype():
-    origin = torch.tensor([[3.3, -7.1, 1.84]], dtype=torch.float64)
-    direction = lidar_ray_directions()[:5]
-    for dtype in (torch.float64, torch.float32):
-        o = origin.to(dtype)
-        origin_v, end_v = rays_to_voxel_units(o, direction)
-        lower = np.array([-40.0, -40.0, -1.0], dtype=np.float32)
-        scale = np.array([0.4] * 3, dtype=np.float32)
-        o_np = o.numpy()
-        assert np.array_equal(origin_v.numpy(), ((o_np - lower) / scale).astype(np.float32))
-        expected_end = ((direction.numpy() + o_np - lower) / scale).astype(np.float32)
+def test_voxel_units_are_computed_in_float64_whatever_the_origin_dtype():
+    origin = torch.tensor([[3.3, -7.1, 1.84]], dtype=torch.float32)
+    direction = lidar_ray_directions()[:360:7]
+    lower = np.array([-40.0, -40.0, -1.0], dtype=np.float32)
+    scale = np.array([0.4] * 3, dtype=np.float32)
+    o_np = origin.numpy().astype(np.float64)  # the protocol's origins are float64
+    expected_origin = ((o_np - lower) / scale).astype(np.float32)
+    expected_end = ((direction.numpy() + o_np - lower) / scale).astype(np.float32)
+    # float32 arithmetic rounds differently: the promotion is what makes the dtypes agree.
+    end_in_float32 = (direction.numpy() + origin.numpy() - lower) / scale
+    assert not np.array_equal(end_in_float32, expected_end)
+    for dtype in (torch.float32, torch.float64):
+        origin_v, end_v = rays_to_voxel_units(origin.to(dtype), direction)
+        assert origin_v.dtype == end_v.dtype == torch.float32
+        assert np.array_equal(origin_v.numpy(), expected_origin)
         assert np.array_equal(end_v[0].numpy(), expected_end)
 
 

@@ -12,9 +12,9 @@ from queryocc_pl.model.config import EncoderConfig
 from queryocc_pl.model.encoder import (
     CalibrationFiLM,
     ImageEncoder,
-    _timm_name_and_weights,
     create_backbone,
 )
+from queryocc_pl.model.pretrained import timm_name_and_weights
 
 
 def _make_calibration(n: int = 2) -> tuple[torch.Tensor, torch.Tensor]:
@@ -30,20 +30,18 @@ def test_missing_pretrained_file_is_a_clear_error(tmp_path) -> None:
 
 def test_pretrained_setting_resolves_timm_name_and_tag(tmp_path) -> None:
     base = EncoderConfig(backbone="convnext_base.dinov3_lvd1689m")
-    assert _timm_name_and_weights(base) == ("convnext_base.dinov3_lvd1689m", False, None)
-    assert _timm_name_and_weights(replace(base, pretrained=True))[:2] == (
+    assert timm_name_and_weights(base) == ("convnext_base.dinov3_lvd1689m", False, None)
+    assert timm_name_and_weights(replace(base, pretrained=True))[:2] == (
         "convnext_base.dinov3_lvd1689m",
         True,
     )
     tagged = replace(base, pretrained="fb_in22k")
-    assert _timm_name_and_weights(tagged)[:2] == ("convnext_base.fb_in22k", True)
+    assert timm_name_and_weights(tagged)[:2] == ("convnext_base.fb_in22k", True)
     full = replace(base, pretrained="convnext_small.dinov3_lvd1689m")
-    assert _timm_name_and_weights(full)[0] == "convnext_small.dinov3_lvd1689m"
+    assert timm_name_and_weights(full)[0] == "convnext_small.dinov3_lvd1689m"
     path = tmp_path / "w.pth"
     path.write_bytes(b"")
-    assert _timm_name_and_weights(replace(base, pretrained_file=str(path)))[2] == {
-        "file": str(path)
-    }
+    assert timm_name_and_weights(replace(base, pretrained_file=str(path)))[2] == {"file": str(path)}
 
 
 def test_pretrained_file_weights_are_loaded(tmp_path) -> None:

@@ -36,7 +36,8 @@ def test_defaults_are_the_paper_values() -> None:
 def test_config_files_load(name: str, backbone: str, hidden: int, grid: int, vfm: int) -> None:
     config = load_network_config(CONFIGS / f"{name}.yaml")
     assert config.encoder.backbone == backbone
-    assert config.encoder.pretrained is False
+    # the paper's recipes train pretrained backbones at encoder lr 1e-6; the CPU ones from scratch
+    assert config.encoder.pretrained is name.startswith("queryocc")
     assert (config.hidden_dim, config.lcs.grid_size, config.decoder.vfm_dim) == (hidden, grid, vfm)
     assert isinstance(config.lcs.z_range_m, tuple)
 

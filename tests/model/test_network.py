@@ -10,6 +10,7 @@ import torch
 
 from queryocc_pl.model.config import load_network_config
 from queryocc_pl.model.network import QueryOccNetwork
+from queryocc_pl.model.pretrained import skip_pretrained_weights
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs" / "model"
 
@@ -137,7 +138,8 @@ def test_paper_config_builds_with_expected_size() -> None:
     config = load_network_config(CONFIGS / "queryocc.yaml")
     # The meta device builds the real module tree (timm ConvNeXt-Base included) without
     # initialising 93 M weights; a real build takes ~4.5 s on the 2-core CPU box.
-    with torch.device("meta"):
+    assert config.encoder.pretrained is True  # DINOv3 weights: not on this machine
+    with torch.device("meta"), skip_pretrained_weights():
         network = QueryOccNetwork(config)
     params_m = sum(p.numel() for p in network.parameters()) / 1e6
     assert params_m == pytest.approx(93.066, abs=0.01)

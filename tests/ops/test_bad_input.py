@@ -1,22 +1,27 @@
 """Bad input gets a clear error naming what is wrong, or (``on_bad_sample: skip``) a
-deterministic substitute that is counted — for a corrupt image, a missing pseudo-label entry,
-NaN in calibration or poses, and an empty point-cloud frame. (A missing image in raise mode, a
-wrong version/dataroot, a config typo and a non-finite loss are tested in tests/data,
-tests/cli and tests/model.)"""
+deterministic substitute that is counted — for a corrupt image, an empty or truncated lidar
+file, a missing, malformed (1-D, wrong size, all NaN) or out-of-range pseudo-label entry, a
+missing pseudo-label manifest, missing or NaN records in the tables, and an empty point-cloud
+frame. (A missing image in raise mode, a wrong version/dataroot, a config typo and a
+non-finite loss are tested in tests/data, tests/cli and tests/model; evaluation leaving bad
+samples out in tests/ops/test_eval_bad_samples.py.)"""
 
 from __future__ import annotations
 
 import json
+import re
 import shutil
 from pathlib import Path
 
+import cv2
+import numpy as np
 import pytest
 
 from queryocc_pl.data.nuscenes_datamodule import NuScenesDataModule
 from queryocc_pl.data.nuscenes_dataset import NuScenesDataset, NuScenesSampleConfig
 from queryocc_pl.data.nuscenes_index import build_nuscenes_index, load_nuscenes
 from queryocc_pl.data.supervision_builder import SupervisionConfig
-from queryocc_pl.pseudolabels import PseudoLabelMissingError
+from queryocc_pl.pseudolabels import PseudoLabelCache, PseudoLabelMissingError
 
 EXCERPT = Path(__file__).parents[1] / "data" / "nuscenes-mini-1sample"
 
@@ -27,13 +32,19 @@ def _make_simtown_copy(simtown_root: Path, tmp_path: Path) -> Path:
     return root
 
 
-def _make_datamodule(root: Path, **kw: object) -> NuScenesDataModule:
+def _make_datamodule(
+    root: Path, source: str = "pseudo", use_semantics: bool = True, **kw: object
+) -> NuScenesDataModule:
     dm = NuScenesDataModule(
         dataroot=str(root),
         version="v1.0-simtown",
         image_size=(32, 64),
         supervision=SupervisionConfig(
-            source="pseudo", offsets=(0,), points_per_frame=500, n_queries=512
+            source=source,  # type: ignore[arg-type]
+            offsets=(0,),
+            points_per_frame=500,
+            n_queries=512,
+            use_semantics=use_semantics,
         ),
         num_workers=0,
         pin_memory=False,
@@ -134,8 +145,11 @@ def test_nan_in_poses_or_calibration_is_a_clear_error(
 
 def test_empty_point_cloud_frame_names_the_sample(tmp_path: Path) -> None:
     root = _excerpt_copy(tmp_path)
+    # a readable sweep whose returns all lie on the ego body (within min_lidar_range_m)
+    body_points = np.zeros((10, 5), dtype=np.float32)
+    body_points[:, 0] = 0.5
     for lidar in (root / "samples" / "LIDAR_TOP").glob("*.pcd.bin"):
-        lidar.write_bytes(b"")
+        lidar.write_bytes(body_points.tobytes())
     index = build_nuscenes_index(load_nuscenes(root, "v1.0-mini"), ["scene-0061"])
     sup = SupervisionConfig(
         source="lidar", offsets=(0,), points_per_frame=1000, n_queries=512, use_semantics=False
@@ -151,3 +165,153 @@ def test_empty_point_cloud_frame_names_the_sample(tmp_path: Path) -> None:
     with pytest.raises(RuntimeError, match=r"items 0\.\.0 \(mod 1\) are all unreadable"):
         skipping[0]
     assert skipping.bad_sample_count() == 1
+
+
+# --- lidar files -------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("content", "size"),
+    [(b"", 0), (np.zeros(5 * 3 + 2, np.float32).tobytes(), 68)],
+    ids=["zero-byte", "truncated"],
+)
+def test_empty_or_truncated_lidar_file_names_it_and_skip_substitutes(
+    simtown_root: Path, tmp_path: Path, content: bytes, size: int
+) -> None:
+    root = _make_simtown_copy(simtown_root, tmp_path)
+    train = _make_datamodule(root, source="lidar", use_semantics=False).train_set
+    lidar = root / train.index.keyframes[train.items[0]].lidar_filename
+    lidar.write_bytes(content)
+    expected = f"{lidar}: lidar file is {size} bytes; expected a positive multiple of 20"
+    with pytest.raises(ValueError, match=re.escape(expected)):
+        train[0]
+    skipping = _make_datamodule(
+        root, source="lidar", use_semantics=False, on_bad_sample="skip"
+    ).train_set
+    assert skipping[0].token == train.index.keyframes[train.items[1]].token
+    assert skipping.bad_sample_count() == 1
+
+
+# --- the pseudo-label manifest -----------------------------------------------------------------
+def test_missing_manifest_with_semantic_supervision_fails_at_setup(
+    simtown_root: Path, tmp_path: Path
+) -> None:
+    root = _make_simtown_copy(simtown_root, tmp_path)
+    manifest = root / "pseudolabels" / "manifest.json"
+    manifest.unlink()
+    for source in ("pseudo", "lidar"):  # lidar: use_semantics labels the sweep from the cache
+        with pytest.raises(FileNotFoundError) as info:
+            _make_datamodule(root, source=source)
+        message = str(info.value)
+        assert f"pseudo-label manifest {manifest} is missing (the folder exists)" in message
+        assert "supervision.use_semantics=true" in message
+        assert f"pseudolabel_root={str(root / 'pseudolabels')!r}" in message
+    # an explicit root that does not exist fails the same way instead of being ignored
+    elsewhere = tmp_path / "no-cache"
+    with pytest.raises(FileNotFoundError, match="the folder does not exist"):
+        _make_datamodule(root, source="lidar", pseudolabel_root=str(elsewhere))
+    # lidar without semantics reads nothing from the cache: no manifest needed
+    lidar_only = _make_datamodule(root, source="lidar", use_semantics=False).train_set
+    assert lidar_only[0].queries.shape == (512, 4)
+
+
+def test_manifest_without_semantics_warns(
+    simtown_root: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    root = _make_simtown_copy(simtown_root, tmp_path)
+    manifest = root / "pseudolabels" / "manifest.json"
+    data = json.loads(manifest.read_text())
+    del data["products"]["semantics"]
+    manifest.write_text(json.dumps(data))
+    train = _make_datamodule(root).train_set
+    assert train.cache_products == {"depth"}
+    assert f"supervision.use_semantics is on but {manifest} records no 'semantics'" in caplog.text
+
+
+# --- malformed pseudo-label entries ------------------------------------------------------------
+def _depth_entry(train: NuScenesDataset, item: int, camera: int = 0) -> Path:
+    rel = train.index.keyframes[train.items[item]].cameras[camera].filename
+    return PseudoLabelCache(train.cache.root).path("depth", rel)  # type: ignore[union-attr]
+
+
+@pytest.mark.parametrize(
+    ("array", "match"),
+    [
+        (np.ones(160, np.float16), r"depth entry has shape \(160,\); expected a \(h, w\)"),
+        (
+            np.ones((160, 90), np.float16),
+            r"depth entry is 160x90 \(h x w\) but its image is 90x160; expected the image size",
+        ),
+        (
+            np.full((90, 160), np.nan, np.float16),
+            r"depth entry \(90, 160\) holds no finite value \(all NaN/inf\)",
+        ),
+    ],
+    ids=["1d", "transposed", "all-nan"],
+)
+def test_malformed_depth_entry_names_the_file_and_skip_substitutes(
+    simtown_root: Path, tmp_path: Path, array: np.ndarray, match: str
+) -> None:
+    root = _make_simtown_copy(simtown_root, tmp_path)
+    train = _make_datamodule(root).train_set
+    entry = _depth_entry(train, 1)
+    np.save(entry, array)
+    with pytest.raises(ValueError, match=re.escape(str(entry)) + ": " + match):
+        train[1]
+    skipping = _make_datamodule(root, on_bad_sample="skip").train_set
+    assert skipping[1].token == train.index.keyframes[train.items[2]].token
+    assert skipping.bad_sample_count() == 1
+
+
+def test_out_of_range_semantic_id_names_the_png_and_skip_substitutes(
+    simtown_root: Path, tmp_path: Path
+) -> None:
+    root = _make_simtown_copy(simtown_root, tmp_path)
+    train = _make_datamodule(root).train_set
+    rel = train.index.keyframes[train.items[0]].cameras[2].filename
+    png = PseudoLabelCache(root / "pseudolabels").path("semantics", rel)
+    labels = cv2.imread(str(png), cv2.IMREAD_UNCHANGED)
+    labels[0, :3] = [20, 17, 255]  # 255 (unknown) is valid; 17 and 20 are not trained ids
+    assert cv2.imwrite(str(png), labels)
+    expected = f"{png}: holds class id(s) [17, 20]; expected trained ids 0..14 or 255 (unknown)"
+    with pytest.raises(ValueError, match=re.escape(expected)):
+        train[0]
+    skipping = _make_datamodule(root, on_bad_sample="skip").train_set
+    assert skipping[0].token == train.index.keyframes[train.items[1]].token
+    assert skipping.bad_sample_count() == 1
+
+
+# --- missing table records ---------------------------------------------------------------------
+def _drop_lidar_sample_data(root: Path) -> str:
+    path = root / "v1.0-mini" / "sample_data.json"
+    records = json.loads(path.read_text())
+    path.write_text(json.dumps([r for r in records if "LIDAR_TOP" not in r["filename"]]))
+    return "no LIDAR_TOP key-frame sample_data record"
+
+
+def _drop_lidar_ego_pose(root: Path) -> str:
+    records = json.loads((root / "v1.0-mini" / "sample_data.json").read_text())
+    lidar = next(r for r in records if "LIDAR_TOP" in r["filename"])
+    path = root / "v1.0-mini" / "ego_pose.json"
+    poses = json.loads(path.read_text())
+    path.write_text(json.dumps([p for p in poses if p["token"] != lidar["ego_pose_token"]]))
+    return f"LIDAR_TOP: ego_pose record '{lidar['ego_pose_token']}' is missing (expected in"
+
+
+def _drop_camera_ego_pose(root: Path) -> str:
+    records = json.loads((root / "v1.0-mini" / "sample_data.json").read_text())
+    camera = next(r for r in records if "CAM_BACK/" in r["filename"])
+    path = root / "v1.0-mini" / "ego_pose.json"
+    poses = json.loads(path.read_text())
+    path.write_text(json.dumps([p for p in poses if p["token"] != camera["ego_pose_token"]]))
+    return f"(CAM_BACK): ego_pose record '{camera['ego_pose_token']}' is missing"
+
+
+@pytest.mark.parametrize(
+    "drop", [_drop_lidar_sample_data, _drop_lidar_ego_pose, _drop_camera_ego_pose]
+)
+def test_missing_table_record_names_the_sample_and_the_record(tmp_path: Path, drop) -> None:
+    root = _excerpt_copy(tmp_path)
+    token = json.loads((root / "v1.0-mini" / "sample.json").read_text())[0]["token"]
+    expected = drop(root)
+    with pytest.raises(ValueError, match=f"sample {token}") as info:
+        build_nuscenes_index(load_nuscenes(root, "v1.0-mini"), ["scene-0061"])
+    assert expected in str(info.value)

@@ -46,6 +46,7 @@ def _make_config(root: Path, devices: int) -> Path:
             "class_path": "queryocc_pl.model.lightning_module.QueryOccModule",
             "init_args": {
                 "warmup_steps": 1,
+                "encoder_lr": 1e-3,  # a random-init backbone at the paper's 1e-6 is refused
                 "eval_chunk_size": 320_000,
                 "network": {
                     "hidden_dim": 16,

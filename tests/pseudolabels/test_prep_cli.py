@@ -1,7 +1,15 @@
 from __future__ import annotations
 
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
 import pytest
 
+from queryocc_pl.cli import prep
 from queryocc_pl.cli.prep import main
 
 from .conftest import SAMPLE_ROOT, VERSION
@@ -59,3 +67,85 @@ def test_dataset_selection_errors(tmp_path, capsys) -> None:
     assert "--limit must be >= 1" in capsys.readouterr().err
     assert main([*base, "--dataroot", str(SAMPLE_ROOT), "--version", VERSION, "--scale", "2"]) == 2
     assert "--scale must be in (0, 1]" in capsys.readouterr().err
+
+
+def _prep_script() -> str:
+    script = Path(sys.executable).parent / "queryocc-prep"
+    found = str(script) if script.is_file() else shutil.which("queryocc-prep")
+    assert found, "queryocc-prep is not installed beside the test interpreter nor on PATH"
+    return found
+
+
+def _run_prep_out(out: Path) -> subprocess.CompletedProcess[str]:
+    argv = ["depth", "--provider", "lidar", "--dataroot", str(SAMPLE_ROOT), "--version", VERSION]
+    env = {**os.environ, "WANDB_MODE": "offline", "HF_HUB_OFFLINE": "1"}
+    return subprocess.run(
+        [_prep_script(), *argv, "--out", str(out), "--no-progress"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=env,
+    )
+
+
+def _assert_one_line_error(proc: subprocess.CompletedProcess[str], *parts: str) -> None:
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr + proc.stdout
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert lines[0].startswith("queryocc-prep: error: --out ")
+    for part in parts:
+        assert part in lines[0]
+
+
+def test_out_below_a_file_is_a_one_line_error(tmp_path) -> None:
+    # Fails for root too (NotADirectoryError), unlike a read-only folder.
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    proc = _run_prep_out(blocker / "sub")
+    _assert_one_line_error(
+        proc, str(blocker / "sub"), f"lies below the file {blocker}, cannot create a folder there"
+    )
+    proc = _run_prep_out(blocker)
+    _assert_one_line_error(proc, str(blocker), "is not a folder")
+
+
+def _read_only_folder(path: Path) -> Path:
+    """A chmod 0555 folder; skips the test where writes into it succeed (root, CAP_DAC_OVERRIDE)."""
+    path.mkdir()
+    path.chmod(0o555)
+    try:
+        (path / "probe").touch()
+    except PermissionError:
+        return path
+    (path / "probe").unlink()
+    path.chmod(0o755)
+    pytest.skip("this user writes into chmod 0555 folders (root): see the tests beside")
+
+
+def test_read_only_out_folder_is_a_one_line_error(tmp_path) -> None:
+    read_only = _read_only_folder(tmp_path / "ro")
+    try:
+        proc = _run_prep_out(read_only)
+        _assert_one_line_error(proc, str(read_only), "cannot write into this folder")
+        proc = _run_prep_out(read_only / "cache")  # the folder to create: its parent decides
+        _assert_one_line_error(proc, str(read_only / "cache"), f"its parent {read_only}")
+    finally:
+        read_only.chmod(0o755)
+    assert list(read_only.iterdir()) == []
+
+
+def test_unwritable_out_folder_fails_before_any_work(tmp_path, monkeypatch, capsys) -> None:
+    # What a read-only folder does to a non-root user, simulated so that it runs as root too.
+    def refuse(*args: object, **kwargs: object) -> None:
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(tempfile, "TemporaryFile", refuse)
+    monkeypatch.setattr(prep, "select_images", lambda *a, **k: pytest.fail("work started"))
+    argv = ["depth", "--provider", "lidar", "--dataroot", str(SAMPLE_ROOT), "--version", VERSION]
+    assert main([*argv, "--out", str(tmp_path), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err == (
+        f"queryocc-prep: error: --out {tmp_path}: cannot write into this folder "
+        "(Permission denied)\n"
+    )

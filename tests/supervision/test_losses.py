@@ -83,7 +83,8 @@ def test_all_terms_match_the_reference() -> None:
     assert all(v.grad is not None and v.grad.abs().sum() > 0 for v in outputs.values())
 
 
-def test_absent_semantics_contribute_exactly_zero_and_no_gradient() -> None:
+def test_absent_semantics_contribute_exactly_zero_and_a_zero_gradient() -> None:
+    """Zero, not None: under DDP every parameter needs a gradient on every rank."""
     loss = QueryOccLoss()
     outputs, t = _make_outputs(), _make_targets()
     t["sem"] = torch.full((B, Q), -1)
@@ -94,8 +95,9 @@ def test_absent_semantics_contribute_exactly_zero_and_no_gradient() -> None:
     assert out.present["vfm"]
     assert out.present["depth"]
     out.total.backward()
-    assert outputs["sem_logits"].grad is None
-    assert outputs["occ_logit"].grad is not None
+    assert outputs["sem_logits"].grad is not None
+    assert outputs["sem_logits"].grad.abs().sum().item() == 0.0
+    assert outputs["occ_logit"].grad.abs().sum().item() > 0
 
 
 def test_absent_vfm_and_depth() -> None:
@@ -111,8 +113,9 @@ def test_absent_vfm_and_depth() -> None:
     assert out.terms["depth"].item() == 0.0
     assert out.finite
     out.total.backward()
-    assert outputs["vfm"].grad is None
-    assert t["depth_logits"].grad is None
+    for grad in (outputs["vfm"].grad, t["depth_logits"].grad):
+        assert grad is not None
+        assert grad.abs().sum().item() == 0.0
     # No VFM head and no VFM targets at all is fine too.
     no_head = loss(_make_outputs(with_vfm=False), occ=t["occ"], sem=t["sem"])
     assert not no_head.present["vfm"]
@@ -156,8 +159,9 @@ def test_non_finite_terms_do_not_propagate() -> None:
     assert out.total.grad_fn is not None
     assert torch.isnan(out.terms["occ"])
     out.total.backward()
-    assert outputs["occ_logit"].grad is not None
-    assert outputs["occ_logit"].grad.abs().sum().item() == 0.0
+    for grad in (*(v.grad for v in outputs.values()), t["depth_logits"].grad):
+        assert grad is not None  # every head takes part (DDP), with an exactly zero gradient
+        assert grad.abs().sum().item() == 0.0
 
 
 def test_bad_inputs_raise_clear_errors() -> None:

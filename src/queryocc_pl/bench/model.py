@@ -29,6 +29,7 @@ import torch
 
 from queryocc_pl.model.config import NetworkConfig, load_network_config
 from queryocc_pl.model.network import QueryOccNetwork, SceneEncoding
+from queryocc_pl.model.pretrained import skip_pretrained_weights
 from queryocc_pl.model.splat import BEVGridSpec
 
 DEFAULT_CONFIG = "configs/model/tiny.yaml"
@@ -144,7 +145,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     device = torch.device(args.device)
     torch.manual_seed(args.seed)
     generator = torch.Generator().manual_seed(args.seed)
-    network = QueryOccNetwork(config).to(device)
+    with skip_pretrained_weights():  # timing needs the architecture, not the weights
+        network = QueryOccNetwork(config).to(device)
     network.train(args.train_step)
     inputs = make_inputs(
         args.batch, args.cameras, tuple(args.image_size), args.queries, device, generator

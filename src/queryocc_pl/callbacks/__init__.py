@@ -1,6 +1,9 @@
-"""Training callbacks: pictures (BEV top views, PCA of features) and throughput."""
+"""Training callbacks and plugins: pictures, throughput, ``last.ckpt`` every N steps, atomic
+checkpoint writes."""
 
+from queryocc_pl.callbacks.atomic_checkpoint_io import AtomicCheckpointIO
+from queryocc_pl.callbacks.last_checkpoint import LastCheckpoint
 from queryocc_pl.callbacks.pictures import OccupancyPictures, log_picture
 from queryocc_pl.callbacks.throughput import Throughput
 
-__all__ = ["OccupancyPictures", "Throughput", "log_picture"]
+__all__ = ["AtomicCheckpointIO", "LastCheckpoint", "OccupancyPictures", "Throughput", "log_picture"]

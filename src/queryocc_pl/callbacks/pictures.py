@@ -12,6 +12,10 @@ Pictures go to every logger that takes images (``WandbLogger.log_image``, Tensor
 ``add_image``); with any other logger (CSV) they are written as PNGs under
 ``<log_dir>/pictures/``. Only global rank 0 draws. The extra forward runs in eval mode under
 ``no_grad`` and restores the training mode, so drawing never changes the training itself.
+
+DDP: ``trainer.log_dir`` is a broadcast from rank 0, a collective every rank must join. The PNG
+folder is therefore asked for once in ``setup`` (which every rank runs), never while drawing on
+rank 0 alone.
 """
 
 from __future__ import annotations
@@ -38,8 +42,15 @@ from queryocc_pl.viz import (
 log = logging.getLogger(__name__)
 
 
-def log_picture(trainer: Trainer, key: str, picture: np.ndarray, step: int) -> list[str]:
+def log_picture(
+    trainer: Trainer, key: str, picture: np.ndarray, step: int, png_dir: Path | None = None
+) -> list[str]:
     """Send an ``(h, w, 3)`` uint8 picture to the trainer's loggers.
+
+    Args:
+        png_dir: the run folder PNGs go to (``<png_dir>/pictures/``) when no logger takes images.
+            Without it ``trainer.log_dir`` is asked, a collective under DDP: pass it when only
+            some ranks call this.
 
     Returns:
         Where it went: ``"wandb"``, ``"tensorboard"`` and/or the PNG path (loggers without
@@ -54,10 +65,15 @@ def log_picture(trainer: Trainer, key: str, picture: np.ndarray, step: int) -> l
             logger.experiment.add_image(key, picture, global_step=step, dataformats="HWC")
             sent.append("tensorboard")
     if not sent:
-        root = Path(trainer.log_dir or trainer.default_root_dir)
+        root = png_dir if png_dir is not None else picture_root(trainer)
         path = write_png(root / "pictures" / f"{key.replace('/', '_')}_step{step:07d}.png", picture)
         sent.append(str(path))
     return sent
+
+
+def picture_root(trainer: Trainer) -> Path:
+    """The run folder of PNG pictures; a broadcast under DDP, so every rank must call it."""
+    return Path(trainer.log_dir or trainer.default_root_dir)
 
 
 class OccupancyPictures(Callback):
@@ -82,6 +98,10 @@ class OccupancyPictures(Callback):
         self.on_validation = on_validation
         self.panel_px = panel_px
         self.sent: list[tuple[str, int, list[str]]] = []  # (key, step, destinations), for tests
+        self._png_dir: Path | None = None
+
+    def setup(self, trainer: Trainer, pl_module: LightningModule, stage: str) -> None:
+        self._png_dir = picture_root(trainer)  # every rank joins this broadcast
 
     @torch.no_grad()
     def _draw(self, pl_module: LightningModule, batch: QueryOccBatch, with_gt: bool) -> np.ndarray:
@@ -109,7 +129,7 @@ class OccupancyPictures(Callback):
 
     def _emit(self, trainer: Trainer, key: str, picture: np.ndarray) -> None:
         step = int(trainer.global_step)
-        sent = log_picture(trainer, key, picture, step)
+        sent = log_picture(trainer, key, picture, step, png_dir=self._png_dir)
         self.sent.append((key, step, sent))
 
     def on_train_batch_end(

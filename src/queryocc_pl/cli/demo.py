@@ -58,8 +58,10 @@ def main(argv: list[str] | None = None) -> int:
     best = (
         fit.trainer.checkpoint_callback.best_model_path if fit.trainer.checkpoint_callback else ""
     )
-    if not best:
-        best = str(Path(fit.trainer.log_dir) / "checkpoints" / "last.ckpt")
+    if not best:  # no validation ran: the newest last.ckpt (LastCheckpoint)
+        best = next(
+            (c.last_model_path for c in fit.trainer.checkpoint_callbacks if c.last_model_path), ""
+        )
     print(
         f"[demo] testing: queryocc-cli test --config {args.config} --ckpt_path {best}", flush=True
     )

@@ -3,8 +3,8 @@
 Inputs:
 
 * ``--pred-dir DIR``: one ``<sample_token>.npz`` per keyframe, key ``pred`` (or ``arr_0``, or
-  ``semantics``), integer Occ3D ids 0..17 of shape (200, 200, 16) (a flat 640000 array is
-  reshaped, as SparseOcc's script does).
+  ``semantics``), integer Occ3D ids 0..17 of shape (200, 200, 16), indexed ``[x, y, z]``. Any
+  other shape is refused, not reshaped: a flat or z-first array would be scored as garbage.
 * ``--gt-root GTS``: Occ3D ground truth, ``GTS/<scene>/<sample_token>/labels.npz``.
 * RayIoU origins, either from nuScenes metadata through the devkit
   (``--nuscenes-dataroot R --nuscenes-version V``) or from ``--origins FILE``:
@@ -15,6 +15,8 @@ Inputs:
 
 Every prediction must have ground truth (extra ground truth is fine: a subset can be scored).
 Prints per-class tables and writes the metrics (fractions, per-class lists by class name) as JSON.
+Exit status: 0 on success, 2 with a one-line error on stderr for a missing or malformed input or
+an output that cannot be written.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from queryocc_pl.atomic_io import atomic_write_text
 from queryocc_pl.classes import (
     OCC3D_CLASS_NAMES,
     OCC3D_EVAL_IDS,
@@ -64,10 +67,12 @@ def index_ground_truth(gt_root: Path) -> dict[str, Path]:
 
 
 def index_predictions(pred_dir: Path) -> dict[str, Path]:
-    """sample token -> prediction path, from ``pred_dir/<token>.npz``."""
+    """sample token -> prediction path, from ``pred_dir/<token>.npz`` (hidden files skipped)."""
     if not pred_dir.is_dir():
         raise EvaluationInputError(f"--pred-dir {pred_dir}: not a folder")
-    index = {path.stem: path for path in sorted(pred_dir.glob("*.npz"))}
+    # Hidden names are temp files of an atomic write (``.<token>.npz.*.tmp.npz``), not samples.
+    paths = (path for path in sorted(pred_dir.glob("*.npz")) if not path.name.startswith("."))
+    index = {path.stem: path for path in paths}
     if not index:
         raise EvaluationInputError(f"--pred-dir {pred_dir}: no <sample_token>.npz files found")
     return index
@@ -88,18 +93,21 @@ def load_prediction(path: Path) -> np.ndarray:
     except Exception as error:
         raise EvaluationInputError(f"{path}: not a readable .npz file ({error})") from error
     shape = tuple(OCC3D_GRID.shape)
-    if array.size != math.prod(shape):
+    if array.shape != shape:
         raise EvaluationInputError(
-            f"{path}: key {key!r} has shape {array.shape}, expected {shape} (Occ3D ids)"
+            f"{path}: key {key!r} has shape {array.shape}, expected {shape} "
+            "(Occ3D ids indexed [x, y, z]; other shapes are not reshaped)"
         )
     if array.dtype.kind not in "ui":
-        raise EvaluationInputError(f"{path}: key {key!r} has dtype {array.dtype}, expected uint8")
+        raise EvaluationInputError(
+            f"{path}: key {key!r} has dtype {array.dtype}, expected integer Occ3D ids (uint8)"
+        )
     if array.min() < 0 or array.max() > OCC3D_FREE_ID:
         raise EvaluationInputError(
             f"{path}: key {key!r} holds values in [{array.min()}, {array.max()}], "
             f"expected Occ3D ids 0..{OCC3D_FREE_ID}"
         )
-    return array.reshape(shape).astype(np.uint8)
+    return array.astype(np.uint8)
 
 
 def load_origins_file(path: Path) -> dict[str, np.ndarray]:
@@ -219,9 +227,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     print(format_class_table(columns, summary, class_ids=eval_ids))
     print(json.dumps({k: v for k, v in result.items() if not k.endswith("per_class")}, indent=2))
     if args.out is not None:
-        out = Path(args.out)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(result, indent=2, sort_keys=True) + "\n")
+        atomic_write_text(Path(args.out), json.dumps(result, indent=2, sort_keys=True) + "\n")
     return result
 
 
@@ -245,10 +251,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``queryocc-eval``; returns 0, or 2 with a one-line error on stderr."""
     args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
     try:
         evaluate(args)
-    except (EvaluationInputError, FileNotFoundError, ValueError) as error:
+    except (EvaluationInputError, OSError, ValueError) as error:
         print(f"queryocc-eval: error: {error}", file=sys.stderr)
         return 2
     return 0

@@ -11,16 +11,37 @@ With ``--ckpt_path``, LightningCLI 2.6 replaces the model's configuration by the
 saved in the checkpoint, command line included. Here ``--model.<key>`` arguments given on the
 command line are applied again afterwards, so that evaluation settings can be changed at test
 time (``test --ckpt_path C --model.init_args.occ_threshold 0.6``).
+
+``--ckpt_path last`` means the newest ``last*.ckpt`` of any run in the config's output folder
+(:mod:`queryocc_pl.cli.run_folders`); ``fit`` then continues that run: same logger version, and
+under wandb the same run id. Without any previous run it starts a new one (so a SLURM/requeue
+script can always pass it). With a checkpoint the backbone is built without pretrained weights
+(the checkpoint holds them); without one, the configured weights are checked before the model is
+built or any data is read (:func:`queryocc_pl.model.pretrained.check_encoder_weights`).
+
+The console script exits 0 on success; a configuration or weights error exits 2 with one message,
+an exception during the run exits 1.
 """
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
+import importlib
+import inspect
+import logging
 import os
 import sys
+from pathlib import Path
 from typing import Any
 
+import torch
 from lightning.pytorch import LightningDataModule, LightningModule
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
+
+from queryocc_pl.cli.run_folders import find_last_checkpoint, run_folders, version_of_checkpoint
+
+log = logging.getLogger(__name__)
 
 
 def model_override_keys(args: list[str]) -> list[str]:
@@ -40,8 +61,11 @@ class QueryOccCLI(LightningCLI):
         super().parse_arguments(parser, args)
 
     def _parse_ckpt_path(self) -> None:
-        """Checkpoint hyper-parameters first (Lightning), then the command line's ``--model.*``."""
+        """``last`` resolved over the config's runs, then the checkpoint's hyper-parameters
+        (Lightning), then the command line's ``--model.*``."""
         subcommand = self.config.get("subcommand")
+        if subcommand:
+            self._resolve_ckpt_path(subcommand)
         command_line = getattr(self, "_command_line", None)
         keys = model_override_keys(command_line) if isinstance(command_line, list) else []
         if not subcommand or not keys:
@@ -56,6 +80,138 @@ class QueryOccCLI(LightningCLI):
             found = next((k for k in candidates if k in given), None)
             if found is not None:
                 merged[found] = given[found]
+
+    def _resolve_ckpt_path(self, subcommand: str) -> None:
+        """``--ckpt_path last`` -> the newest last checkpoint of the config's runs; under ``fit``
+        the logger continues the run that wrote it (same version / wandb id)."""
+        config = self.config[subcommand]
+        ckpt_path = config.get("ckpt_path")
+        if not ckpt_path or ckpt_path in ("best", "hpc") or ckpt_path.startswith("registry"):
+            return
+        folders = run_folders(config.trainer)
+        if ckpt_path == "last":
+            found = find_last_checkpoint(folders)
+            if found is None:
+                _say(
+                    f"--ckpt_path last: no last*.ckpt under {folders.root}"
+                    + (
+                        f" or {', '.join(map(str, folders.extra_dirs))}"
+                        if folders.extra_dirs
+                        else ""
+                    )
+                    + ("; starting a new run" if subcommand == "fit" else "")
+                )
+                if subcommand != "fit":
+                    raise SystemExit(f"queryocc-cli {subcommand}: no checkpoint to load")
+                config.ckpt_path = None
+                return
+            path, version = found.path, found.version
+        else:
+            path = Path(ckpt_path)
+            if not path.is_file():
+                raise SystemExit(f"queryocc-cli {subcommand}: --ckpt_path {path}: no such file")
+            version = version_of_checkpoint(path, folders)
+        config.ckpt_path = str(path)
+        step = _checkpoint_step(path)
+        if subcommand == "fit" and version is not None and folders.version_key is not None:
+            _set_logger_version(config.trainer, folders.version_key, version)
+            _say(f"resuming run {version!r} at step {step} from {path}")
+        else:
+            _say(f"{subcommand}: checkpoint {path} (step {step})")
+
+    def before_instantiate_classes(self) -> None:
+        """The backbone weights are checked before any model or data is built."""
+        subcommand = self.config.get("subcommand")
+        if not subcommand or self.config[subcommand].get("ckpt_path"):
+            return
+        _check_weights(self.config[subcommand].get("model"), subcommand)
+
+    def instantiate_classes(self) -> None:
+        """With a checkpoint, backbones skip their pretrained weights (the checkpoint has them)."""
+        subcommand = self.config.get("subcommand")
+        from_checkpoint = bool(subcommand and self.config[subcommand].get("ckpt_path"))
+        from queryocc_pl.model.pretrained import skip_pretrained_weights
+
+        with skip_pretrained_weights() if from_checkpoint else contextlib.nullcontext():
+            super().instantiate_classes()
+
+
+def _say(message: str) -> None:
+    """One line to stderr from global rank 0 (child processes of a DDP launch stay quiet)."""
+    if int(os.environ.get("LOCAL_RANK", os.environ.get("RANK", "0"))) == 0:
+        print(f"queryocc-cli: {message}", file=sys.stderr, flush=True)
+
+
+def _checkpoint_step(path: Path) -> int | str:
+    """The ``global_step`` saved in a checkpoint (memory-mapped: nothing large is read)."""
+    try:
+        checkpoint = torch.load(path, map_location="cpu", mmap=True, weights_only=True)
+    except Exception as err:
+        raise SystemExit(f"queryocc-cli: checkpoint {path} cannot be read: {err}") from None
+    return checkpoint.get("global_step", "?")
+
+
+def _set_logger_version(trainer: Any, key: str, version: str) -> None:
+    logger = trainer.get("logger")
+    if isinstance(logger, list):
+        logger = logger[0] if logger else None
+    if logger is None or logger is True:
+        # Lightning's default logger: make it explicit so the version can be given
+        from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
+
+        try:
+            import tensorboard  # noqa: F401
+
+            class_path = f"{TensorBoardLogger.__module__}.TensorBoardLogger"
+        except ImportError:
+            class_path = f"{CSVLogger.__module__}.CSVLogger"
+        from jsonargparse import Namespace
+
+        root = trainer.get("default_root_dir") or "."
+        trainer["logger"] = Namespace(
+            class_path=class_path, init_args=Namespace(save_dir=root, version=version)
+        )
+        return
+    if not hasattr(logger, "init_args") or logger.init_args is None:
+        from jsonargparse import Namespace
+
+        logger.init_args = Namespace()
+    logger.init_args[key] = version
+
+
+def _check_weights(model: Any, subcommand: str) -> None:
+    """Exit 2 with the weights message when a QueryOccModule's backbone weights cannot load."""
+    class_path = getattr(model, "class_path", None)
+    if not class_path:
+        return
+    module_name, _, class_name = str(class_path).rpartition(".")
+    try:
+        cls = getattr(importlib.import_module(module_name), class_name)
+    except (ImportError, AttributeError):
+        return  # jsonargparse reports it
+    from queryocc_pl.model.config import EncoderConfig
+    from queryocc_pl.model.lightning_module import QueryOccModule
+    from queryocc_pl.model.pretrained import EncoderWeightsError, check_encoder_weights
+
+    if not (isinstance(cls, type) and issubclass(cls, QueryOccModule)):
+        return
+    init_args = model.get("init_args") or {}
+    network = init_args.get("network") if hasattr(init_args, "get") else None
+    encoder = network.get("encoder") if hasattr(network, "get") else None
+    if dataclasses.is_dataclass(encoder):
+        encoder_config = encoder
+    else:
+        given = dict(encoder.items()) if hasattr(encoder, "items") else {}
+        names = {f.name for f in dataclasses.fields(EncoderConfig)}
+        encoder_config = EncoderConfig(**{k: v for k, v in given.items() if k in names})
+    encoder_lr = init_args.get("encoder_lr") if hasattr(init_args, "get") else None
+    if encoder_lr is None:
+        encoder_lr = inspect.signature(cls.__init__).parameters["encoder_lr"].default
+    try:
+        check_encoder_weights(encoder_config, float(encoder_lr) if subcommand == "fit" else 1.0)
+    except EncoderWeightsError as err:
+        print(f"queryocc-cli {subcommand}: error: {err}", file=sys.stderr, flush=True)
+        raise SystemExit(2) from None
 
 
 def cli_main(args: list[str] | dict[str, Any] | None = None, run: bool = True) -> QueryOccCLI:
@@ -73,5 +229,11 @@ def cli_main(args: list[str] | dict[str, Any] | None = None, run: bool = True) -
     )
 
 
-if __name__ == "__main__":
+def main() -> int:
+    """Console script ``queryocc-cli``: 0 on success (errors raise or exit non-zero)."""
     cli_main()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -11,6 +11,8 @@ atomically, records itself in ``CACHE_DIR/manifest.json`` and prints a JSON summ
     queryocc-prep frequencies --cache DIR [--source pseudo|lidar]
 
 Heavy packages (torch hub models, timm, GroundedSAM) are imported only by the chosen command.
+Exit status: 0 on success, 2 with a one-line error on stderr (bad arguments, missing inputs, an
+``--out`` folder that cannot be written).
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from queryocc_pl.atomic_io import atomic_write_text, folder_write_problem
 from queryocc_pl.pseudolabels.cache import PseudoLabelCache
 from queryocc_pl.pseudolabels.images import ImageRecord, PrepError, select_images
 from queryocc_pl.pseudolabels.runner import ProductSpec, run_resumable
@@ -262,7 +265,7 @@ def cmd_frequencies(args: argparse.Namespace) -> dict[str, Any]:
 
     result = cache_frequencies(args.cache, args.source)
     if args.json_out:
-        Path(args.json_out).write_text(json.dumps(result, indent=2, sort_keys=True))
+        atomic_write_text(Path(args.json_out), json.dumps(result, indent=2, sort_keys=True))
     return {"command": "frequencies", **result}
 
 
@@ -279,8 +282,12 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of ``queryocc-prep``; returns 0, or 2 with a one-line error on stderr."""
     args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
     try:
+        # Before any model is loaded or image read: a read-only --out used to fail at the end.
+        problem = folder_write_problem(Path(args.out)) if getattr(args, "out", None) else None
+        if problem is not None:
+            raise PrepError(f"--out {args.out}: {problem}")
         result = COMMANDS[args.command](args)
-    except PrepError as err:
+    except (PrepError, OSError) as err:  # OSError: e.g. the disk fills up mid-run
         print(f"queryocc-prep: error: {err}", file=sys.stderr)
         return 2
     print(json.dumps(result, indent=2, sort_keys=True))

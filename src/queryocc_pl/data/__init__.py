@@ -1,5 +1,11 @@
 """Datamodules and the unified batch they all emit."""
 
-from queryocc_pl.data.batch import QueryOccBatch, QueryOccSample, collate_samples
+from queryocc_pl.data.batch import (
+    BadSample,
+    QueryOccBatch,
+    QueryOccSample,
+    SkippedBatch,
+    collate_samples,
+)
 
-__all__ = ["QueryOccBatch", "QueryOccSample", "collate_samples"]
+__all__ = ["BadSample", "QueryOccBatch", "QueryOccSample", "SkippedBatch", "collate_samples"]

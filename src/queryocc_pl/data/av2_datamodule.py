@@ -26,7 +26,8 @@ class AV2DataModule(QueryOccDataModule):
         train_split, val_split, test_split: split folder names (test defaults to val).
         train_logs, val_logs, test_logs: optional log allow-lists (ids or a list file).
         keyframe_hz: keyframe rate (10 Hz sweeps subsampled; 2 Hz matches nuScenes).
-        pseudolabel_root: pseudo-label cache (default ``<root>/pseudolabels`` when it exists).
+        pseudolabel_root: pseudo-label cache (default ``<root>/pseudolabels`` when it exists);
+            one the supervision reads must hold its ``manifest.json`` (else set-up fails).
         image_size: network input ``[H, W]``.
         supervision: how queries are made (default lidar).
         horizon_fraction: where the principal-point row lands in the crop (see ``av2_dataset``).
@@ -96,7 +97,12 @@ class AV2DataModule(QueryOccDataModule):
 
     def _dataset(self, stage: str, limit: int | None) -> AV2Dataset:
         pseudo_root = self.pseudolabel_root or str(self.root / "pseudolabels")
-        use_cache = Path(pseudo_root).is_dir() or self.supervision.uses_pseudo
+        # an explicit root is always opened, so a wrong one fails at set-up (missing manifest)
+        use_cache = (
+            self.pseudolabel_root is not None
+            or Path(pseudo_root).is_dir()
+            or self.supervision.uses_pseudo
+        )
         config = AV2SampleConfig(
             image_hw=self.image_size,
             supervision=self.supervision,

@@ -6,13 +6,20 @@ a :class:`QueryOccBatch`. Both validate shapes and dtypes on construction and ra
 ``ValueError`` that names the offending key, so a bad loader fails at its source, not deep inside
 the model.
 
+Unreadable samples in evaluation (``on_bad_sample: skip``): an evaluation set returns a
+:class:`BadSample` marker instead of substituting another sample (which would count that one
+twice in the metrics); :func:`collate_samples` drops the markers and lists their tokens in the
+batch's ``bad_tokens``, and a batch of markers only becomes a :class:`SkippedBatch`, which the
+evaluation steps record and otherwise ignore.
+
 Dimension names: ``b`` batch, ``n`` cameras, ``h w`` image pixels, ``hf wf`` feature-stride
 pixels, ``q`` queries, ``d`` VFM feature width, ``k`` RayIoU origins, ``x y z`` Occ3D voxels.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields, replace
+from collections.abc import Sequence
+from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import torch
@@ -143,6 +150,8 @@ class QueryOccBatch:
     Cameras are padded to the batch's largest rig; ``camera_mask`` ``(b, n)`` marks real ones
     (padded cameras have zero images, identity extrinsics and intrinsics, zero depth targets).
     ``ray_origins`` stays a list of ``(k_i, 3)`` tensors because ``k`` differs per sample.
+    ``bad_tokens`` lists the samples of this batch that could not be read and were dropped
+    (evaluation with ``on_bad_sample: skip``; they are not among the ``b`` samples).
     """
 
     images: Tensor
@@ -161,6 +170,7 @@ class QueryOccBatch:
     occ3d_semantics: Tensor | None = None
     mask_camera: Tensor | None = None
     ray_origins: list[Tensor] | None = None
+    bad_tokens: list[str] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         sizes: dict[str, int] = {}
@@ -208,6 +218,49 @@ class QueryOccBatch:
         return _map_tensors(self, lambda t: t.pin_memory())
 
 
+@dataclass(frozen=True)
+class BadSample:
+    """An evaluation item whose files could not be read (``on_bad_sample: skip``).
+
+    Returned by an evaluation dataset in place of a :class:`QueryOccSample`;
+    :func:`collate_samples` drops it and records ``token`` in the batch's ``bad_tokens``.
+
+    Attributes:
+        dataset, token: provenance of the unreadable sample.
+        error: the error that made it unreadable (type and message).
+    """
+
+    dataset: str
+    token: str
+    error: str
+
+
+@dataclass(frozen=True)
+class SkippedBatch:
+    """A collated batch whose every sample was a :class:`BadSample`: nothing to evaluate.
+
+    Has the few members that loops and callbacks look at (``batch_size`` 0, no evaluation
+    targets, ``to`` / ``pin_memory`` as no-ops), so it passes through Lightning unchanged.
+    """
+
+    dataset: list[str]
+    bad_tokens: list[str]
+
+    @property
+    def batch_size(self) -> int:
+        return 0
+
+    @property
+    def has_eval_targets(self) -> bool:
+        return False
+
+    def to(self, device: torch.device | str, non_blocking: bool = False) -> SkippedBatch:
+        return self
+
+    def pin_memory(self) -> SkippedBatch:
+        return self
+
+
 def _pad_cameras(values: list[Tensor], n_max: int, fill: Tensor | float) -> Tensor:
     out = []
     for value in values:
@@ -223,15 +276,25 @@ def _pad_cameras(values: list[Tensor], n_max: int, fill: Tensor | float) -> Tens
     return torch.stack(out)
 
 
-def collate_samples(samples: list[QueryOccSample]) -> QueryOccBatch:
+def collate_samples(
+    items: Sequence[QueryOccSample | BadSample],
+) -> QueryOccBatch | SkippedBatch:
     """Collate samples of possibly different camera rigs into one :class:`QueryOccBatch`.
+
+    :class:`BadSample` markers are dropped and their tokens listed in ``bad_tokens``; when every
+    item is one, the result is a :class:`SkippedBatch`.
 
     Raises:
         ValueError: on an empty list, differing image sizes or query counts (named by key), or
             evaluation targets present in some samples only.
     """
-    if not samples:
+    if not items:
         raise ValueError("collate_samples: empty list of samples")
+    bad = [s for s in items if isinstance(s, BadSample)]
+    samples = [s for s in items if not isinstance(s, BadSample)]
+    bad_tokens = [s.token for s in bad]
+    if not samples:
+        return SkippedBatch(dataset=[s.dataset for s in bad], bad_tokens=bad_tokens)
     for key in ("images", "depth"):
         shapes = {tuple(s.__getattribute__(key).shape[1:]) for s in samples}
         if len(shapes) > 1:
@@ -292,5 +355,6 @@ def collate_samples(samples: list[QueryOccSample]) -> QueryOccBatch:
         token=[s.token for s in samples],
         vfm=vfm,
         vfm_mask=vfm_mask,
+        bad_tokens=bad_tokens,
         **eval_fields,
     )

@@ -9,6 +9,7 @@ window, :func:`build_supervision`, and the :class:`QueryOccSample`.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Sequence
 from typing import Any
 
@@ -25,6 +26,8 @@ from queryocc_pl.data.supervision_builder import (
     build_supervision,
 )
 from queryocc_pl.pseudolabels import PseudoLabelCache
+
+log = logging.getLogger(__name__)
 
 
 def sensor_to_ego_t0(
@@ -54,13 +57,15 @@ def pseudo_maps(
     if cache is None or not (sup.uses_pseudo or sup.use_semantics or sup.use_vfm):
         return
     for c in cams:
-        frame.depth_m.append(cache.read_depth(c.filename) if sup.uses_pseudo else None)
+        # each map's shape is checked against its image (a foreign or transposed entry raises)
+        hw = (int(getattr(c, "height_px", 0)), int(getattr(c, "width_px", 0)))
+        frame.depth_m.append(cache.read_depth(c.filename, hw) if sup.uses_pseudo else None)
         want_sem = sup.use_semantics and "semantics" in products
         want_sem = want_sem and (require_all or cache.has("semantics", c.filename))
-        frame.semantics.append(cache.read_semantics(c.filename) if want_sem else None)
+        frame.semantics.append(cache.read_semantics(c.filename, hw) if want_sem else None)
         want_vfm = sup.use_vfm and "vfm" in products
         want_vfm = want_vfm and (require_all or cache.has("vfm", c.filename))
-        frame.vfm.append(cache.read_vfm(c.filename) if want_vfm else None)
+        frame.vfm.append(cache.read_vfm(c.filename, hw) if want_vfm else None)
 
 
 def sample_seed(seed: int, epoch: int, keyframe: int) -> int:
@@ -88,14 +93,52 @@ class KeyframeDataset(Dataset[QueryOccSample]):
         return len(self.items)
 
     def _open_cache(self, pseudolabel_root: str | None) -> None:
-        """Set ``cache`` and ``cache_products`` (the manifest is read here, once, not per frame)."""
+        """Set ``cache`` and ``cache_products`` (the manifest is read here, once, not per frame).
+
+        Raises:
+            ValueError: the pseudo source without a ``pseudolabel_root``.
+            FileNotFoundError: a cache that the supervision reads (pseudo depth, semantics or
+                VFM features) without its ``manifest.json``: the manifest decides which products
+                are used, so without it semantics would silently be off (0 labelled queries).
+        """
+        sup = self.config.supervision
         self.cache = PseudoLabelCache(pseudolabel_root) if pseudolabel_root is not None else None
-        self.cache_products = self.cache.products() if self.cache is not None else set()
-        if self.config.supervision.uses_pseudo and self.cache is None:
+        if sup.uses_pseudo and self.cache is None:
             raise ValueError(
                 f"{self.dataset_name}: supervision source needs pseudo-labels but no "
                 "pseudolabel_root was given"
             )
+        if self.cache is None:
+            self.cache_products = set()
+            return
+        wanted = [
+            name
+            for name, on in (
+                (f"supervision.source={sup.source!r}", sup.uses_pseudo),
+                ("supervision.use_semantics=true", sup.use_semantics),
+                ("supervision.use_vfm=true", sup.use_vfm),
+            )
+            if on
+        ]
+        if wanted and not self.cache.manifest_path.is_file():
+            raise FileNotFoundError(
+                f"{self.dataset_name}: pseudo-label manifest {self.cache.manifest_path} is missing "
+                f"({'the folder exists' if self.cache.root.is_dir() else 'the folder does not exist'}); "
+                f"{', '.join(wanted)} read the cache at pseudolabel_root={str(self.cache.root)!r}. "
+                "Point data.init_args.pseudolabel_root at a cache made by `queryocc-prep`, or "
+                "turn those supervision settings off"
+            )
+        self.cache_products = self.cache.products()
+        for product, on in (("semantics", sup.use_semantics), ("vfm", sup.use_vfm)):
+            if on and product not in self.cache_products:
+                log.warning(
+                    "%s: supervision.use_%s is on but %s records no %r product: those targets "
+                    "stay empty",
+                    self.dataset_name,
+                    product,
+                    self.cache.manifest_path,
+                    product,
+                )
 
     # ----------------------------------------------------------------------------- hooks
     def _reference_pose(self, info: Any) -> np.ndarray:

@@ -38,7 +38,8 @@ class NuPlanDataModule(QueryOccDataModule):
         train_logs, val_logs, test_logs: log-name allow-lists (None = every DB of the folder).
         sensor_dir: the ``sensor_blobs`` folder (relative to ``root`` or absolute).
         keyframe_hz: keyframe rate (20 Hz lidar subsampled; 2 Hz matches nuScenes).
-        pseudolabel_root: pseudo-label cache (default ``<root>/pseudolabels`` when it exists).
+        pseudolabel_root: pseudo-label cache (default ``<root>/pseudolabels`` when it exists);
+            one the supervision reads must hold its ``manifest.json`` (else set-up fails).
         image_size: network input ``[H, W]``.
         supervision: how queries are made (default lidar).
         max_train_samples, max_val_samples: keep only N keyframes, spread evenly over the
@@ -110,7 +111,12 @@ class NuPlanDataModule(QueryOccDataModule):
 
     def _dataset(self, stage: str, limit: int | None) -> NuPlanDataset:
         pseudo_root = self.pseudolabel_root or str(self.root / "pseudolabels")
-        use_cache = Path(pseudo_root).is_dir() or self.supervision.uses_pseudo
+        # an explicit root is always opened, so a wrong one fails at set-up (missing manifest)
+        use_cache = (
+            self.pseudolabel_root is not None
+            or Path(pseudo_root).is_dir()
+            or self.supervision.uses_pseudo
+        )
         config = NuPlanSampleConfig(
             image_hw=self.image_size,
             supervision=self.supervision,

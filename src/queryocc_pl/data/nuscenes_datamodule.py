@@ -45,7 +45,8 @@ class NuScenesDataModule(QueryOccDataModule):
         dataroot: folder holding ``<version>/`` tables, ``samples/``, ``sweeps/``.
         version: ``v1.0-trainval``, ``v1.0-mini``, ``v1.0-simtown``...
         train_split, val_split, test_split: split names (see :func:`split_scenes`).
-        pseudolabel_root: pseudo-label cache folder (default ``<dataroot>/pseudolabels``).
+        pseudolabel_root: pseudo-label cache folder (default ``<dataroot>/pseudolabels``); one
+            the supervision reads must hold its ``manifest.json`` (else set-up fails).
         occ3d_root: Occ3D ``gts`` folder (default ``<dataroot>/gts``).
         image_size: network input ``[H, W]``.
         supervision: how queries are made (source, window, counts); paper defaults if None.
@@ -53,8 +54,10 @@ class NuScenesDataModule(QueryOccDataModule):
             split's scenes (quick runs).
         dataset_name: provenance written into each sample.
         on_bad_sample: ``raise`` (default) stops at a missing/corrupt image, lidar or
-            pseudo-label file with an error naming it; ``skip`` replaces such a sample by the
-            next readable one, logs a warning and counts it (``data/bad_samples``).
+            pseudo-label file with an error naming it; ``skip`` logs a warning, counts it
+            (``data/bad_samples``) and, in training, replaces such a sample by the next readable
+            one; validation, test and predict leave it out instead (never evaluated twice) and
+            report its token (``bad_tokens`` in ``test_metrics.json`` / ``predict_report.json``).
         max_bad_samples: with ``skip``, raise once more samples than this were replaced.
         **loader: see :class:`QueryOccDataModule`.
     """
@@ -111,19 +114,26 @@ class NuScenesDataModule(QueryOccDataModule):
             )
         return index
 
-    def _dataset(self, split: str, limit: int | None, with_eval: bool) -> NuScenesDataset:
+    def _dataset(
+        self, split: str, limit: int | None, with_eval: bool, substitute: bool = True
+    ) -> NuScenesDataset:
         pseudo_root = self.pseudolabel_root or str(self.dataroot / "pseudolabels")
+        # an explicit root is always opened, so a wrong one fails at set-up (missing manifest)
+        use_cache = (
+            self.pseudolabel_root is not None
+            or Path(pseudo_root).is_dir()
+            or self.supervision.uses_pseudo
+        )
         config = NuScenesSampleConfig(
             image_hw=self.image_size,
             supervision=self.supervision,
             with_eval_targets=with_eval,
             occ3d_root=self.occ3d_root,
-            pseudolabel_root=pseudo_root
-            if Path(pseudo_root).is_dir() or self.supervision.uses_pseudo
-            else None,
+            pseudolabel_root=pseudo_root if use_cache else None,
             seed=self.seed,
             on_bad_sample=self.on_bad_sample,
             max_bad_samples=self.max_bad_samples,
+            substitute_bad_samples=substitute,
         )
         index = self._index(split)
         # a limit keeps the whole scenes indexed (temporal neighbours, RayIoU origins) and only
@@ -134,7 +144,10 @@ class NuScenesDataModule(QueryOccDataModule):
     def _split_dataset(self, role: str) -> NuScenesDataset:
         split = {"train": self.train_split, "val": self.val_split}.get(role, self.test_split)
         limit = self.max_train_samples if role == "train" else self.max_val_samples
-        return self._dataset(split, limit, with_eval=role in ("val", "test"))
+        # only training substitutes unreadable samples: evaluation leaves them out
+        return self._dataset(
+            split, limit, with_eval=role in ("val", "test"), substitute=role == "train"
+        )
 
     def setup(self, stage: str | None = None) -> None:
         super().setup(stage)

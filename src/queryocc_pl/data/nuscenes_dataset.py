@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from queryocc_pl.data.batch import QueryOccSample
+from queryocc_pl.data.batch import BadSample, QueryOccSample
 from queryocc_pl.data.image_transform import ResizeCrop, normalise, read_rgb
 from queryocc_pl.data.keyframe_dataset import KeyframeDataset, pseudo_maps, sensor_to_ego_t0
 from queryocc_pl.data.nuscenes_index import CameraInfo, KeyframeInfo, NuScenesIndex
@@ -41,14 +41,22 @@ MAX_SUBSTITUTE_TRIES: Final[int] = 8
 
 
 def read_nuscenes_lidar(path: Path) -> np.ndarray:
-    """``(p, 3)`` float32 points of a ``.pcd.bin`` (5 float32 per point) in the sensor frame."""
+    """``(p, 3)`` float32 points of a ``.pcd.bin`` (5 float32 per point) in the sensor frame.
+
+    Raises:
+        FileNotFoundError: the file is missing.
+        ValueError: naming the file, when it is empty or truncated (its size is not a positive
+            multiple of 20 bytes = 5 float32 x, y, z, intensity, ring).
+    """
     if not path.is_file():
         raise FileNotFoundError(f"lidar file is missing: {path}")
-    raw = np.fromfile(path, dtype=np.float32)
-    if raw.size % 5:
+    size_bytes = path.stat().st_size
+    if size_bytes == 0 or size_bytes % (5 * 4):
         raise ValueError(
-            f"{path}: size {raw.size * 4} bytes is not a multiple of 5 float32 per point"
+            f"{path}: lidar file is {size_bytes} bytes; expected a positive multiple of 20 "
+            "(5 float32 per point: x, y, z, intensity, ring) — empty or truncated"
         )
+    raw = np.fromfile(path, dtype=np.float32)
     points = raw.reshape(-1, 5)[:, :3]
     return points[np.isfinite(points).all(axis=1)]
 
@@ -66,6 +74,10 @@ class NuScenesSampleConfig:
     min_lidar_range_m: float = 1.0  # drop returns from the ego vehicle's own body
     on_bad_sample: Literal["raise", "skip"] = "raise"
     max_bad_samples: int = 100
+    #: with ``skip``: replace an unreadable item by the next readable one (training), or return a
+    #: :class:`BadSample` marker that the collate drops (evaluation and prediction: a substitute
+    #: would be evaluated twice)
+    substitute_bad_samples: bool = True
 
 
 class NuScenesDataset(KeyframeDataset):
@@ -144,40 +156,60 @@ class NuScenesDataset(KeyframeDataset):
         return normalise(transform.apply(image)), intrinsics
 
     # ----------------------------------------------------------------------------- sample
-    def __getitem__(self, item: int | tuple[int, int]) -> QueryOccSample:
-        """The sample at ``item``; with ``on_bad_sample="skip"`` a sample whose files cannot be
-        read is replaced by the next readable item (deterministic: positions ``p+1, p+2, ...``
-        modulo the length, same epoch) and counted; past ``max_bad_samples`` it raises."""
+    def __getitem__(self, item: int | tuple[int, int]) -> QueryOccSample | BadSample:
+        """The sample at ``item``.
+
+        With ``on_bad_sample="skip"`` a sample whose files cannot be read is counted and, with
+        ``substitute_bad_samples`` (training), replaced by the next readable item
+        (deterministic: positions ``p+1, p+2, ...`` modulo the length, same epoch); without it
+        (evaluation, prediction) a :class:`BadSample` marker is returned. Past
+        ``max_bad_samples`` it raises.
+        """
         position, epoch = unpack_index(item)
         if self.config.on_bad_sample == "raise":
             return self._sample(position, epoch)
+        if not self.config.substitute_bad_samples:
+            try:
+                return self._sample(position, epoch)
+            except BAD_SAMPLE_ERRORS as err:
+                token = self._count_bad_sample(position, err)
+                return BadSample(
+                    dataset=self.dataset_name, token=token, error=f"{type(err).__name__}: {err}"
+                )
         tries = min(MAX_SUBSTITUTE_TRIES, len(self.items) - 1)
         for attempt in range(tries + 1):
             candidate = (position + attempt) % len(self.items)
             try:
                 return self._sample(candidate, epoch)
             except BAD_SAMPLE_ERRORS as err:
-                with self._bad_samples.get_lock():
-                    self._bad_samples.value += 1
-                    count = self._bad_samples.value
-                token = self.index.keyframes[self.items[candidate]].token
-                log.warning(
-                    "%s: bad sample %s (item %d) skipped, %d so far: %s",
-                    self.dataset_name,
-                    token,
-                    candidate,
-                    count,
-                    err,
-                )
-                if count > self.config.max_bad_samples:
-                    raise RuntimeError(
-                        f"{self.dataset_name}: {count} bad samples exceed max_bad_samples="
-                        f"{self.config.max_bad_samples}; last: {token}: {err}"
-                    ) from err
+                self._count_bad_sample(candidate, err)
         raise RuntimeError(
             f"{self.dataset_name}: items {position}..{position + tries} (mod {len(self.items)}) "
             "are all unreadable; check the dataroot and the pseudo-label cache"
         )
+
+    def _count_bad_sample(self, position: int, err: Exception) -> str:
+        """Count and log the unreadable item ``position``; its token. Raises past the limit."""
+        with self._bad_samples.get_lock():
+            self._bad_samples.value += 1
+            count = self._bad_samples.value
+        token = self.index.keyframes[self.items[position]].token
+        action = "replaced" if self.config.substitute_bad_samples else "left out"
+        log.warning(
+            "%s: bad sample %s (item %d) %s, %d so far: %s",
+            self.dataset_name,
+            token,
+            position,
+            action,
+            count,
+            err,
+        )
+        if count > self.config.max_bad_samples:
+            raise RuntimeError(
+                f"{self.dataset_name}: {count} bad samples exceed max_bad_samples="
+                f"{self.config.max_bad_samples}; last: {token}: {err}"
+            ) from err
+        return token
 
     def _reference_pose(self, info: KeyframeInfo) -> np.ndarray:
         return info.global_SE3_ego

@@ -94,11 +94,22 @@ class NuScenesIndex:
         return self.scenes[self.keyframes[index].scene_name]
 
 
-def _camera_info(nusc: Any, sd_token: str) -> CameraInfo:
-    sd = nusc.get("sample_data", sd_token)
-    what = f"sample_data {sd_token} ({sd['channel']})"
-    calib = nusc.get("calibrated_sensor", sd["calibrated_sensor_token"])
-    pose = nusc.get("ego_pose", sd["ego_pose_token"])
+def _record(nusc: Any, table: str, token: str, what: str) -> dict[str, Any]:
+    """``nusc.get(table, token)``; a missing record raises naming ``what`` and the table file."""
+    try:
+        return nusc.get(table, token)
+    except KeyError:
+        raise ValueError(
+            f"{what}: {table} record {token!r} is missing (expected in "
+            f"{Path(nusc.dataroot) / nusc.version / f'{table}.json'})"
+        ) from None
+
+
+def _camera_info(nusc: Any, sd_token: str, sample_token: str) -> CameraInfo:
+    sd = _record(nusc, "sample_data", sd_token, f"sample {sample_token} camera")
+    what = f"sample {sample_token} sample_data {sd_token} ({sd['channel']})"
+    calib = _record(nusc, "calibrated_sensor", sd["calibrated_sensor_token"], what)
+    pose = _record(nusc, "ego_pose", sd["ego_pose_token"], what)
     intrinsics = np.asarray(calib["camera_intrinsic"], dtype=np.float64)
     if intrinsics.shape != (3, 3) or not np.isfinite(intrinsics).all() or intrinsics[0, 0] <= 0:
         raise ValueError(f"{what}: invalid camera_intrinsic {calib['camera_intrinsic']!r}")
@@ -120,7 +131,9 @@ def build_nuscenes_index(
     """Index the keyframes of ``scene_names`` (all scenes if None) of a loaded ``NuScenes``.
 
     Raises:
-        ValueError: a requested scene does not exist, or a pose/calibration is invalid.
+        ValueError: a requested scene does not exist, a record (sample, LIDAR_TOP or camera
+            sample_data, calibrated_sensor, ego_pose) is missing, or a pose/calibration is
+            invalid; the message names the sample token and the missing record.
     """
     by_name = {scene["name"]: scene for scene in nusc.scene}
     if scene_names is None:
@@ -138,15 +151,24 @@ def build_nuscenes_index(
         token = scene["first_sample_token"]
         indices: list[int] = []
         while token:
-            sample = nusc.get("sample", token)
+            sample = _record(nusc, "sample", token, f"scene {name}")
+            what = f"sample {token} {LIDAR_CHANNEL}"
+            # the devkit fills sample["data"] from the key-frame sample_data records
+            if LIDAR_CHANNEL not in sample["data"]:
+                raise ValueError(
+                    f"sample {token}: no {LIDAR_CHANNEL} key-frame sample_data record (in "
+                    f"{Path(nusc.dataroot) / nusc.version / 'sample_data.json'}); channels "
+                    f"found: {sorted(sample['data'])}"
+                )
             lidar_token = sample["data"][LIDAR_CHANNEL]
-            lidar_sd = nusc.get("sample_data", lidar_token)
-            what = f"sample {token} LIDAR_TOP"
-            calib = nusc.get("calibrated_sensor", lidar_sd["calibrated_sensor_token"])
-            pose = nusc.get("ego_pose", lidar_sd["ego_pose_token"])
+            lidar_sd = _record(nusc, "sample_data", lidar_token, what)
+            calib = _record(nusc, "calibrated_sensor", lidar_sd["calibrated_sensor_token"], what)
+            pose = _record(nusc, "ego_pose", lidar_sd["ego_pose_token"], what)
             missing_cams = [c for c in cameras if c not in sample["data"]]
             if missing_cams:
-                raise ValueError(f"sample {token}: cameras {missing_cams} missing")
+                raise ValueError(
+                    f"sample {token}: no key-frame sample_data record for cameras {missing_cams}"
+                )
             indices.append(len(index.keyframes))
             index.keyframes.append(
                 KeyframeInfo(
@@ -159,7 +181,7 @@ def build_nuscenes_index(
                         calib["translation"], calib["rotation"], f"{what} calibration"
                     ),
                     global_SE3_ego=_se3(pose["translation"], pose["rotation"], f"{what} ego pose"),
-                    cameras=tuple(_camera_info(nusc, sample["data"][c]) for c in cameras),
+                    cameras=tuple(_camera_info(nusc, sample["data"][c], token) for c in cameras),
                     lidarseg_filename=lidarseg.get(lidar_token),
                 )
             )

@@ -175,6 +175,11 @@ def _pseudo_cloud(
         depth = frame.depth_m[i] if i < len(frame.depth_m) else None
         if depth is None:
             continue
+        if depth.ndim != 2:  # the cache reader checks its entries; this guards other callers
+            raise ValueError(
+                f"FrameObservation.depth_m[{i}]: expected a (h, w) depth map, got shape "
+                f"{tuple(depth.shape)}"
+            )
         map_hw = (int(depth.shape[0]), int(depth.shape[1]))
         wanted = config.candidate_factor * config.points_per_frame / n_cams
         stride = max(1, int(math.sqrt(map_hw[0] * map_hw[1] / max(wanted, 1.0))))

@@ -86,7 +86,8 @@ def _rayiou_update(
 
     Args:
         pred, gt: (b, 200, 200, 16) Occ3D ids (17 = free), indexed ``[x, y, z]``.
-        origins: b tensors (k_i, 3) of ray origins, metres, ego frame.
+        origins: b tensors (k_i, 3) of ray origins, metres, ego frame; any float dtype, the
+            protocol promotes them to float64.
         directions: ray directions; None = the protocol's 14040 rays.
     """
     pred = check_label_grids("pred", pred, grid)
@@ -175,7 +176,8 @@ def rayiou(
     Args:
         pred, gt: (b, 200, 200, 16) Occ3D ids (17 = free), indexed ``[x, y, z]``.
         origins: b tensors (k_i, 3) of ray origins, metres, ego frame (see
-            :func:`queryocc_pl.metrics.ray_origins.rayiou_origins`).
+            :func:`queryocc_pl.metrics.ray_origins.rayiou_origins`); any float dtype, promoted
+            to float64 as the reference protocol's, so float32 and float64 give equal results.
         eval_classes: Occ3D ids averaged by the nanmean; None = 0..16 (SparseOcc).
         directions: ray directions; None = the protocol's 14040 rays (others are for studies).
 

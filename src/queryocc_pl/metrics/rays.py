@@ -7,10 +7,12 @@ on CPU or CUDA, walking all rays of a sample at once and shrinking the active se
 
 Reproduction notes (why the arithmetic looks the way it does):
 
-* Origins and end points are converted to voxel units with torch type promotion exactly as the
-  reference does: ``float32`` ray directions plus origins of the caller's dtype, minus a float32
-  lower corner, divided by a float32 voxel size, then cast to float32. The walk itself runs in
-  float64, like the extension.
+* Origins are promoted to float64 whatever dtype the caller passes: the reference's origins are
+  float64 numpy arrays, so its conversion to voxel units runs in float64 (float32 ray directions
+  plus float64 origins, minus a float32 lower corner, divided by a float32 voxel size, all
+  promoted to float64), then casts to float32; float32 origins no longer get float32
+  arithmetic, which moved rays across voxel boundaries. The walk itself runs in float64, like
+  the extension.
 * The start voxel is C's ``int()`` (truncation towards zero), and the axis choice uses strict
   ``<`` comparisons with Z winning every tie, then Y over X.
 * A ray's distance is the traversal parameter at which it leaves its hit voxel (voxel units),
@@ -92,8 +94,9 @@ def rays_to_voxel_units(
 ) -> tuple[Float[Tensor, "k 3"], Float[Tensor, "k r 3"]]:
     """Origins and ray end points (origin + direction, metres, ego frame) in voxel units.
 
-    The arithmetic follows torch type promotion of the inputs (float64 origins give float64
-    intermediates, float32 origins float32 ones), then casts to float32, as the reference does.
+    The origins are promoted to float64 (the reference's dtype) and the arithmetic runs in
+    float64 whatever their dtype, then casts to float32, as the reference does; float32 and
+    float64 origins of the same values give the same bits.
 
     Returns:
         ``origin_v`` (k, 3) and ``end_v`` (k, r, 3), float32, voxel units from the lower corner.
@@ -103,6 +106,7 @@ def rays_to_voxel_units(
     if not origins_m.is_floating_point():
         raise TypeError(f"origins_m: expected a float tensor, got {origins_m.dtype}")
     device = origins_m.device
+    origins_m = origins_m.to(torch.float64)  # exact for every float dtype
     lower = torch.tensor(grid.lower_m, dtype=torch.float32, device=device)
     scale = torch.tensor([grid.voxel_size_m] * 3, dtype=torch.float32, device=device)
     directions = directions.to(device=device, dtype=torch.float32)
@@ -355,7 +359,8 @@ def cast_rays(
 
     Args:
         labels: g integer label grids ``[g, ix, iy, iz]`` (g <= 7); ``free_label`` is free.
-        origins_m: k ray origins, metres, ego frame (float32 or float64; see module notes).
+        origins_m: k ray origins, metres, ego frame (any float dtype, promoted to float64;
+            see module notes).
         directions: r unit directions (float32); defaults to :func:`lidar_ray_directions`.
         grid: the voxel grid the labels live on.
         free_label: label of free space; every other label is occupied.

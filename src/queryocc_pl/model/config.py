@@ -44,6 +44,9 @@ class EncoderConfig:
         feature_stride: input pixels per feature cell: 16 (the paper) or 8, four times the
             frustum points for small CPU inputs (the data's ``supervision.depth_stride`` must
             match).
+        allow_random_init: opt-in for training the backbone from random init at a learning rate
+            meant for pretrained weights (``encoder_lr <= 1e-5``); ``queryocc-cli`` refuses that
+            combination otherwise (:mod:`queryocc_pl.model.pretrained`).
         zero_init_last: keep timm's zero init of the last norm in each residual block when
             training from scratch (off by default: with it, the rest of each block gets no
             gradient on the first step).
@@ -55,6 +58,7 @@ class EncoderConfig:
     out_indices: tuple[int, ...] | None = None
     calib_hidden_dim: int = 64
     skip_padded_cameras: bool = True
+    allow_random_init: bool = False
     zero_init_last: bool = False
     feature_stride: int = 16
 

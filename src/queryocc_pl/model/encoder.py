@@ -15,7 +15,6 @@ scale and shift applied to that camera's features.
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Final
 
 import timm
@@ -25,6 +24,11 @@ from jaxtyping import Bool, Float
 from torch import Tensor, nn
 
 from queryocc_pl.model.config import EncoderConfig
+from queryocc_pl.model.pretrained import (
+    EncoderWeightsError,
+    pretrained_weights_skipped,
+    timm_name_and_weights,
+)
 
 #: The paper's feature stride (``EncoderConfig.feature_stride`` may choose 8 instead).
 FEATURE_STRIDE: Final = 16
@@ -36,23 +40,6 @@ def group_norm(channels: int) -> nn.GroupNorm:
     padded cameras and batch composition never leak into other samples)."""
     groups = next(g for g in range(min(32, channels), 0, -1) if channels % g == 0)
     return nn.GroupNorm(groups, channels)
-
-
-def _timm_name_and_weights(config: EncoderConfig) -> tuple[str, bool, dict[str, str] | None]:
-    """Resolve (model name, pretrained flag, pretrained_cfg_overlay) from the config."""
-    if config.pretrained_file is not None:
-        path = Path(config.pretrained_file).expanduser()
-        if not path.is_file():
-            raise FileNotFoundError(
-                f"encoder.pretrained_file: checkpoint not found: {path} (expected a timm state "
-                f"dict of {config.backbone!r})"
-            )
-        return config.backbone, True, {"file": str(path)}
-    if isinstance(config.pretrained, str):
-        tag = config.pretrained
-        name = tag if "." in tag else f"{config.backbone.split('.')[0]}.{tag}"
-        return name, True, None
-    return config.backbone, bool(config.pretrained), None
 
 
 def _undo_zero_init_last(model: nn.Module) -> None:
@@ -79,7 +66,9 @@ def create_backbone(config: EncoderConfig) -> tuple[nn.Module, tuple[int, ...]]:
     Returns:
         The timm feature extractor and the positions (in its output list) of the stages to fuse.
     """
-    name, pretrained, overlay = _timm_name_and_weights(config)
+    name, pretrained, overlay = timm_name_and_weights(config)
+    if pretrained_weights_skipped():
+        pretrained, overlay = False, None  # a checkpoint's state dict replaces every weight
     kwargs: dict = {"features_only": True, "pretrained": pretrained}
     if config.out_indices is not None:
         kwargs["out_indices"] = tuple(config.out_indices)
@@ -87,14 +76,14 @@ def create_backbone(config: EncoderConfig) -> tuple[nn.Module, tuple[int, ...]]:
         kwargs["pretrained_cfg_overlay"] = overlay
     try:
         model = timm.create_model(name, **kwargs)
-    except FileNotFoundError:
-        raise
     except Exception as err:
         if not pretrained:
             raise
-        raise RuntimeError(
-            f"encoder: could not load pretrained weights for {name!r} through timm ({err}); they "
-            "need the Hugging Face hub cache or network access, or set encoder.pretrained_file"
+        # the hub's LocalEntryNotFoundError is a FileNotFoundError too: always say what to do
+        raise EncoderWeightsError(
+            f"encoder: could not load pretrained weights for {name!r} through timm "
+            f"({type(err).__name__}: {err}); they need the Hugging Face hub cache or network "
+            "access, or set encoder.pretrained_file (see `queryocc_pl.model.pretrained`)"
         ) from err
     if not pretrained and not config.zero_init_last:
         _undo_zero_init_last(model)

@@ -7,6 +7,10 @@ Validation/test: the 640k Occ3D voxel centres are queried at t = 0 in chunks, th
 ``RayIoU``; ``test`` prints a per-class table and writes ``test_metrics.json`` into the log
 directory. ``predict`` writes Occ3D submission files ``<token>.npz`` (key ``pred``) and, with
 ``predict_pictures``, ``<token>_top.png`` / ``<token>_cam.png`` (:mod:`queryocc_pl.viz`).
+Samples that could not be read (``on_bad_sample: skip``) reach evaluation only as tokens in
+``batch.bad_tokens`` (never as a substitute): ``test_metrics.json`` and the predict folder's
+``predict_report.json`` give ``num_samples`` (evaluated or written, all ranks), ``bad_samples``
+and ``bad_tokens``.
 
 Checkpoints hold only tensors, containers and the network-config dataclasses (registered as
 safe globals below), so ``fit/test --ckpt_path ... --weights_only true`` loads them.
@@ -17,7 +21,8 @@ from __future__ import annotations
 import json
 import logging
 import math
-import os
+import warnings
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
@@ -25,7 +30,9 @@ import numpy as np
 import torch
 from lightning.pytorch import LightningModule
 from torch import Tensor
+from torchmetrics import MeanMetric
 
+from queryocc_pl.atomic_io import atomic_path, atomic_write_text
 from queryocc_pl.classes import (
     NUM_OCC3D_CLASSES,
     OCC3D_CLASS_NAMES,
@@ -33,7 +40,7 @@ from queryocc_pl.classes import (
     SELF_SUPERVISED_EVAL_IDS,
     TRAIN_TO_OCC3D,
 )
-from queryocc_pl.data.batch import QueryOccBatch
+from queryocc_pl.data.batch import QueryOccBatch, SkippedBatch
 from queryocc_pl.geometry import OCC3D_GRID
 from queryocc_pl.metrics import OccupancyIoU, RayIoU
 from queryocc_pl.metrics.report import format_class_table
@@ -61,6 +68,38 @@ torch.serialization.add_safe_globals(
 
 class NonFiniteLossError(RuntimeError):
     """Too many consecutive training steps had a non-finite loss."""
+
+
+@dataclass
+class EvalTally:
+    """One rank's count of one evaluation stage (``val``, ``test``, ``predict``) in this epoch.
+
+    Attributes:
+        num_samples: samples evaluated (fed to the metrics) or, in predict, written.
+        bad_tokens: samples left out because their files could not be read
+            (``on_bad_sample: skip``; the collate lists them in ``bad_tokens``).
+    """
+
+    num_samples: int = 0
+    bad_tokens: list[str] = field(default_factory=list)
+
+
+def gather_tallies(tally: EvalTally) -> EvalTally:
+    """``tally`` summed over ranks (tokens sorted); a collective that every rank must call.
+
+    One ``all_gather_object`` when ``torch.distributed`` runs more than one process, so a rank
+    whose share was empty or all unreadable still takes part.
+    """
+    local = (tally.num_samples, list(tally.bad_tokens))
+    parts: list[Any] = [local]
+    dist = torch.distributed
+    if dist.is_available() and dist.is_initialized() and dist.get_world_size() > 1:
+        parts = [None] * dist.get_world_size()
+        dist.all_gather_object(parts, local)
+    return EvalTally(
+        num_samples=sum(int(n) for n, _ in parts),
+        bad_tokens=sorted(t for _, tokens in parts for t in tokens),
+    )
 
 
 def run_report_dir(trainer: Any, log_dir: Path | None = None) -> Path:
@@ -131,6 +170,10 @@ class QueryOccModule(LightningModule):
         self.val_rayiou = RayIoU(eval_classes=eval_classes)
         self.test_iou = OccupancyIoU(protocol=eval_protocol)
         self.test_rayiou = RayIoU(eval_classes=eval_classes)
+        # ops/DDP: the eval loss is a metric synced in the epoch-end hook every rank runs (a
+        # sync_dist log would wait forever for a rank whose share of the set is empty)
+        self.val_loss = MeanMetric()
+        self.test_loss = MeanMetric()
         self.register_buffer("voxel_queries", self._voxel_queries(), persistent=False)
         self.register_buffer(
             "train_to_occ3d", torch.tensor(TRAIN_TO_OCC3D, dtype=torch.uint8), persistent=False
@@ -182,7 +225,13 @@ class QueryOccModule(LightningModule):
         scene, outputs = self(batch)
         result = self._loss(batch, scene, outputs)
         b = batch.batch_size
-        if not result.finite:
+        finite = result.finite
+        if self._trainer is not None and self.trainer.world_size > 1:
+            # ops/DDP: a rank that skipped its backward would leave the others waiting in the
+            # gradient all-reduce forever, so every rank skips when one loss is non-finite
+            bad = torch.tensor(0.0 if finite else 1.0, device=self.device)
+            finite = float(self.trainer.strategy.reduce(bad, reduce_op="sum")) == 0.0
+        if not finite:
             self._nonfinite_streak += 1
             self.log("train/nonfinite_steps", float(self._nonfinite_streak), batch_size=b)
             log.warning(
@@ -212,24 +261,54 @@ class QueryOccModule(LightningModule):
         return result.total
 
     # ------------------------------------------------------------------------------- evaluation
+    def _tally(self, stage: str) -> EvalTally:
+        """This rank's :class:`EvalTally` of ``stage`` (made on first use)."""
+        tallies: dict[str, EvalTally] = self.__dict__.setdefault("_eval_tallies", {})
+        return tallies.setdefault(stage, EvalTally())
+
+    def _reset_tally(self, stage: str) -> None:
+        self.__dict__.setdefault("_eval_tallies", {})[stage] = EvalTally()
+
+    def _take_tally(self, stage: str) -> EvalTally:
+        """``stage``'s tally summed over ranks (collective), and reset for the next epoch."""
+        total = gather_tallies(self._tally(stage))
+        self._reset_tally(stage)
+        return total
+
     def _evaluate(
-        self, batch: QueryOccBatch, iou: OccupancyIoU, rayiou: RayIoU, stage: str
+        self, batch: QueryOccBatch | SkippedBatch, iou: OccupancyIoU, rayiou: RayIoU, stage: str
     ) -> None:
+        """Update the stage's metrics with one batch; unreadable samples are only recorded.
+
+        The finite losses go into ``{stage}_loss`` (a ``MeanMetric``, weighted by batch size),
+        which the epoch end syncs and logs as ``{stage}/loss``.
+        """
+        tally = self._tally(stage)
+        tally.bad_tokens.extend(batch.bad_tokens)
+        if isinstance(batch, SkippedBatch):
+            return
         scene, outputs = self(batch)
         result = self._loss(batch, scene, outputs)
         if result.finite:
-            self.log(f"{stage}/loss", result.total, batch_size=batch.batch_size, sync_dist=True)
+            getattr(self, f"{stage}_loss").update(result.total.detach(), batch.batch_size)
         if not batch.has_eval_targets:
             return
         pred = self.predict_voxels(scene)
         gt = batch.occ3d_semantics
         iou.update(pred, gt, batch.mask_camera)
         rayiou.update(pred, gt, batch.ray_origins)
+        tally.num_samples += batch.batch_size
 
-    def validation_step(self, batch: QueryOccBatch, batch_idx: int) -> None:
+    def on_validation_epoch_start(self) -> None:
+        self._reset_tally("val")  # an interrupted epoch may have left counts
+
+    def on_test_epoch_start(self) -> None:
+        self._reset_tally("test")
+
+    def validation_step(self, batch: QueryOccBatch | SkippedBatch, batch_idx: int) -> None:
         self._evaluate(batch, self.val_iou, self.val_rayiou, "val")
 
-    def test_step(self, batch: QueryOccBatch, batch_idx: int) -> None:
+    def test_step(self, batch: QueryOccBatch | SkippedBatch, batch_idx: int) -> None:
         self._evaluate(batch, self.test_iou, self.test_rayiou, "test")
 
     def _metrics(self, iou: OccupancyIoU, rayiou: RayIoU) -> dict[str, Any]:
@@ -252,66 +331,145 @@ class QueryOccModule(LightningModule):
                 prog_bar=name in ("mIoU", "RayIoU"),
             )
 
-    def _any_updates(self, metric: OccupancyIoU) -> bool:
-        """Whether any rank updated ``metric`` (every rank must take the same branch under DDP,
-        since ``compute`` is collective; an evaluation share can be empty on some ranks)."""
-        count = torch.tensor(float(metric.update_count), device=self.device)
-        return bool(self.trainer.strategy.reduce(count, reduce_op="sum") > 0)
+    def _end_evaluation(
+        self, stage: str, iou: OccupancyIoU, rayiou: RayIoU
+    ) -> tuple[EvalTally, dict[str, Any] | None]:
+        """The stage's tally over ranks and its metrics (None when no sample was evaluated).
+
+        Every rank takes the same branch: the tally is gathered first, and ``compute`` is
+        collective. Unreadable samples were left out, not substituted, so each evaluated
+        sample counts once.
+        """
+        tally = self._take_tally(stage)
+        loss_metric = getattr(self, f"{stage}_loss")
+        with warnings.catch_warnings():  # no finite loss anywhere: nan, not logged
+            warnings.simplefilter("ignore")
+            loss = float(loss_metric.compute())  # collective: every rank is here
+        loss_metric.reset()
+        if math.isfinite(loss):
+            self.log(f"{stage}/loss", loss)
+        if tally.bad_tokens and self.trainer.is_global_zero:
+            log.warning(
+                "%s: %d unreadable sample(s) left out of the metrics (%d evaluated): %s",
+                stage,
+                len(tally.bad_tokens),
+                tally.num_samples,
+                tally.bad_tokens,
+            )
+        if tally.num_samples == 0 and not tally.bad_tokens:
+            return tally, None
+        # the same value on every rank (gathered above): no sync needed
+        self.log(f"{stage}/bad_samples", float(len(tally.bad_tokens)))
+        if tally.num_samples == 0:
+            return tally, None
+        metrics = self._metrics(iou, rayiou)
+        self._log_metrics(metrics, stage)
+        return tally, metrics
 
     def on_validation_epoch_end(self) -> None:
-        if not self._any_updates(self.val_iou):
-            return
-        self._log_metrics(self._metrics(self.val_iou, self.val_rayiou), "val")
+        self._end_evaluation("val", self.val_iou, self.val_rayiou)
 
     def on_test_epoch_end(self) -> None:
-        if not self._any_updates(self.test_iou):
+        tally, metrics = self._end_evaluation("test", self.test_iou, self.test_rayiou)
+        if metrics is None and not tally.bad_tokens:
             return
-        metrics = self._metrics(self.test_iou, self.test_rayiou)
-        self._log_metrics(metrics, "test")
         # ops/DDP: trainer.log_dir broadcasts from rank 0, so every rank must ask for it
         log_dir = Path(self.trainer.log_dir or self.trainer.default_root_dir)
         if self.trainer.is_global_zero:
-            self._write_test_report(metrics, run_report_dir(self.trainer, log_dir))
+            self._write_test_report(metrics, run_report_dir(self.trainer, log_dir), tally)
 
-    def _write_test_report(self, metrics: dict[str, Any], log_dir: Path) -> None:
+    def _write_test_report(
+        self, metrics: dict[str, Any] | None, log_dir: Path, tally: EvalTally
+    ) -> None:
+        """``test_metrics.json``: the scalars, ``num_samples`` (evaluated, all ranks),
+        ``bad_samples`` / ``bad_tokens`` (left out as unreadable) and the per-class table;
+        without ``metrics`` (every sample unreadable) only the counts."""
         log_dir.mkdir(parents=True, exist_ok=True)
-        report = {
-            **metrics["scalars"],
+        report: dict[str, Any] = {
+            **(metrics["scalars"] if metrics is not None else {}),
             "protocol": self.hparams.eval_protocol,
             "occ_threshold": self.hparams.occ_threshold,
-            "per_class": {
+            "num_samples": tally.num_samples,
+            "bad_samples": len(tally.bad_tokens),
+            "bad_tokens": tally.bad_tokens,
+        }
+        if metrics is not None:
+            report["per_class"] = {
                 name: {
                     "IoU": metrics["per_class_iou"][c],
                     "RayIoU": [row[c] for row in metrics["per_class_rayiou"]] if c < 17 else None,
                 }
                 for c, name in enumerate(OCC3D_CLASS_NAMES)
-            },
-        }
+            }
         path = log_dir / "test_metrics.json"
-        tmp = path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(_nan_to_none(report), indent=2))
-        os.replace(tmp, path)
-        print(format_metric_table(metrics))
+        atomic_write_text(path, json.dumps(_nan_to_none(report), indent=2))
+        if metrics is not None:
+            print(format_metric_table(metrics))
+        else:
+            print("no test sample could be read: no metrics")
+        if tally.bad_tokens:
+            print(f"{len(tally.bad_tokens)} unreadable test sample(s) left out: {tally.bad_tokens}")
         print(f"test metrics written to {path}")
 
     # ------------------------------------------------------------------------------- predict
-    def predict_step(self, batch: QueryOccBatch, batch_idx: int) -> list[str]:
-        scene = self.encode(batch)
-        pred = self.predict_voxels(scene).cpu().numpy()
-        out_dir = Path(
+    def on_predict_start(self) -> None:
+        # ops/DDP: trainer.log_dir is a broadcast from rank 0, so it is asked once here, where
+        # every rank runs, and not per step: with uneven shards ranks run different step counts
+        self._predict_dir = Path(
             self.hparams.predict_dir or Path(self.trainer.log_dir or ".") / "predictions"
         )
+        self._reset_tally("predict")
+
+    def predict_step(self, batch: QueryOccBatch | SkippedBatch, batch_idx: int) -> list[str]:
+        """Write ``<token>.npz`` per sample; returns the paths written. Unreadable samples
+        (``batch.bad_tokens``) are recorded for ``predict_report.json``."""
+        tally = self._tally("predict")
+        tally.bad_tokens.extend(batch.bad_tokens)
+        if isinstance(batch, SkippedBatch):
+            return []
+        out_dir = self._predict_output_dir()
+        scene = self.encode(batch)
+        pred = self.predict_voxels(scene).cpu().numpy()
         out_dir.mkdir(parents=True, exist_ok=True)
         written = []
         for token, labels in zip(batch.token, pred, strict=True):
             path = out_dir / f"{token}.npz"
-            tmp = out_dir / f".{token}.tmp.npz"
-            np.savez_compressed(tmp, pred=labels.astype(np.uint8))
-            os.replace(tmp, path)
+            with atomic_path(path, suffix=".tmp.npz") as tmp:  # savez appends .npz otherwise
+                np.savez_compressed(tmp, pred=labels.astype(np.uint8))
             written.append(str(path))
+        tally.num_samples += batch.batch_size
         if self.hparams.get("predict_pictures", False):
             written += self._write_predict_pictures(batch, pred, out_dir)
         return written
+
+    def _predict_output_dir(self) -> Path:
+        """The folder of :meth:`on_predict_start`; outside ``trainer.predict`` (a direct call),
+        ``predict_dir`` or ``./predictions``."""
+        out_dir = self.__dict__.get("_predict_dir")
+        if out_dir is None:
+            out_dir = Path(self.hparams.predict_dir or "predictions")
+        return out_dir
+
+    def on_predict_end(self) -> None:
+        """Write ``<predict dir>/predict_report.json`` (rank 0): ``num_samples`` written,
+        ``bad_samples`` and ``bad_tokens`` (unreadable, no ``.npz``), summed over ranks; warn
+        when some could not be written."""
+        tally = self._take_tally("predict")
+        out_dir = self._predict_output_dir()
+        if self.trainer.is_global_zero:
+            if tally.bad_tokens:
+                log.warning(
+                    "predict: %d unreadable sample(s) have no prediction (listed in %s): %s",
+                    len(tally.bad_tokens),
+                    out_dir / "predict_report.json",
+                    tally.bad_tokens,
+                )
+            report = {
+                "num_samples": tally.num_samples,
+                "bad_samples": len(tally.bad_tokens),
+                "bad_tokens": tally.bad_tokens,
+            }
+            atomic_write_text(out_dir / "predict_report.json", json.dumps(report, indent=2))
 
     def _write_predict_pictures(
         self, batch: QueryOccBatch, pred: np.ndarray, out_dir: Path

@@ -9,9 +9,13 @@ Layout (``rel`` is the image path relative to the dataset root, e.g.
     <root>/vfm/<rel>.npy            float16 (h, w, d) VFM features (e.g. PCA-16 DINOv3)
 
 A product may be stored at a lower resolution than its image; readers return the stored array
-and consumers scale intrinsics by ``stored / image`` size. Every write is atomic (temp file in the
-same folder, then ``os.replace``), so a killed job never leaves a truncated entry, and a rerun can
-skip entries that exist.
+and consumers scale intrinsics by ``stored / image`` size. Given the image size, readers check
+that the stored map is the image scaled by one factor (each side rounded), so a transposed or
+foreign map fails with its path named instead of lifting points to the wrong pixels.
+
+Every write is atomic (temp file in the same folder, fsync, then ``os.replace``; files get mode
+``0o666 & ~umask``, see :mod:`queryocc_pl.atomic_io`), so a killed job never leaves a truncated
+entry, and a rerun can skip entries that exist.
 """
 
 from __future__ import annotations
@@ -19,12 +23,15 @@ from __future__ import annotations
 import io
 import json
 import os
-import tempfile
 from pathlib import Path
 from typing import Any, Final
 
 import cv2
 import numpy as np
+
+# Re-exported (``as``): the pseudo-label providers import the atomic writer from here.
+from queryocc_pl.atomic_io import atomic_write_bytes as atomic_write_bytes
+from queryocc_pl.classes import NUM_TRAIN_CLASSES
 
 CACHE_FORMAT: Final[str] = "queryocc-pseudolabels"
 CACHE_VERSION: Final[int] = 1
@@ -36,17 +43,29 @@ class PseudoLabelMissingError(FileNotFoundError):
     """A pseudo-label entry that the configuration needs is not in the cache."""
 
 
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically (temp file in the same folder, then rename)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+def check_map_shape(
+    path: Path, product: str, shape: tuple[int, ...], image_hw: tuple[int, int] | None
+) -> None:
+    """Raise unless ``shape[:2]`` is a non-empty ``(h, w)`` map of an ``image_hw`` image.
+
+    A stored map is its image scaled by one factor ``s`` with each side rounded
+    (``pseudolabels.images.scaled_size``), so ``|h_map * w - w_map * h| <= (w + h) / 2``.
+
+    Raises:
+        ValueError: naming ``path``, the expected and the stored shape.
+    """
+    if len(shape) < 2 or shape[0] < 1 or shape[1] < 1:
+        raise ValueError(f"{path}: {product} entry has shape {shape}; expected a (h, w) map")
+    if image_hw is None or image_hw[0] < 1 or image_hw[1] < 1:
+        return
+    h_map, w_map = int(shape[0]), int(shape[1])
+    h_img, w_img = image_hw
+    if abs(h_map * w_img - w_map * h_img) > 0.5 * (w_img + h_img):
+        raise ValueError(
+            f"{path}: {product} entry is {h_map}x{w_map} (h x w) but its image is "
+            f"{h_img}x{w_img}; expected the image size or a uniform downscale of it "
+            "(a transposed or foreign map?)"
+        )
 
 
 class PseudoLabelCache:
@@ -161,21 +180,65 @@ class PseudoLabelCache:
         atomic_write_bytes(path, buffer.getvalue())
 
     # ------------------------------------------------------------------ readers
-    def read_depth(self, rel: str) -> np.ndarray:
-        """``(h, w)`` float32 metric depth in metres (0 = none)."""
-        return self._read_npy("depth", rel).astype(np.float32)
+    def read_depth(self, rel: str, image_hw: tuple[int, int] | None = None) -> np.ndarray:
+        """``(h, w)`` float32 metric depth in metres (0 = none).
 
-    def read_semantics(self, rel: str) -> np.ndarray:
-        """``(h, w)`` uint8 trained ids, 255 = unknown."""
+        Args:
+            rel: the image's cache key.
+            image_hw: the image's ``(h, w)``; when given the map's shape is checked against it.
+
+        Raises:
+            PseudoLabelMissingError: the entry does not exist.
+            ValueError: naming the file, for an entry that is not a 2-D map (of the image's
+                aspect) or holds no finite value (``write_depth`` stores none = 0, never NaN).
+        """
+        path = self.path("depth", rel)
+        depth = self._read_npy("depth", rel)
+        if depth.ndim != 2:
+            raise ValueError(
+                f"{path}: depth entry has shape {depth.shape}; expected a (h, w) float16 map"
+            )
+        check_map_shape(path, "depth", depth.shape, image_hw)
+        depth = depth.astype(np.float32)
+        if not np.isfinite(depth).any():
+            raise ValueError(
+                f"{path}: depth entry {depth.shape} holds no finite value (all NaN/inf); "
+                "expected metres with 0 = no depth"
+            )
+        return depth
+
+    def read_semantics(self, rel: str, image_hw: tuple[int, int] | None = None) -> np.ndarray:
+        """``(h, w)`` uint8 trained ids, 255 = unknown.
+
+        Raises:
+            PseudoLabelMissingError: the entry does not exist.
+            ValueError: naming the PNG, for a file that is not a single-channel 8-bit map (of
+                the image's aspect, with ``image_hw``) or holds an id outside 0..14 and 255.
+        """
         path = self._existing("semantics", rel)
         labels = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-        if labels is None or labels.ndim != 2:
-            raise ValueError(f"{path}: not a single-channel PNG label map")
+        if labels is None or labels.ndim != 2 or labels.dtype != np.uint8:
+            raise ValueError(f"{path}: not a single-channel 8-bit PNG label map")
+        check_map_shape(path, "semantics", labels.shape, image_hw)
+        bad = (labels >= NUM_TRAIN_CLASSES) & (labels != UNKNOWN_SEMANTIC)
+        if bad.any():
+            ids = np.unique(labels[bad])
+            raise ValueError(
+                f"{path}: holds class id(s) {ids[:8].tolist()}; expected trained ids "
+                f"0..{NUM_TRAIN_CLASSES - 1} or {UNKNOWN_SEMANTIC} (unknown)"
+            )
         return labels
 
-    def read_vfm(self, rel: str) -> np.ndarray:
-        """``(h, w, d)`` float32 VFM features."""
-        return self._read_npy("vfm", rel).astype(np.float32)
+    def read_vfm(self, rel: str, image_hw: tuple[int, int] | None = None) -> np.ndarray:
+        """``(h, w, d)`` float32 VFM features (shape checked against ``image_hw`` when given)."""
+        path = self.path("vfm", rel)
+        features = self._read_npy("vfm", rel)
+        if features.ndim != 3:
+            raise ValueError(
+                f"{path}: vfm entry has shape {features.shape}; expected (h, w, d) features"
+            )
+        check_map_shape(path, "vfm", features.shape, image_hw)
+        return features.astype(np.float32)
 
     def _existing(self, product: str, rel: str) -> Path:
         path = self.path(product, rel)

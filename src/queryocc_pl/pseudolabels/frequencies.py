@@ -64,7 +64,11 @@ def cache_frequencies(cache_root: str | Path, source: str = "pseudo") -> dict[st
     unknown = 0
     for key in keys:
         try:
-            counts, n_unknown = count_labels(cache.read_semantics(key))
+            labels = cache.read_semantics(key)  # its errors name the PNG
+        except ValueError as err:
+            raise PrepError(str(err)) from err
+        try:
+            counts, n_unknown = count_labels(labels)
         except ValueError as err:
             raise PrepError(f"{cache.path('semantics', key)}: {err}") from err
         totals += counts

@@ -27,6 +27,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from queryocc_pl.atomic_io import folder_write_problem
 from queryocc_pl.sim.pipeline import SimConfig, finalize, generate_scene, load_fragment
 
 
@@ -121,6 +122,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"queryocc-sim: {err}", file=sys.stderr)
         return 2
     root: Path = args.out
+    problem = folder_write_problem(root)
+    if problem is not None:
+        print(f"queryocc-sim: --out {root}: {problem}", file=sys.stderr)
+        return 2
     root.mkdir(parents=True, exist_ok=True)
     if args.format != "nuscenes":
         return _export(args, config, root)

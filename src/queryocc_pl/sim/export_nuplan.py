@@ -33,7 +33,6 @@ complete exactly when its ``.db`` exists and a rerun redoes only unfinished logs
 
 from __future__ import annotations
 
-import os
 import pickle
 import sqlite3
 from collections.abc import Callable
@@ -43,6 +42,7 @@ from typing import Any, Final
 
 import numpy as np
 
+from queryocc_pl.atomic_io import atomic_path, atomic_write_bytes
 from queryocc_pl.pseudolabels import PseudoLabelCache
 from queryocc_pl.sim.export_common import (
     ExportScene,
@@ -157,8 +157,7 @@ def write_pcd(path: Path, points: np.ndarray) -> None:
         f"TYPE {' '.join('F' * len(_PCD_FIELDS))}\nCOUNT {' '.join('1' * len(_PCD_FIELDS))}\n"
         f"WIDTH {len(cloud)}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {len(cloud)}\nDATA binary\n"
     )
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_bytes(header.encode() + cloud.tobytes())
+    atomic_write_bytes(path, header.encode() + cloud.tobytes())
 
 
 class _LogWriter:
@@ -189,21 +188,18 @@ class _LogWriter:
         return token
 
     def write(self, path: Path) -> None:
-        """Write the database to ``path`` atomically (temporary name, then rename)."""
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.partial")
-        tmp.unlink(missing_ok=True)
-        con = sqlite3.connect(tmp)
-        try:
-            con.executescript(NUPLAN_SCHEMA)
-            for table, rows in self.rows.items():
-                if rows:
-                    marks = ",".join("?" * len(rows[0]))
-                    con.executemany(f"INSERT INTO {table} VALUES ({marks})", rows)
-            con.commit()
-        finally:
-            con.close()
-        os.replace(tmp, path)
+        """Write the database to ``path`` atomically (temp file beside it, fsync, rename)."""
+        with atomic_path(path, suffix=".partial") as tmp:
+            con = sqlite3.connect(tmp)
+            try:
+                con.executescript(NUPLAN_SCHEMA)
+                for table, rows in self.rows.items():
+                    if rows:
+                        marks = ",".join("?" * len(rows[0]))
+                        con.executemany(f"INSERT INTO {table} VALUES ({marks})", rows)
+                con.commit()
+            finally:
+                con.close()
 
 
 def _chain(tokens: list[bytes]) -> list[tuple[bytes | None, bytes | None]]:

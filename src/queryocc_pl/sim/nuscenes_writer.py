@@ -20,7 +20,7 @@ from typing import Any, Final
 import cv2
 import numpy as np
 
-from queryocc_pl.pseudolabels.cache import atomic_write_bytes
+from queryocc_pl.atomic_io import atomic_write_bytes
 from queryocc_pl.sim.nuscenes_static import (
     ATTRIBUTE_TABLE,
     CATEGORY_TABLE,

@@ -7,11 +7,14 @@ whole batch that have a target (the usual ``ignore_index`` convention, with the 
 mean ``sum w_i l_i / sum w_i`` for semantics), so a sample without semantic pseudo-labels (AV2,
 nuPlan) neither contributes nor dilutes the others.
 
-Masking, never faking: a term with no target anywhere in the batch is a constant 0 that is not
-connected to the graph (its head gets no gradient) and is reported in ``present``. Elements
-without target are *selected away* before the loss, not multiplied by 0, so a NaN in a masked
-target cannot leak. A non-finite term sets ``finite=False`` and replaces ``total`` by a zero that
-keeps a grad_fn (gradients all zero), so the caller can skip the optimiser step cleanly.
+Masking, never faking: a term with no target anywhere in the batch is an exact 0 and is reported
+in ``present``. It is the sum of an empty slice of its head's output, so the head still takes part
+in the backward pass with an exactly zero gradient: under DDP every parameter must get a gradient
+on every rank, or the gradient all-reduce of a rank whose batch has semantics waits forever for
+one whose batch (AV2, nuPlan) has none. Elements without target are *selected away* before the
+loss, not multiplied by 0, so a NaN in a masked target cannot leak. A non-finite term sets
+``finite=False`` and replaces ``total`` by such a zero over every head (gradients all zero), so
+the caller can skip the optimiser step cleanly.
 
 Dimension names: ``b`` batch, ``q`` queries, ``c`` 15 classes, ``d`` VFM width, ``n`` cameras,
 ``k`` depth bins, ``h w`` feature cells.
@@ -135,7 +138,7 @@ class QueryOccLoss(nn.Module):
         _expect("occ", occ, (b, q))
         _expect("sem", sem, (b, q))
         _expect("outputs['sem_logits']", sem_logits, (b, q, NUM_TRAIN_CLASSES))
-        zero = occ_logit.new_zeros(())
+        zero = occ_logit.new_zeros(())  # for the detached per-sample values
         terms: dict[str, Tensor] = {}
         present: dict[str, bool] = {}
         per_sample: dict[str, Tensor] = {}
@@ -144,7 +147,7 @@ class QueryOccLoss(nn.Module):
         # Occupancy: every query has a target.
         bce = F.binary_cross_entropy_with_logits(occ_logit, occ.to(occ_logit), reduction="none")
         present["occ"] = q > 0
-        terms["occ"] = bce.mean() if q > 0 else zero
+        terms["occ"] = bce.mean() if q > 0 else _graph_zero(occ_logit)
         per_sample["occ"] = bce.mean(dim=1) if q > 0 else zero.expand(b)
 
         # Semantics: only where a label exists, class-weighted mean.
@@ -157,7 +160,7 @@ class QueryOccLoss(nn.Module):
             terms["sem"] = (ce * w).sum() / w.sum()
             per_sample["sem"] = _per_sample_mean(ce.detach(), sample_of_query[has_sem], w, b)
         else:
-            terms["sem"], per_sample["sem"] = zero, zero.expand(b)
+            terms["sem"], per_sample["sem"] = _graph_zero(sem_logits), zero.expand(b)
 
         # VFM distillation: L1 where a feature target exists and the model has a VFM head.
         if (vfm is None) != (vfm_mask is None):
@@ -175,7 +178,9 @@ class QueryOccLoss(nn.Module):
                 l1.detach(), sample_of_query[has_vfm], torch.ones_like(l1), b
             )
         else:
-            terms["vfm"], per_sample["vfm"] = zero, zero.expand(b)
+            head = outputs.get("vfm")
+            terms["vfm"] = zero if head is None else _graph_zero(head)
+            per_sample["vfm"] = zero.expand(b)
 
         # Depth bins: CE per feature cell with a target, on real cameras only.
         depth_args = (depth_logits, depth_target_m, depth_bins_m)
@@ -184,7 +189,8 @@ class QueryOccLoss(nn.Module):
                 "QueryOccLoss: give depth_logits, depth_target_m and depth_bins_m together"
             )
         present["depth"] = False
-        terms["depth"], per_sample["depth"] = zero, zero.expand(b)
+        terms["depth"] = zero if depth_logits is None else _graph_zero(depth_logits)
+        per_sample["depth"] = zero.expand(b)
         if depth_logits is not None and depth_target_m is not None and depth_bins_m is not None:
             if depth_logits.ndim != 5:
                 raise ValueError(
@@ -221,7 +227,8 @@ class QueryOccLoss(nn.Module):
         finite = bool(torch.isfinite(stacked).all())  # one host sync for all terms
         # Not finite: an empty slice's sum is an exact 0 with a grad_fn and zero gradients, even
         # when the logits themselves are NaN (0 * NaN would be NaN).
-        total = stacked.sum() if finite else occ_logit.reshape(-1)[:0].sum()
+        heads = [occ_logit, sem_logits, outputs.get("vfm"), depth_logits]
+        total = stacked.sum() if finite else sum(_graph_zero(h) for h in heads if h is not None)
         sample_total = sum(self.lambdas[name] * per_sample[name].detach() for name in TERMS)
         return LossOutput(
             total=total,
@@ -247,3 +254,8 @@ def _require(outputs: dict[str, Tensor], key: str, why: str = "the loss needs it
 def _expect(name: str, value: Tensor, shape: tuple[int, ...]) -> None:
     if tuple(value.shape) != shape:
         raise ValueError(f"QueryOccLoss: {name} must have shape {shape}, got {tuple(value.shape)}")
+
+
+def _graph_zero(head: Tensor) -> Tensor:
+    """An exact float32 0 connected to ``head`` (its gradient is all zeros, never NaN)."""
+    return head.reshape(-1)[:0].float().sum()

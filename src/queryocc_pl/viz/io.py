@@ -1,12 +1,17 @@
-"""Writing pictures: atomic PNG files (a crash never leaves half a picture behind)."""
+"""Writing pictures: atomic PNG files (a crash never leaves half a picture behind).
+
+Files get the mode ``0o666 & ~umask`` (see :mod:`queryocc_pl.atomic_io`).
+"""
 
 from __future__ import annotations
 
-import os
+import io
 from pathlib import Path
 
 import numpy as np
 from PIL import Image
+
+from queryocc_pl.atomic_io import atomic_write_bytes
 
 
 def write_png(path: str | Path, picture: np.ndarray) -> Path:
@@ -16,9 +21,6 @@ def write_png(path: str | Path, picture: np.ndarray) -> Path:
         raise ValueError(
             f"write_png {path}: expected (h, w, 3) uint8, got {picture.shape} {picture.dtype}"
         )
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    Image.fromarray(picture).save(tmp, format="PNG")
-    os.replace(tmp, path)
-    return path
+    buffer = io.BytesIO()
+    Image.fromarray(picture).save(buffer, format="PNG")
+    return atomic_write_bytes(path, buffer.getvalue())

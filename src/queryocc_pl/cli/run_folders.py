@@ -1,0 +1,125 @@
+"""Where a config's runs live, and which one ``--ckpt_path last`` continues.
+
+Lightning puts a run's checkpoints under its first logger's folder,
+``<save_dir>/<name>/<version>/checkpoints`` (for a ``WandbLogger`` ``name`` is the project and
+``version`` the run id; for TensorBoard/CSV loggers ``version_<n>``), or under
+``<default_root_dir>/checkpoints`` without a logger. A new process gets a new wandb id (or the
+next ``version_<n>``), so Lightning's own ``ckpt_path="last"`` looks into a new, empty folder.
+:func:`find_last_checkpoint` looks at every run of the config's output folder instead (and at the
+``dirpath`` of every configured ``ModelCheckpoint``) and returns the newest ``last*.ckpt`` with the
+logger version that wrote it, so the resumed run continues in the same folder and, under wandb,
+the same run id.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+#: Lightning's default logger name (``TensorBoardLogger``/``CSVLogger`` ``name``).
+DEFAULT_LOGGER_NAME = "lightning_logs"
+
+
+@dataclass(frozen=True)
+class RunFolders:
+    """Layout of one config's runs.
+
+    Attributes:
+        root: the folder whose sub-folders are runs (``<save_dir>/<name>``), or the folder that
+            holds ``checkpoints/`` directly when ``version_key`` is None.
+        version_key: the logger ``init_args`` key that names a run (``"id"`` for wandb,
+            ``"version"`` for TensorBoard/CSV), None without a logger.
+        extra_dirs: ``dirpath`` of configured ``ModelCheckpoint`` callbacks.
+    """
+
+    root: Path
+    version_key: str | None
+    extra_dirs: tuple[Path, ...] = ()
+
+
+@dataclass(frozen=True)
+class LastCheckpoint:
+    """The checkpoint ``last`` resolves to, and the run (logger version) it belongs to."""
+
+    path: Path
+    version: str | None
+
+
+def _get(node: Any, key: str, default: Any = None) -> Any:
+    if node is None:
+        return default
+    if isinstance(node, dict):
+        return node.get(key, default)
+    return getattr(node, key, default)
+
+
+def _first_logger(trainer: Any) -> Any:
+    logger = _get(trainer, "logger", None)
+    if isinstance(logger, list | tuple):
+        return logger[0] if logger else False
+    return logger
+
+
+def run_folders(trainer: Any) -> RunFolders:
+    """The run layout of a parsed ``trainer`` config (Namespace or dict)."""
+    default_root = Path(_get(trainer, "default_root_dir") or ".")
+    extra = []
+    for callback in _get(trainer, "callbacks", None) or []:
+        class_path = str(_get(callback, "class_path", ""))
+        dirpath = _get(_get(callback, "init_args"), "dirpath")
+        if class_path.endswith("Checkpoint") and dirpath:
+            extra.append(Path(dirpath))
+    logger = _first_logger(trainer)
+    if logger is False:
+        return RunFolders(default_root, None, tuple(extra))
+    if logger is None or logger is True:  # Lightning's default TensorBoard/CSV logger
+        return RunFolders(default_root / DEFAULT_LOGGER_NAME, "version", tuple(extra))
+    class_path = str(_get(logger, "class_path", type(logger).__name__))
+    init = _get(logger, "init_args", None)
+    if class_path.endswith("WandbLogger"):
+        save_dir = _get(init, "save_dir") or _get(init, "dir") or default_root
+        name = _get(init, "project") or DEFAULT_LOGGER_NAME
+        return RunFolders(Path(save_dir) / str(name), "id", tuple(extra))
+    save_dir = _get(init, "save_dir") or default_root
+    name = _get(init, "name", DEFAULT_LOGGER_NAME)
+    root = Path(save_dir) / str(name) if name else Path(save_dir)
+    return RunFolders(root, "version", tuple(extra))
+
+
+def find_last_checkpoint(folders: RunFolders) -> LastCheckpoint | None:
+    """The newest ``last*.ckpt`` of any run of ``folders`` (None when there is none)."""
+    candidates: list[tuple[float, Path, str | None]] = []
+
+    def add(path: Path, version: str | None) -> None:
+        with contextlib.suppress(OSError):  # removed while we looked
+            candidates.append((path.stat().st_mtime, path, version))
+
+    if folders.version_key is None:
+        for path in (folders.root / "checkpoints").glob("last*.ckpt"):
+            add(path, None)
+    elif folders.root.is_dir():
+        for path in folders.root.glob("*/checkpoints/last*.ckpt"):
+            add(path, path.parent.parent.name)
+    for folder in folders.extra_dirs:
+        for path in folder.glob("last*.ckpt"):
+            add(path, version_of_checkpoint(path, folders))
+    if not candidates:
+        return None
+    _, path, version = max(candidates, key=lambda c: (c[0], str(c[1])))
+    return LastCheckpoint(path, version)
+
+
+def version_of_checkpoint(path: Path, folders: RunFolders) -> str | None:
+    """The run (logger version) a checkpoint file belongs to, if it lies in ``folders``."""
+    if folders.version_key is None:
+        return None
+    try:
+        relative = path.resolve().relative_to(folders.root.resolve())
+    except ValueError:
+        return None
+    parts = relative.parts
+    if len(parts) == 3 and parts[1] == "checkpoints":
+        return parts[0]
+    return None

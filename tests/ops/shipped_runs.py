@@ -1,0 +1,68 @@
+"""Running the shipped configs through the installed ``queryocc-cli`` in a subprocess.
+
+Only sizes and paths are overridden (the tiny session simtown, small query counts, outputs in a
+tmp folder); callbacks, loggers, plugins and the trainer settings are the config's own.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[2]
+CONFIGS = REPO / "configs"
+#: every subprocess gets a hard limit, so a deadlock fails the test instead of blocking CI
+DEFAULT_TIMEOUT_S = 420
+
+
+def console_script(name: str) -> str:
+    """The installed console script beside this interpreter (``.venv/bin/<name>``)."""
+    path = Path(sys.executable).parent / name
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: console script not installed (pip install -e .)")
+    return str(path)
+
+
+def demo_overrides(data_root: Path, out: Path) -> list[str]:
+    """``configs/demo.yaml`` on a tiny simtown with outputs under ``out``."""
+    return [
+        f"--data.init_args.dataroot={data_root}",
+        "--data.init_args.supervision.n_queries=4096",
+        "--data.init_args.supervision.points_per_frame=2000",
+        f"--trainer.default_root_dir={out}",
+        f"--trainer.logger.init_args.save_dir={out}",
+        "--trainer.enable_progress_bar=false",
+        "--trainer.enable_model_summary=false",
+    ]
+
+
+def run_cli(
+    args: list[str],
+    timeout_s: float = DEFAULT_TIMEOUT_S,
+    env: dict[str, str] | None = None,
+    script: str = "queryocc-cli",
+    cwd: Path = REPO,
+) -> subprocess.CompletedProcess[str]:
+    """``<script> ARGS`` in ``cwd`` (the repository root), offline, with a timeout."""
+    full_env = {
+        **os.environ,
+        "WANDB_MODE": "offline",
+        "HF_HUB_OFFLINE": "1",
+        "OMP_NUM_THREADS": "1",
+        "GLOO_SOCKET_IFNAME": os.environ.get("GLOO_SOCKET_IFNAME", "lo"),
+        **(env or {}),
+    }
+    return subprocess.run(
+        [console_script(script), *args],
+        cwd=cwd,
+        env=full_env,
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+    )
+
+
+def tail(result: subprocess.CompletedProcess[str], n: int = 4000) -> str:
+    return f"exit {result.returncode}\n--- stderr ---\n{result.stderr[-n:]}\n--- stdout ---\n{result.stdout[-n:]}"
