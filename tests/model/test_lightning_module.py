@@ -107,6 +107,20 @@ def test_nonfinite_loss_skips_the_step_then_aborts(monkeypatch: pytest.MonkeyPat
     from queryocc_pl.data import collate_samples
 
     batch = collate_samples([_make_sample(0, eval_targets=False)])
-    assert module.training_step(batch, 0) is None
+    loss = module.training_step(batch, 0)
+    # an exact zero over every head (DDP refuses None and needs a gradient for every parameter)
+    assert loss.item() == 0.0
+    assert loss.grad_fn is not None
+    loss.backward()
+    grads = [p.grad for p in module.parameters() if p.grad is not None]
+    assert len(grads) == len(list(module.parameters()))
+    assert all(float(g.abs().sum()) == 0.0 for g in grads)
+    # ... and the optimiser skips the step: no update, no momentum, no weight decay
+    optimizer = torch.optim.AdamW(module.parameters(), lr=1.0, weight_decay=0.1)
+    before = [p.detach().clone() for p in module.parameters()]
+    module.on_before_optimizer_step(optimizer)
+    optimizer.step()
+    assert all(torch.equal(a, p) for a, p in zip(before, module.parameters(), strict=True))
+    assert not optimizer.state
     with pytest.raises(NonFiniteLossError, match="2 consecutive non-finite"):
         module.training_step(batch, 1)

@@ -6,6 +6,8 @@ under torchrun can use it: the DDP test puts this folder on ``PYTHONPATH``.
 
 from __future__ import annotations
 
+import dataclasses
+
 import torch
 from torch.utils.data import Dataset
 
@@ -19,6 +21,7 @@ from queryocc_pl.model.config import (
     LCSConfig,
     NetworkConfig,
 )
+from queryocc_pl.model.lightning_module import QueryOccModule
 
 
 def _make_network_config() -> NetworkConfig:
@@ -106,3 +109,18 @@ class SyntheticDataModule(QueryOccDataModule):
         self.val_set = SyntheticDataset(self.n_val, 100, eval_targets=True)
         self.test_set = SyntheticDataset(self.n_test, 200, eval_targets=True)
         self.predict_set = SyntheticDataset(self.n_test, 200, eval_targets=False)
+
+
+class NonFiniteOnRankOne(QueryOccModule):
+    """``QueryOccModule`` whose loss is non-finite on global rank 1 at step 0 only (the other
+    rank's loss is finite): DDP must skip the step on every rank, or rank 0 waits forever in
+    the gradient all-reduce."""
+
+    def _loss(self, batch, scene, outputs):  # type: ignore[no-untyped-def]
+        result = super()._loss(batch, scene, outputs)
+        if self.global_rank == 1 and self.global_step == 0 and self.training:
+            result = dataclasses.replace(result, finite=False)
+        return result
+
+    def on_train_end(self) -> None:
+        print(f"rank {self.global_rank}: global_step {self.global_step}", flush=True)

@@ -135,3 +135,44 @@ def test_two_process_ddp_test_metrics_equal_a_single_process_run(tmp_path: Path)
     for key in ("RayIoU", "RayIoU@1", "RayIoU@2", "RayIoU@4", "mIoU", "IoU_geo"):
         assert ddp[key] == single[key], key
     assert ddp["per_class"] == single["per_class"]
+
+
+def test_a_non_finite_loss_on_one_rank_skips_the_step_on_every_rank(tmp_path: Path) -> None:
+    """Rank 1's loss is non-finite at step 0, rank 0's is not: both skip it (no hang)."""
+    torchrun = Path(sys.executable).parent / "torchrun"
+    if not torchrun.is_file():
+        pytest.skip("torchrun is not installed beside the interpreter")
+    config_path = _make_config(tmp_path / "nan", devices=2)
+    config = yaml.safe_load(config_path.read_text())
+    config["model"]["class_path"] = "ops_synthetic.NonFiniteOnRankOne"
+    config["trainer"]["max_steps"] = 2
+    config_path.write_text(yaml.safe_dump(config))
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([str(HERE), os.environ.get("PYTHONPATH", "")]),
+        "OMP_NUM_THREADS": "1",
+        "WANDB_MODE": "offline",
+        "GLOO_SOCKET_IFNAME": os.environ.get("GLOO_SOCKET_IFNAME", "lo"),
+    }
+    result = subprocess.run(
+        [
+            str(torchrun),
+            "--standalone",
+            "--nproc_per_node=2",
+            "-m",
+            "queryocc_pl.cli.main",
+            "fit",
+            "--config",
+            str(config_path),
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+    assert result.returncode == 0, result.stderr[-4000:]
+    # both ranks skipped the step (a rank that stepped alone would have hung the other) and
+    # went on in lock-step to max_steps
+    assert "rank 0: global_step 2" in result.stdout, result.stdout[-2000:]
+    assert "rank 1: global_step 2" in result.stdout, result.stdout[-2000:]
+    assert result.stderr.count("non-finite loss at step 0") == 2, result.stderr[-4000:]

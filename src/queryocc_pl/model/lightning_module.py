@@ -48,6 +48,7 @@ from queryocc_pl.model import config as network_config_module
 from queryocc_pl.model.config import NetworkConfig
 from queryocc_pl.model.network import QueryOccNetwork, SceneEncoding
 from queryocc_pl.supervision import QueryOccLoss
+from queryocc_pl.supervision.losses import zero_with_graph
 
 log = logging.getLogger(__name__)
 
@@ -179,6 +180,7 @@ class QueryOccModule(LightningModule):
             "train_to_occ3d", torch.tensor(TRAIN_TO_OCC3D, dtype=torch.uint8), persistent=False
         )
         self._nonfinite_streak = 0
+        self._skip_optimizer_step = False  # set by a non-finite training step
 
     @staticmethod
     def _voxel_queries() -> Tensor:
@@ -221,7 +223,7 @@ class QueryOccModule(LightningModule):
             camera_mask=batch.camera_mask,
         )
 
-    def training_step(self, batch: QueryOccBatch, batch_idx: int) -> Tensor | None:
+    def training_step(self, batch: QueryOccBatch, batch_idx: int) -> Tensor:
         scene, outputs = self(batch)
         result = self._loss(batch, scene, outputs)
         b = batch.batch_size
@@ -235,16 +237,28 @@ class QueryOccModule(LightningModule):
             self._nonfinite_streak += 1
             self.log("train/nonfinite_steps", float(self._nonfinite_streak), batch_size=b)
             log.warning(
-                "non-finite loss at step %d (tokens %s); step skipped",
+                "non-finite loss at step %d (this rank's tokens %s, finite here: %s); the step "
+                "is skipped on every rank",
                 self.global_step,
                 batch.token,
+                result.finite,
             )
             if self._nonfinite_streak >= self.hparams.max_nonfinite_steps:
                 raise NonFiniteLossError(
                     f"{self._nonfinite_streak} consecutive non-finite losses (last tokens {batch.token}); "
                     "aborting. Check the data or lower the learning rate."
                 )
-            return None
+            # Lightning refuses a None step under DDP; an exact zero over every head gives
+            # every parameter a zero gradient (the all-reduce runs), and
+            # on_before_optimizer_step drops the gradients so that the optimiser skips the step
+            # (no momentum, no weight decay)
+            self._skip_optimizer_step = True
+            return zero_with_graph(
+                outputs.get("occ_logit"),
+                outputs.get("sem_logits"),
+                outputs.get("vfm"),
+                scene.depth_logits,
+            )
         self._nonfinite_streak = 0
         self.log("train/loss", result.total.detach(), prog_bar=True, batch_size=b)
         for name, term in result.terms.items():
@@ -493,6 +507,13 @@ class QueryOccModule(LightningModule):
         return written
 
     # ------------------------------------------------------------------------------- checkpoints
+    def on_before_optimizer_step(self, optimizer: torch.optim.Optimizer) -> None:
+        """A skipped (non-finite) step: no gradient at all, so the optimiser leaves every
+        parameter and its state untouched."""
+        if self._skip_optimizer_step:
+            optimizer.zero_grad(set_to_none=True)
+            self._skip_optimizer_step = False
+
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         # ops: exact resume also continues the non-finite streak towards max_nonfinite_steps
         checkpoint["nonfinite_streak"] = int(self._nonfinite_streak)

@@ -147,7 +147,7 @@ class QueryOccLoss(nn.Module):
         # Occupancy: every query has a target.
         bce = F.binary_cross_entropy_with_logits(occ_logit, occ.to(occ_logit), reduction="none")
         present["occ"] = q > 0
-        terms["occ"] = bce.mean() if q > 0 else _graph_zero(occ_logit)
+        terms["occ"] = bce.mean() if q > 0 else zero_with_graph(occ_logit)
         per_sample["occ"] = bce.mean(dim=1) if q > 0 else zero.expand(b)
 
         # Semantics: only where a label exists, class-weighted mean.
@@ -160,7 +160,7 @@ class QueryOccLoss(nn.Module):
             terms["sem"] = (ce * w).sum() / w.sum()
             per_sample["sem"] = _per_sample_mean(ce.detach(), sample_of_query[has_sem], w, b)
         else:
-            terms["sem"], per_sample["sem"] = _graph_zero(sem_logits), zero.expand(b)
+            terms["sem"], per_sample["sem"] = zero_with_graph(sem_logits), zero.expand(b)
 
         # VFM distillation: L1 where a feature target exists and the model has a VFM head.
         if (vfm is None) != (vfm_mask is None):
@@ -179,7 +179,7 @@ class QueryOccLoss(nn.Module):
             )
         else:
             head = outputs.get("vfm")
-            terms["vfm"] = zero if head is None else _graph_zero(head)
+            terms["vfm"] = zero if head is None else zero_with_graph(head)
             per_sample["vfm"] = zero.expand(b)
 
         # Depth bins: CE per feature cell with a target, on real cameras only.
@@ -189,7 +189,7 @@ class QueryOccLoss(nn.Module):
                 "QueryOccLoss: give depth_logits, depth_target_m and depth_bins_m together"
             )
         present["depth"] = False
-        terms["depth"] = zero if depth_logits is None else _graph_zero(depth_logits)
+        terms["depth"] = zero if depth_logits is None else zero_with_graph(depth_logits)
         per_sample["depth"] = zero.expand(b)
         if depth_logits is not None and depth_target_m is not None and depth_bins_m is not None:
             if depth_logits.ndim != 5:
@@ -228,7 +228,7 @@ class QueryOccLoss(nn.Module):
         # Not finite: an empty slice's sum is an exact 0 with a grad_fn and zero gradients, even
         # when the logits themselves are NaN (0 * NaN would be NaN).
         heads = [occ_logit, sem_logits, outputs.get("vfm"), depth_logits]
-        total = stacked.sum() if finite else sum(_graph_zero(h) for h in heads if h is not None)
+        total = stacked.sum() if finite else sum(zero_with_graph(h) for h in heads if h is not None)
         sample_total = sum(self.lambdas[name] * per_sample[name].detach() for name in TERMS)
         return LossOutput(
             total=total,
@@ -256,6 +256,9 @@ def _expect(name: str, value: Tensor, shape: tuple[int, ...]) -> None:
         raise ValueError(f"QueryOccLoss: {name} must have shape {shape}, got {tuple(value.shape)}")
 
 
-def _graph_zero(head: Tensor) -> Tensor:
-    """An exact float32 0 connected to ``head`` (its gradient is all zeros, never NaN)."""
-    return head.reshape(-1)[:0].float().sum()
+def zero_with_graph(*heads: Tensor | None) -> Tensor:
+    """An exact float32 0 connected to every given head (gradients all zero, never NaN)."""
+    parts = [h.reshape(-1)[:0].float().sum() for h in heads if h is not None]
+    if not parts:
+        raise ValueError("zero_with_graph: no tensor given")
+    return torch.stack(parts).sum()
