@@ -61,6 +61,14 @@ data:
     num_workers: 0
     pin_memory: false
     max_val_samples: 20         # 5 keyframes from each of the 4 val scenes
+    # a fresh clone needs no prior step: prepare_data generates this world at dataroot when it is
+    # missing (the same one `make demo` / `queryocc-sim --out data/simtown` make; ~100 s on 2 cores)
+    prepare_simtown:
+      scenes: 16
+      frames: 10
+      seed: 0
+      val_scenes: 4
+      workers: 2
     supervision:
       source: pseudo
       # 3 frames (paper: 5): the tiny model answers t = 0 better (RayIoU 17.7 vs 15.5, README)

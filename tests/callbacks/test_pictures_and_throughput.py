@@ -86,6 +86,7 @@ def test_demo_config_writes_an_offline_wandb_run_with_pictures(
             "--config",
             DEMO,
             f"--data.init_args.dataroot={simtown_root}",
+            "--data.init_args.prepare_simtown=null",
             "--data.init_args.num_workers=0",
             "--data.init_args.supervision.n_queries=2048",
             "--data.init_args.supervision.points_per_frame=1000",

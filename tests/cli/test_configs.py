@@ -23,3 +23,16 @@ def test_config_parses(config: Path, capsys: pytest.CaptureFixture[str]) -> None
     printed = capsys.readouterr().out
     assert "class_path: queryocc_pl.model.lightning_module.QueryOccModule" in printed
     assert "n_queries:" in printed
+
+
+def test_demo_config_generates_the_world_make_demo_trains_on() -> None:
+    """configs/demo.yaml's prepare_simtown and `make demo` (cli/demo.py) make the same world."""
+    import yaml
+
+    from queryocc_pl.cli.demo import DEMO_SIM
+    from queryocc_pl.sim.exports import SimtownWorld
+
+    config = yaml.safe_load((Path(__file__).parents[2] / "configs" / "demo.yaml").read_text())
+    world = SimtownWorld(**config["data"]["init_args"]["prepare_simtown"])
+    assert {k: getattr(world, k) for k in DEMO_SIM} == DEMO_SIM
+    assert world.config() == SimtownWorld().config()  # queryocc-sim's defaults: image, lidar

@@ -16,6 +16,7 @@ CONFIG = str(Path(__file__).parents[2] / "configs" / "demo.yaml")
 def _overrides(root: Path, out: Path) -> list[str]:
     return [
         f"--data.init_args.dataroot={root}",
+        "--data.init_args.prepare_simtown=null",  # the test's own world is there already
         "--data.init_args.num_workers=0",
         "--data.init_args.supervision.n_queries=4096",
         "--data.init_args.supervision.points_per_frame=2000",

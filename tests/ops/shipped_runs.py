@@ -29,6 +29,7 @@ def demo_overrides(data_root: Path, out: Path) -> list[str]:
     """``configs/demo.yaml`` on a tiny simtown with outputs under ``out``."""
     return [
         f"--data.init_args.dataroot={data_root}",
+        "--data.init_args.prepare_simtown=null",  # the test's own world is there already
         "--data.init_args.supervision.n_queries=4096",
         "--data.init_args.supervision.points_per_frame=2000",
         f"--trainer.default_root_dir={out}",

@@ -18,9 +18,23 @@ def test_demo_fast_dev_run_exits_0_alone_and_under_two_process_ddp(
     simtown_root: Path, tmp_path: Path
 ) -> None:
     config = ["fit", "--config", str(CONFIGS / "demo.yaml"), "--trainer.fast_dev_run=true"]
-    single = run_cli([*config, *demo_overrides(simtown_root, tmp_path / "single")])
+    # a fresh clone: no world at the dataroot, the config's prepare_simtown makes it (smaller)
+    fresh = tmp_path / "fresh-simtown"
+    single = run_cli(
+        [
+            *config,
+            *demo_overrides(simtown_root, tmp_path / "single"),
+            f"--data.init_args.dataroot={fresh}",
+            "--data.init_args.prepare_simtown.scenes=2",
+            "--data.init_args.prepare_simtown.frames=4",
+            "--data.init_args.prepare_simtown.val_scenes=1",
+            "--data.init_args.prepare_simtown.image_size=[160, 90]",
+            "--data.init_args.prepare_simtown.workers=1",
+        ]
+    )
     assert single.returncode == 0, tail(single)
     assert "Traceback" not in single.stderr
+    assert (fresh / "v1.0-simtown" / "sample.json").is_file()
     # fast_dev_run replaces the loggers: pictures go to PNGs, whose folder is a broadcast
     start = time.perf_counter()
     ddp = run_cli([*config, *demo_overrides(simtown_root, tmp_path / "ddp"), *DDP])

@@ -10,7 +10,9 @@
 and skips every format whose folder already holds a finished dataset made with the same
 parameters (a folder made with other parameters is an error, never silently reused).
 :class:`~queryocc_pl.data.mixed_datamodule.MixedDataModule` calls it from ``prepare_data``, which
-Lightning runs once per node before ``setup``.
+Lightning runs once per node before ``setup``. :func:`ensure_simtown_nuscenes` does the same for
+one nuScenes-layout world at a :class:`~queryocc_pl.data.nuscenes_datamodule.NuScenesDataModule`
+dataroot (the ``prepare_simtown`` block of ``configs/demo.yaml``, a :class:`SimtownWorld`).
 """
 
 from __future__ import annotations
@@ -59,15 +61,44 @@ class SimtownSpec:
             raise ValueError(f"prepare_simtown.formats: unknown {unknown}; expected {FORMATS}")
 
     def config(self) -> SimConfig:
-        return SimConfig(
-            scenes=self.scenes,
-            frames=self.frames,
-            seed=self.seed,
-            image_width=int(self.image_size[0]),
-            image_height=int(self.image_size[1]),
-            val_scenes=self.val_scenes,
-            lidar_azimuth_steps=self.lidar_azimuth_steps,
-        )
+        return _sim_config(self)
+
+
+@dataclass(frozen=True)
+class SimtownWorld:
+    """One simtown world in nuScenes layout, written at the datamodule's dataroot when missing.
+
+    The defaults are the demo's split (``queryocc-sim``'s defaults, what ``make demo`` makes).
+
+    Attributes:
+        scenes, frames, seed, val_scenes: as ``queryocc-sim`` (the last ``val_scenes`` are val).
+        image_size: ``[W, H]`` of the cameras.
+        lidar_azimuth_steps: azimuth samples per lidar revolution.
+        workers: scenes rendered in parallel.
+    """
+
+    scenes: int = SimConfig.scenes
+    frames: int = SimConfig.frames
+    seed: int = SimConfig.seed
+    val_scenes: int = SimConfig.val_scenes
+    image_size: tuple[int, int] = (SimConfig.image_width, SimConfig.image_height)
+    lidar_azimuth_steps: int = SimConfig.lidar_azimuth_steps
+    workers: int = 2
+
+    def config(self) -> SimConfig:
+        return _sim_config(self)
+
+
+def _sim_config(spec: SimtownSpec | SimtownWorld) -> SimConfig:
+    return SimConfig(
+        scenes=spec.scenes,
+        frames=spec.frames,
+        seed=spec.seed,
+        image_width=int(spec.image_size[0]),
+        image_height=int(spec.image_size[1]),
+        val_scenes=spec.val_scenes,
+        lidar_azimuth_steps=spec.lidar_azimuth_steps,
+    )
 
 
 def _nuscenes_done(out: Path, config: SimConfig) -> bool:
@@ -85,7 +116,6 @@ def ensure_simtown(spec: SimtownSpec) -> dict[str, Path]:
         RuntimeError: ``queryocc-sim`` failed (its message is on stderr).
         ValueError: a folder holds a dataset made with other parameters.
     """
-    from queryocc_pl.sim.cli import main as sim_main
     from queryocc_pl.sim.export_av2 import DEFAULT_SWEEPS_PER_KEYFRAME as AV2_SWEEPS
     from queryocc_pl.sim.export_av2 import export_av2
     from queryocc_pl.sim.export_nuplan import DEFAULT_SWEEPS_PER_KEYFRAME as NUPLAN_SWEEPS
@@ -94,30 +124,45 @@ def ensure_simtown(spec: SimtownSpec) -> dict[str, Path]:
     config = spec.config()
     root = Path(spec.root)
     folders = {fmt: root / fmt for fmt in spec.formats}
-    if "nuscenes" in folders and not _nuscenes_done(folders["nuscenes"], config):
-        argv = [
-            "--out",
-            str(folders["nuscenes"]),
-            "--scenes",
-            str(config.scenes),
-            "--frames",
-            str(config.frames),
-            "--seed",
-            str(config.seed),
-            "--val-scenes",
-            str(config.val_scenes),
-            "--image-size",
-            str(config.image_width),
-            str(config.image_height),
-            "--lidar-azimuth-steps",
-            str(config.lidar_azimuth_steps),
-            "--workers",
-            str(spec.workers),
-        ]
-        if sim_main(argv) != 0:
-            raise RuntimeError(f"queryocc-sim failed for {folders['nuscenes']} (args {argv})")
+    if "nuscenes" in folders:
+        ensure_simtown_nuscenes(folders["nuscenes"], config, spec.workers)
     if "av2" in folders:
         export_av2(config, folders["av2"], spec.sweeps_per_keyframe or AV2_SWEEPS)
     if "nuplan" in folders:
         export_nuplan(config, folders["nuplan"], spec.sweeps_per_keyframe or NUPLAN_SWEEPS)
     return folders
+
+
+def ensure_simtown_nuscenes(out: Path, config: SimConfig, workers: int = 1) -> Path:
+    """Run ``queryocc-sim`` into ``out`` unless it holds a finished world of ``config``.
+
+    Raises:
+        RuntimeError: ``queryocc-sim`` failed (its message, e.g. a folder made with other
+            parameters, is on stderr).
+    """
+    if _nuscenes_done(out, config):
+        return out
+    from queryocc_pl.sim.cli import main as sim_main
+
+    argv = [
+        "--out",
+        str(out),
+        "--scenes",
+        str(config.scenes),
+        "--frames",
+        str(config.frames),
+        "--seed",
+        str(config.seed),
+        "--val-scenes",
+        str(config.val_scenes),
+        "--image-size",
+        str(config.image_width),
+        str(config.image_height),
+        "--lidar-azimuth-steps",
+        str(config.lidar_azimuth_steps),
+        "--workers",
+        str(workers),
+    ]
+    if sim_main(argv) != 0:
+        raise RuntimeError(f"queryocc-sim failed for {out} (args {argv})")
+    return out
