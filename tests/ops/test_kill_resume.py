@@ -104,6 +104,21 @@ def test_sigkill_then_resume_ends_equal_to_an_uninterrupted_run(
     if killed_at < 4:  # killed before the first validation (step 4)
         assert best == sorted(p.name for p in (ref_run / "checkpoints").glob("best-*.ckpt"))
 
+    # `fit && test --ckpt_path best`: a new process finds the run's best checkpoint
+    test = run_cli(
+        [
+            "test",
+            "--config",
+            str(CONFIGS / "demo.yaml"),
+            *demo_overrides(simtown_root, out),
+            "--trainer.limit_test_batches=1",
+            "--ckpt_path",
+            "best",
+        ]
+    )
+    assert test.returncode == 0, tail(test)
+    assert f"test: best checkpoint {run / 'checkpoints' / best[-1]}" in test.stderr
+
 
 def test_resume_without_a_previous_run_starts_a_new_one(simtown_root: Path, tmp_path: Path) -> None:
     out = tmp_path / "fresh"

@@ -14,7 +14,8 @@ time (``test --ckpt_path C --model.init_args.occ_threshold 0.6``).
 
 ``--ckpt_path last`` means the newest ``last*.ckpt`` of any run in the config's output folder
 (:mod:`queryocc_pl.cli.run_folders`); ``fit`` then continues that run: same logger version, and
-under wandb the same run id. Without any previous run it starts a new one (so a SLURM/requeue
+under wandb the same run id. ``validate/test/predict --ckpt_path best`` take the best checkpoint
+that run's ``ModelCheckpoint`` recorded, so ``fit && test --ckpt_path best`` works. Without any previous run it starts a new one (so a SLURM/requeue
 script can always pass it). With a checkpoint the backbone is built without pretrained weights
 (the checkpoint holds them); without one, the configured weights are checked before the model is
 built or any data is read (:func:`queryocc_pl.model.pretrained.check_encoder_weights`).
@@ -39,7 +40,12 @@ import torch
 from lightning.pytorch import LightningDataModule, LightningModule
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 
-from queryocc_pl.cli.run_folders import find_last_checkpoint, run_folders, version_of_checkpoint
+from queryocc_pl.cli.run_folders import (
+    best_checkpoint,
+    find_last_checkpoint,
+    run_folders,
+    version_of_checkpoint,
+)
 
 log = logging.getLogger(__name__)
 
@@ -86,9 +92,23 @@ class QueryOccCLI(LightningCLI):
         the logger continues the run that wrote it (same version / wandb id)."""
         config = self.config[subcommand]
         ckpt_path = config.get("ckpt_path")
-        if not ckpt_path or ckpt_path in ("best", "hpc") or ckpt_path.startswith("registry"):
+        if not ckpt_path or ckpt_path == "hpc" or ckpt_path.startswith("registry"):
             return
+        if ckpt_path == "best" and subcommand == "fit":
+            return  # Lightning's meaning (the best of this process's fit)
         folders = run_folders(config.trainer)
+        if ckpt_path == "best":
+            found = find_last_checkpoint(folders)
+            best = best_checkpoint(found.path) if found is not None else None
+            if best is None:
+                raise SystemExit(
+                    f"queryocc-cli {subcommand}: --ckpt_path best: no run under {folders.root} "
+                    "recorded a best checkpoint (it needs a validation with the monitored metric)"
+                    + ("" if found is None else f"; the newest run's last checkpoint: {found.path}")
+                )
+            config.ckpt_path = str(best)
+            _say(f"{subcommand}: best checkpoint {best} (step {_checkpoint_step(best)})")
+            return
         if ckpt_path == "last":
             found = find_last_checkpoint(folders)
             if found is None:

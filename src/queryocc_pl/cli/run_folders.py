@@ -8,7 +8,8 @@ next ``version_<n>``), so Lightning's own ``ckpt_path="last"`` looks into a new,
 :func:`find_last_checkpoint` looks at every run of the config's output folder instead (and at the
 ``dirpath`` of every configured ``ModelCheckpoint``) and returns the newest ``last*.ckpt`` with the
 logger version that wrote it, so the resumed run continues in the same folder and, under wandb,
-the same run id.
+the same run id. :func:`best_checkpoint` reads which checkpoint a run's ``ModelCheckpoint`` kept
+as best from its newest ``last.ckpt``, so ``test --ckpt_path best`` works in a new process too.
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ import contextlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+import torch
 
 #: Lightning's default logger name (``TensorBoardLogger``/``CSVLogger`` ``name``).
 DEFAULT_LOGGER_NAME = "lightning_logs"
@@ -122,4 +125,24 @@ def version_of_checkpoint(path: Path, folders: RunFolders) -> str | None:
     parts = relative.parts
     if len(parts) == 3 and parts[1] == "checkpoints":
         return parts[0]
+    return None
+
+
+def best_checkpoint(last: Path) -> Path | None:
+    """The best checkpoint recorded in ``last`` by a monitoring ``ModelCheckpoint``.
+
+    The callback state saved in ``last`` names ``best_model_path``; a path that no longer
+    exists (a moved run folder) is looked up by name beside ``last``. None when no monitored
+    best was saved (no validation ran).
+    """
+    checkpoint = torch.load(last, map_location="cpu", mmap=True, weights_only=True)
+    for state in (checkpoint.get("callbacks") or {}).values():
+        if not isinstance(state, dict) or not state.get("monitor"):
+            continue
+        recorded = state.get("best_model_path")
+        if not recorded:
+            continue
+        for candidate in (Path(recorded), last.parent / Path(recorded).name):
+            if candidate.is_file():
+                return candidate
     return None
