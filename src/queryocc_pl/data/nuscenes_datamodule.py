@@ -16,7 +16,6 @@ from queryocc_pl.data.base_datamodule import QueryOccDataModule, spread_items
 from queryocc_pl.data.nuscenes_dataset import NuScenesDataset, NuScenesSampleConfig
 from queryocc_pl.data.nuscenes_index import NuScenesIndex, build_nuscenes_index, load_nuscenes
 from queryocc_pl.data.supervision_builder import SupervisionConfig
-from queryocc_pl.sim.exports import SimtownWorld
 
 log = logging.getLogger(__name__)
 
@@ -60,9 +59,6 @@ class NuScenesDataModule(QueryOccDataModule):
             one; validation, test and predict leave it out instead (never evaluated twice) and
             report its token (``bad_tokens`` in ``test_metrics.json`` / ``predict_report.json``).
         max_bad_samples: with ``skip``, raise once more samples than this were replaced.
-        prepare_simtown: generate this simtown world at ``dataroot`` in ``prepare_data`` when it
-            is missing (``configs/demo.yaml``: a fresh clone runs without a prior step); a
-            dataroot holding a world of other parameters is an error.
         **loader: see :class:`QueryOccDataModule`.
     """
 
@@ -82,7 +78,6 @@ class NuScenesDataModule(QueryOccDataModule):
         dataset_name: str = "nuscenes",
         on_bad_sample: Literal["raise", "skip"] = "raise",
         max_bad_samples: int = 100,
-        prepare_simtown: SimtownWorld | None = None,
         batch_size: int = 4,
         eval_batch_size: int = 1,
         num_workers: int = 4,
@@ -107,18 +102,7 @@ class NuScenesDataModule(QueryOccDataModule):
         self.dataset_name = dataset_name
         self.on_bad_sample = on_bad_sample
         self.max_bad_samples = max_bad_samples
-        self.prepare_simtown = prepare_simtown
         self._nusc = None
-
-    def prepare_data(self) -> None:
-        """Generates ``prepare_simtown`` at ``dataroot`` when missing (Lightning calls this once
-        per node, before ``setup`` on any rank)."""
-        if self.prepare_simtown is not None:
-            from queryocc_pl.sim.exports import ensure_simtown_nuscenes
-
-            ensure_simtown_nuscenes(
-                self.dataroot, self.prepare_simtown.config(), self.prepare_simtown.workers
-            )
 
     def _index(self, split: str) -> NuScenesIndex:
         if self._nusc is None:

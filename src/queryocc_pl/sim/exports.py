@@ -11,8 +11,9 @@ and skips every format whose folder already holds a finished dataset made with t
 parameters (a folder made with other parameters is an error, never silently reused).
 :class:`~queryocc_pl.data.mixed_datamodule.MixedDataModule` calls it from ``prepare_data``, which
 Lightning runs once per node before ``setup``. :func:`ensure_simtown_nuscenes` does the same for
-one nuScenes-layout world at a :class:`~queryocc_pl.data.nuscenes_datamodule.NuScenesDataModule`
-dataroot (the ``prepare_simtown`` block of ``configs/demo.yaml``, a :class:`SimtownWorld`).
+one nuScenes-layout world at the dataroot of a
+:class:`~queryocc_pl.sim.datamodule.SimtownDataModule` (the ``prepare_simtown`` block of
+``configs/demo.yaml``, a :class:`SimtownWorld`).
 """
 
 from __future__ import annotations
