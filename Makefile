@@ -7,7 +7,7 @@ BIN := $(VENV)/bin
 export WANDB_MODE ?= offline
 export HF_HUB_OFFLINE ?= 1
 
-# docker-train settings (docs/operations.md "Docker"); DATA and OUT are host folders, mounted at
+# docker-train settings (README.md, "Operations" > "Docker"); DATA and OUT are host folders, mounted at
 # the image's data/ (read-only) and outputs/, so the configs' relative paths hold inside.
 IMAGE ?= queryocc:latest
 BASE_IMAGE ?= pytorch/pytorch:2.9.1-cuda12.8-cudnn9-runtime

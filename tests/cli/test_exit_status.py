@@ -97,3 +97,14 @@ def test_queryocc_prep(tmp_path: Path) -> None:
     proc = _run("queryocc-prep", "frequencies", "--cache", cache)  # depth only, no semantics
     _assert_handled_failure(proc, "no semantics entries")
     assert proc.returncode == 2
+
+
+@pytest.mark.parametrize(
+    "name", ["queryocc-cli", "queryocc-bench", "queryocc-eval", "queryocc-prep", "queryocc-sim"]
+)
+def test_every_script_prints_its_version(name: str) -> None:
+    from queryocc_pl import __version__
+
+    proc = _run(name, "--version")
+    _assert_success(proc)
+    assert proc.stdout.strip() == f"{name} {__version__} (queryocc_pl)"

@@ -11,6 +11,8 @@ import importlib
 import json
 import sys
 
+from queryocc_pl.console import add_common_arguments, args_verbosity, configure_logging
+
 #: subcommand -> (module, one-line help)
 BENCHMARKS: dict[str, tuple[str, str]] = {
     "model": ("queryocc_pl.bench.model", "per-stage forward latency and memory of the network"),
@@ -22,14 +24,16 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     parser = argparse.ArgumentParser(prog="queryocc-bench", description=__doc__.splitlines()[0])
+    add_common_arguments(parser)
     sub = parser.add_subparsers(dest="benchmark", required=True, metavar="BENCHMARK")
-    chosen = argv[0] if argv else None
+    chosen = next((a for a in argv if not a.startswith("-")), None)
     for name, (module_name, help_text) in BENCHMARKS.items():
         sub_parser = sub.add_parser(name, help=help_text)
         sub_parser.set_defaults(_module=module_name)
         if name == chosen:
             importlib.import_module(module_name).add_arguments(sub_parser)
     args = parser.parse_args(argv)
+    configure_logging(*args_verbosity(args))
     result = importlib.import_module(args._module).run(args)
     print(json.dumps(result, indent=2, sort_keys=True))
     return 0

@@ -46,6 +46,7 @@ from queryocc_pl.cli.run_folders import (
     run_folders,
     version_of_checkpoint,
 )
+from queryocc_pl.console import configure_logging, version_string
 
 log = logging.getLogger(__name__)
 
@@ -243,6 +244,7 @@ def cli_main(args: list[str] | dict[str, Any] | None = None, run: bool = True) -
         subclass_mode_model=True,
         subclass_mode_data=True,
         save_config_kwargs={"overwrite": True},
+        parser_kwargs={"version": version_string()},  # jsonargparse prefixes the prog
         args=args,
         run=run,
         auto_configure_optimizers=False,
@@ -250,7 +252,13 @@ def cli_main(args: list[str] | dict[str, Any] | None = None, run: bool = True) -
 
 
 def main() -> int:
-    """Console script ``queryocc-cli``: 0 on success (errors raise or exit non-zero)."""
+    """Console script ``queryocc-cli``: 0 on success (errors raise or exit non-zero).
+
+    The package's log messages go to stderr at INFO on global rank 0 (``QUERYOCC_LOG=debug``
+    or ``warning`` changes that; the CLI's own arguments belong to LightningCLI).
+    """
+    level = os.environ.get("QUERYOCC_LOG", "info").strip().lower()
+    configure_logging(verbose=level == "debug", quiet=level in ("warning", "error"))
     cli_main()
     return 0
 

@@ -28,12 +28,14 @@ from pathlib import Path
 from tqdm import tqdm
 
 from queryocc_pl.atomic_io import folder_write_problem
+from queryocc_pl.console import add_common_arguments, args_verbosity, configure_logging
 from queryocc_pl.sim.pipeline import SimConfig, finalize, generate_scene, load_fragment
 
 
 def build_parser() -> argparse.ArgumentParser:
     d = SimConfig()
     p = argparse.ArgumentParser(prog="queryocc-sim", description=__doc__.split("\n")[0])
+    add_common_arguments(p)
     p.add_argument("--out", type=Path, required=True, help="dataset root (nuScenes dataroot)")
     p.add_argument("--scenes", type=int, default=d.scenes)
     p.add_argument("--frames", type=int, default=d.frames, help="keyframes per scene (2 Hz)")
@@ -116,6 +118,7 @@ def _worker(job: tuple[SimConfig, Path, int]) -> tuple[int, dict]:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    configure_logging(*args_verbosity(args))
     try:
         config = config_from_args(args)
     except ValueError as err:
