@@ -13,8 +13,8 @@ from queryocc_pl.data.nuscenes_dataset import (
     read_nuscenes_lidar,
 )
 from queryocc_pl.data.nuscenes_index import build_nuscenes_index, load_nuscenes
-from queryocc_pl.data.supervision_builder import SupervisionConfig
 from queryocc_pl.geometry import project, se3_apply, se3_inverse
+from queryocc_pl.supervision.builder import SupervisionConfig
 
 ROOT = Path(__file__).parent / "nuscenes-mini-1sample"
 TOKEN = "ca9a282c9e77460f8360f564131a8af5"

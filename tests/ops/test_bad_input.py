@@ -20,8 +20,8 @@ import pytest
 from queryocc_pl.data.nuscenes_datamodule import NuScenesDataModule
 from queryocc_pl.data.nuscenes_dataset import NuScenesDataset, NuScenesSampleConfig
 from queryocc_pl.data.nuscenes_index import build_nuscenes_index, load_nuscenes
-from queryocc_pl.data.supervision_builder import SupervisionConfig
 from queryocc_pl.pseudolabels import PseudoLabelCache, PseudoLabelMissingError
+from queryocc_pl.supervision.builder import SupervisionConfig
 
 EXCERPT = Path(__file__).parents[1] / "data" / "nuscenes-mini-1sample"
 

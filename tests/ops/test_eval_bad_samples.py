@@ -20,8 +20,8 @@ from ops_synthetic import _make_network_config
 
 from queryocc_pl.data import BadSample, QueryOccSample
 from queryocc_pl.data.nuscenes_datamodule import NuScenesDataModule
-from queryocc_pl.data.supervision_builder import SupervisionConfig
 from queryocc_pl.model.lightning_module import QueryOccModule
+from queryocc_pl.supervision.builder import SupervisionConfig
 
 HERE = Path(__file__).parent
 BAD_ITEM = 1  # of the 4 keyframes of simtown's val scene (the test split)

@@ -12,11 +12,11 @@ import torch
 from queryocc_pl.data.nuplan_datamodule import NuPlanDataModule
 from queryocc_pl.data.nuplan_dataset import read_nuplan_lidar, read_pcd
 from queryocc_pl.data.nuplan_db import NUPLAN_CAMERAS, build_nuplan_index
-from queryocc_pl.data.supervision_builder import SupervisionConfig
 from queryocc_pl.geometry import project, se3_apply, se3_inverse
 from queryocc_pl.pseudolabels import PseudoLabelCache
 from queryocc_pl.sim.export_nuplan import export_nuplan
 from queryocc_pl.sim.pipeline import SimConfig
+from queryocc_pl.supervision.builder import SupervisionConfig
 
 CONFIG = SimConfig(
     scenes=1, frames=2, seed=5, image_width=160, image_height=90, val_scenes=0,

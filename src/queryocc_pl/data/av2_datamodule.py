@@ -15,7 +15,7 @@ from queryocc_pl.data.av2_dataset import LIDAR_SUPERVISION, AV2Dataset, AV2Sampl
 from queryocc_pl.data.av2_index import AV2_RING_CAMERAS, AV2Index, build_av2_index
 from queryocc_pl.data.base_datamodule import QueryOccDataModule, spread_items
 from queryocc_pl.data.nuplan_db import read_log_list
-from queryocc_pl.data.supervision_builder import SupervisionConfig
+from queryocc_pl.supervision.builder import SupervisionConfig
 
 
 class AV2DataModule(QueryOccDataModule):

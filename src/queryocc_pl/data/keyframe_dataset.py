@@ -20,12 +20,12 @@ from torch.utils.data import Dataset
 
 from queryocc_pl.data.batch import QueryOccSample
 from queryocc_pl.data.sampling import unpack_index
-from queryocc_pl.data.supervision_builder import (
+from queryocc_pl.pseudolabels import PseudoLabelCache
+from queryocc_pl.supervision.builder import (
     FrameObservation,
     SupervisionConfig,
     build_supervision,
 )
-from queryocc_pl.pseudolabels import PseudoLabelCache
 
 log = logging.getLogger(__name__)
 

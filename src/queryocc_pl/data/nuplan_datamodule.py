@@ -25,7 +25,7 @@ from queryocc_pl.data.nuplan_db import (
     build_nuplan_index,
     read_log_list,
 )
-from queryocc_pl.data.supervision_builder import SupervisionConfig
+from queryocc_pl.supervision.builder import SupervisionConfig
 
 
 class NuPlanDataModule(QueryOccDataModule):

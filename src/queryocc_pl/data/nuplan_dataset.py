@@ -27,7 +27,7 @@ from queryocc_pl.data.image_transform import ResizeCrop, normalise, read_rgb
 from queryocc_pl.data.keyframe_dataset import KeyframeDataset, pseudo_maps, sensor_to_ego_t0
 from queryocc_pl.data.nuplan_db import NuPlanIndex, NuPlanKeyframe
 from queryocc_pl.data.nuscenes_index import CameraInfo
-from queryocc_pl.data.supervision_builder import (
+from queryocc_pl.supervision.builder import (
     FrameObservation,
     SupervisionConfig,
 )

@@ -15,7 +15,7 @@ from typing import Literal
 from queryocc_pl.data.base_datamodule import QueryOccDataModule, spread_items
 from queryocc_pl.data.nuscenes_dataset import NuScenesDataset, NuScenesSampleConfig
 from queryocc_pl.data.nuscenes_index import NuScenesIndex, build_nuscenes_index, load_nuscenes
-from queryocc_pl.data.supervision_builder import SupervisionConfig
+from queryocc_pl.supervision.builder import SupervisionConfig
 
 log = logging.getLogger(__name__)
 

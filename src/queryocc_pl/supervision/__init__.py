@@ -1,9 +1,12 @@
-"""Self-supervision: point-cloud sources, 4D query generation and the multi-task loss.
+"""Self-supervision: window frames -> 4D queries and targets, and the multi-task loss.
 
-Per sample: sources (``pseudo_source``, ``lidar_source``) build each frame's :class:`PointCloud`
-in that frame's ego; ``subsample`` keeps 30k points per frame; ``temporal`` moves the frames to
-ego t0; ``generate_queries`` draws the balanced 4D queries; ``depth_targets`` gives the depth-bin
-targets; :class:`QueryOccLoss` combines the terms.
+The one training path is :func:`queryocc_pl.supervision.builder.build_supervision` (every
+dataset hands it ``FrameObservation`` s already in ego t0): sources (``pseudo_source``,
+``lidar_source``) make each frame's :class:`PointCloud`, ``subsample`` keeps N points per frame,
+``generate_queries`` draws the balanced 4D queries, ``depth_targets`` gives the depth-bin
+targets; :class:`QueryOccLoss` combines the terms. ``temporal`` and ``lift_cameras`` are an older
+second path that only ``queryocc-bench queries`` and their tests still use (to be retired).
+The builder is imported from its module, not re-exported here (it imports this package).
 """
 
 from queryocc_pl.supervision.class_weights import class_weights, log_frequency_weights

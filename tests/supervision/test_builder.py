@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 import torch
 
-from queryocc_pl.data.supervision_builder import (
+from queryocc_pl.supervision import PointCloud, free_space_queries
+from queryocc_pl.supervision.builder import (
     FrameObservation,
     SupervisionConfig,
     build_supervision,
 )
-from queryocc_pl.supervision import PointCloud, free_space_queries
 
 WALL_X_M = 10.0
 
