@@ -48,3 +48,19 @@ def test_other_ranks_log_warnings_only(
     assert configure_logging(verbose=True) == logging.WARNING
     logging.getLogger("queryocc_pl.x").info("rank 1 info")
     assert "rank 1 info" not in capsys.readouterr().err
+
+
+def test_only_the_console_command_configures_logging() -> None:
+    """``main(argv)`` called in-process (ensure_simtown runs queryocc-sim's main) leaves the
+    caller's logging alone; the console command (argv None) configures it."""
+    import argparse
+
+    from queryocc_pl.console import configure_console_logging
+
+    logger = logging.getLogger(PACKAGE_LOGGER)
+    configure_logging(quiet=True)
+    args = argparse.Namespace(verbose=True, quiet=False)
+    configure_console_logging(args, ["--out", "x"])
+    assert logger.level == logging.WARNING
+    configure_console_logging(args, None)
+    assert logger.level == logging.DEBUG

@@ -11,7 +11,7 @@ import importlib
 import json
 import sys
 
-from queryocc_pl.console import add_common_arguments, args_verbosity, configure_logging
+from queryocc_pl.console import add_common_arguments, configure_console_logging
 
 #: subcommand -> (module, one-line help)
 BENCHMARKS: dict[str, tuple[str, str]] = {
@@ -22,6 +22,7 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
 
 
 def main(argv: list[str] | None = None) -> int:
+    given = argv
     argv = sys.argv[1:] if argv is None else argv
     parser = argparse.ArgumentParser(prog="queryocc-bench", description=__doc__.splitlines()[0])
     add_common_arguments(parser)
@@ -33,7 +34,7 @@ def main(argv: list[str] | None = None) -> int:
         if name == chosen:
             importlib.import_module(module_name).add_arguments(sub_parser)
     args = parser.parse_args(argv)
-    configure_logging(*args_verbosity(args))
+    configure_console_logging(args, given)
     result = importlib.import_module(args._module).run(args)
     print(json.dumps(result, indent=2, sort_keys=True))
     return 0

@@ -40,7 +40,7 @@ from queryocc_pl.classes import (
     OCC3D_FREE_ID,
     SELF_SUPERVISED_EVAL_IDS,
 )
-from queryocc_pl.console import add_common_arguments, args_verbosity, configure_logging
+from queryocc_pl.console import add_common_arguments, configure_console_logging
 from queryocc_pl.geometry.voxel_grid import OCC3D_GRID
 from queryocc_pl.metrics.occupancy_iou import PROTOCOLS, OccupancyIoU
 from queryocc_pl.metrics.ray_origins import load_occ3d_labels
@@ -255,7 +255,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``queryocc-eval``; returns 0, or 2 with a one-line error on stderr."""
     args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
-    configure_logging(*args_verbosity(args))
+    configure_console_logging(args, argv)
     try:
         evaluate(args)
     except (EvaluationInputError, OSError, ValueError) as error:

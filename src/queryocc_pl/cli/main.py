@@ -14,9 +14,9 @@ time (``test --ckpt_path C --model.init_args.occ_threshold 0.6``).
 
 ``--ckpt_path last`` means the newest ``last*.ckpt`` of any run in the config's output folder
 (:mod:`queryocc_pl.cli.run_folders`); ``fit`` then continues that run: same logger version, and
-under wandb the same run id. ``validate/test/predict --ckpt_path best`` take the best checkpoint
-that run's ``ModelCheckpoint`` recorded, so ``fit && test --ckpt_path best`` works. Without any previous run it starts a new one (so a SLURM/requeue
-script can always pass it). With a checkpoint the backbone is built without pretrained weights
+under wandb the same run id; without any previous run it starts a new one (so a SLURM/requeue
+script can always pass it). ``validate/test/predict --ckpt_path best`` take the best checkpoint
+that run's ``ModelCheckpoint`` recorded, so ``fit && test --ckpt_path best`` works. With a checkpoint the backbone is built without pretrained weights
 (the checkpoint holds them); without one, the configured weights are checked before the model is
 built or any data is read (:func:`queryocc_pl.model.pretrained.check_encoder_weights`).
 
@@ -30,7 +30,6 @@ import contextlib
 import dataclasses
 import importlib
 import inspect
-import logging
 import os
 import sys
 from pathlib import Path
@@ -46,9 +45,7 @@ from queryocc_pl.cli.run_folders import (
     run_folders,
     version_of_checkpoint,
 )
-from queryocc_pl.console import configure_logging, version_string
-
-log = logging.getLogger(__name__)
+from queryocc_pl.console import configure_logging, global_rank, version_string
 
 
 def model_override_keys(args: list[str]) -> list[str]:
@@ -159,7 +156,7 @@ class QueryOccCLI(LightningCLI):
 
 def _say(message: str) -> None:
     """One line to stderr from global rank 0 (child processes of a DDP launch stay quiet)."""
-    if int(os.environ.get("LOCAL_RANK", os.environ.get("RANK", "0"))) == 0:
+    if global_rank() == 0:
         print(f"queryocc-cli: {message}", file=sys.stderr, flush=True)
 
 

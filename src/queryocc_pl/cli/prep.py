@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from queryocc_pl.atomic_io import atomic_write_text, folder_write_problem
-from queryocc_pl.console import add_common_arguments, args_verbosity, configure_logging
+from queryocc_pl.console import add_common_arguments, configure_console_logging
 from queryocc_pl.pseudolabels.cache import PseudoLabelCache
 from queryocc_pl.pseudolabels.images import ImageRecord, PrepError, select_images
 from queryocc_pl.pseudolabels.runner import ProductSpec, run_resumable
@@ -283,7 +283,7 @@ COMMANDS: dict[str, Callable[[argparse.Namespace], dict[str, Any]]] = {
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``queryocc-prep``; returns 0, or 2 with a one-line error on stderr."""
     args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
-    configure_logging(*args_verbosity(args))
+    configure_console_logging(args, argv)
     try:
         # Before any model is loaded or image read: a read-only --out used to fail at the end.
         problem = folder_write_problem(Path(args.out)) if getattr(args, "out", None) else None

@@ -13,7 +13,11 @@ from pathlib import Path
 
 from queryocc_pl.data.av2_dataset import LIDAR_SUPERVISION, AV2Dataset, AV2SampleConfig
 from queryocc_pl.data.av2_index import AV2_RING_CAMERAS, AV2Index, build_av2_index
-from queryocc_pl.data.base_datamodule import QueryOccDataModule, spread_items
+from queryocc_pl.data.base_datamodule import (
+    QueryOccDataModule,
+    pseudolabel_cache_root,
+    spread_items,
+)
 from queryocc_pl.data.nuplan_db import read_log_list
 from queryocc_pl.supervision.builder import SupervisionConfig
 
@@ -96,17 +100,12 @@ class AV2DataModule(QueryOccDataModule):
         return index
 
     def _dataset(self, stage: str, limit: int | None) -> AV2Dataset:
-        pseudo_root = self.pseudolabel_root or str(self.root / "pseudolabels")
-        # an explicit root is always opened, so a wrong one fails at set-up (missing manifest)
-        use_cache = (
-            self.pseudolabel_root is not None
-            or Path(pseudo_root).is_dir()
-            or self.supervision.uses_pseudo
-        )
         config = AV2SampleConfig(
             image_hw=self.image_size,
             supervision=self.supervision,
-            pseudolabel_root=pseudo_root if use_cache else None,
+            pseudolabel_root=pseudolabel_cache_root(
+                self.pseudolabel_root, self.root, self.supervision
+            ),
             seed=self.seed,
             horizon_fraction=self.horizon_fraction,
         )

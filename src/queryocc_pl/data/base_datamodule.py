@@ -14,6 +14,7 @@ position and ``fit --ckpt_path last`` continues mid-epoch with the same batches.
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -22,6 +23,7 @@ from torch.utils.data import DataLoader, Dataset
 
 from queryocc_pl.data.batch import collate_samples
 from queryocc_pl.data.sampling import EpochIndexSampler, ResumableDataLoader, ResumableSampler
+from queryocc_pl.supervision.builder import SupervisionConfig
 
 # the sets each Lightning stage needs (``None``: every set)
 STAGE_SETS: dict[str | None, tuple[str, ...]] = {
@@ -46,6 +48,21 @@ def spread_items(n_keyframes: int, limit: int | None) -> list[int] | None:
     if limit >= n_keyframes:
         return list(range(n_keyframes))
     return [i * n_keyframes // limit for i in range(limit)]
+
+
+def pseudolabel_cache_root(
+    pseudolabel_root: str | None, dataset_root: Path, supervision: SupervisionConfig
+) -> str | None:
+    """The pseudo-label cache a dataset opens, or None.
+
+    An explicit ``pseudolabel_root`` is always opened (a wrong one then fails at set-up with its
+    missing manifest); the default ``<dataset_root>/pseudolabels`` when it exists or when the
+    supervision needs pseudo-labels (it then fails there, naming the folder).
+    """
+    if pseudolabel_root is not None:
+        return pseudolabel_root
+    default = dataset_root / "pseudolabels"
+    return str(default) if default.is_dir() or supervision.uses_pseudo else None
 
 
 class QueryOccDataModule(LightningDataModule):

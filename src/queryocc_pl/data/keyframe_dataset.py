@@ -58,7 +58,7 @@ def pseudo_maps(
         return
     for c in cams:
         # each map's shape is checked against its image (a foreign or transposed entry raises)
-        hw = (int(getattr(c, "height_px", 0)), int(getattr(c, "width_px", 0)))
+        hw = (c.height_px, c.width_px)
         frame.depth_m.append(cache.read_depth(c.filename, hw) if sup.uses_pseudo else None)
         want_sem = sup.use_semantics and "semantics" in products
         want_sem = want_sem and (require_all or cache.has("semantics", c.filename))

@@ -17,7 +17,11 @@ from __future__ import annotations
 from pathlib import Path
 
 from queryocc_pl.data.av2_dataset import LIDAR_SUPERVISION
-from queryocc_pl.data.base_datamodule import QueryOccDataModule, spread_items
+from queryocc_pl.data.base_datamodule import (
+    QueryOccDataModule,
+    pseudolabel_cache_root,
+    spread_items,
+)
 from queryocc_pl.data.nuplan_dataset import NuPlanDataset, NuPlanSampleConfig
 from queryocc_pl.data.nuplan_db import (
     NUPLAN_CAMERAS,
@@ -110,17 +114,12 @@ class NuPlanDataModule(QueryOccDataModule):
         return index
 
     def _dataset(self, stage: str, limit: int | None) -> NuPlanDataset:
-        pseudo_root = self.pseudolabel_root or str(self.root / "pseudolabels")
-        # an explicit root is always opened, so a wrong one fails at set-up (missing manifest)
-        use_cache = (
-            self.pseudolabel_root is not None
-            or Path(pseudo_root).is_dir()
-            or self.supervision.uses_pseudo
-        )
         config = NuPlanSampleConfig(
             image_hw=self.image_size,
             supervision=self.supervision,
-            pseudolabel_root=pseudo_root if use_cache else None,
+            pseudolabel_root=pseudolabel_cache_root(
+                self.pseudolabel_root, self.root, self.supervision
+            ),
             seed=self.seed,
         )
         index = self._index(stage)

@@ -12,7 +12,11 @@ import logging
 from pathlib import Path
 from typing import Literal
 
-from queryocc_pl.data.base_datamodule import QueryOccDataModule, spread_items
+from queryocc_pl.data.base_datamodule import (
+    QueryOccDataModule,
+    pseudolabel_cache_root,
+    spread_items,
+)
 from queryocc_pl.data.nuscenes_dataset import NuScenesDataset, NuScenesSampleConfig
 from queryocc_pl.data.nuscenes_index import NuScenesIndex, build_nuscenes_index, load_nuscenes
 from queryocc_pl.supervision.builder import SupervisionConfig
@@ -117,19 +121,14 @@ class NuScenesDataModule(QueryOccDataModule):
     def _dataset(
         self, split: str, limit: int | None, with_eval: bool, substitute: bool = True
     ) -> NuScenesDataset:
-        pseudo_root = self.pseudolabel_root or str(self.dataroot / "pseudolabels")
-        # an explicit root is always opened, so a wrong one fails at set-up (missing manifest)
-        use_cache = (
-            self.pseudolabel_root is not None
-            or Path(pseudo_root).is_dir()
-            or self.supervision.uses_pseudo
-        )
         config = NuScenesSampleConfig(
             image_hw=self.image_size,
             supervision=self.supervision,
             with_eval_targets=with_eval,
             occ3d_root=self.occ3d_root,
-            pseudolabel_root=pseudo_root if use_cache else None,
+            pseudolabel_root=pseudolabel_cache_root(
+                self.pseudolabel_root, self.dataroot, self.supervision
+            ),
             seed=self.seed,
             on_bad_sample=self.on_bad_sample,
             max_bad_samples=self.max_bad_samples,

@@ -181,6 +181,8 @@ class QueryOccModule(LightningModule):
         )
         self._nonfinite_streak = 0
         self._skip_optimizer_step = False  # set by a non-finite training step
+        self._eval_tallies: dict[str, EvalTally] = {}  # this rank's, per stage (val/test/predict)
+        self._predict_dir: Path | None = None  # set in on_predict_start
 
     @staticmethod
     def _voxel_queries() -> Tensor:
@@ -277,11 +279,10 @@ class QueryOccModule(LightningModule):
     # ------------------------------------------------------------------------------- evaluation
     def _tally(self, stage: str) -> EvalTally:
         """This rank's :class:`EvalTally` of ``stage`` (made on first use)."""
-        tallies: dict[str, EvalTally] = self.__dict__.setdefault("_eval_tallies", {})
-        return tallies.setdefault(stage, EvalTally())
+        return self._eval_tallies.setdefault(stage, EvalTally())
 
     def _reset_tally(self, stage: str) -> None:
-        self.__dict__.setdefault("_eval_tallies", {})[stage] = EvalTally()
+        self._eval_tallies[stage] = EvalTally()
 
     def _take_tally(self, stage: str) -> EvalTally:
         """``stage``'s tally summed over ranks (collective), and reset for the next epoch."""
@@ -459,10 +460,9 @@ class QueryOccModule(LightningModule):
     def _predict_output_dir(self) -> Path:
         """The folder of :meth:`on_predict_start`; outside ``trainer.predict`` (a direct call),
         ``predict_dir`` or ``./predictions``."""
-        out_dir = self.__dict__.get("_predict_dir")
-        if out_dir is None:
-            out_dir = Path(self.hparams.predict_dir or "predictions")
-        return out_dir
+        if self._predict_dir is not None:
+            return self._predict_dir
+        return Path(self.hparams.predict_dir or "predictions")
 
     def on_predict_end(self) -> None:
         """Write ``<predict dir>/predict_report.json`` (rank 0): ``num_samples`` written,

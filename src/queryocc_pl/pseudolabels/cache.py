@@ -192,13 +192,7 @@ class PseudoLabelCache:
             ValueError: naming the file, for an entry that is not a 2-D map (of the image's
                 aspect) or holds no finite value (``write_depth`` stores none = 0, never NaN).
         """
-        path = self.path("depth", rel)
-        depth = self._read_npy("depth", rel)
-        if depth.ndim != 2:
-            raise ValueError(
-                f"{path}: depth entry has shape {depth.shape}; expected a (h, w) float16 map"
-            )
-        check_map_shape(path, "depth", depth.shape, image_hw)
+        path, depth = self._read_map("depth", rel, 2, "a (h, w) float16 map", image_hw)
         depth = depth.astype(np.float32)
         if not np.isfinite(depth).any():
             raise ValueError(
@@ -231,14 +225,22 @@ class PseudoLabelCache:
 
     def read_vfm(self, rel: str, image_hw: tuple[int, int] | None = None) -> np.ndarray:
         """``(h, w, d)`` float32 VFM features (shape checked against ``image_hw`` when given)."""
-        path = self.path("vfm", rel)
-        features = self._read_npy("vfm", rel)
-        if features.ndim != 3:
-            raise ValueError(
-                f"{path}: vfm entry has shape {features.shape}; expected (h, w, d) features"
-            )
-        check_map_shape(path, "vfm", features.shape, image_hw)
+        _, features = self._read_map("vfm", rel, 3, "(h, w, d) features", image_hw)
         return features.astype(np.float32)
+
+    def _read_map(
+        self, product: str, rel: str, ndim: int, expected: str, image_hw: tuple[int, int] | None
+    ) -> tuple[Path, np.ndarray]:
+        """The ``.npy`` entry of ``product`` (``ndim`` dimensions, described by ``expected`` in
+        the error), its shape checked against ``image_hw``; and its path."""
+        path = self.path(product, rel)
+        array = self._read_npy(product, rel)
+        if array.ndim != ndim:
+            raise ValueError(
+                f"{path}: {product} entry has shape {array.shape}; expected {expected}"
+            )
+        check_map_shape(path, product, array.shape, image_hw)
+        return path, array
 
     def _existing(self, product: str, rel: str) -> Path:
         path = self.path(product, rel)

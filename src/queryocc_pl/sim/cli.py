@@ -28,7 +28,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from queryocc_pl.atomic_io import folder_write_problem
-from queryocc_pl.console import add_common_arguments, args_verbosity, configure_logging
+from queryocc_pl.console import add_common_arguments, configure_console_logging
 from queryocc_pl.sim.pipeline import SimConfig, finalize, generate_scene, load_fragment
 
 
@@ -118,7 +118,7 @@ def _worker(job: tuple[SimConfig, Path, int]) -> tuple[int, dict]:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    configure_logging(*args_verbosity(args))
+    configure_console_logging(args, argv)
     try:
         config = config_from_args(args)
     except ValueError as err:
