@@ -65,5 +65,30 @@ def run_cli(
     )
 
 
+def run_torchrun(args: list[str], timeout_s: float = 240) -> subprocess.CompletedProcess[str]:
+    """``torchrun --standalone --nproc_per_node=2 ARGS`` (2 CPU processes, gloo on loopback),
+    with this folder on ``PYTHONPATH`` so workers import the test helpers by class path."""
+    import pytest
+
+    torchrun = Path(sys.executable).parent / "torchrun"
+    if not torchrun.is_file():
+        pytest.skip("torchrun is not installed beside the interpreter")
+    here = Path(__file__).parent
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([str(here), os.environ.get("PYTHONPATH", "")]),
+        "OMP_NUM_THREADS": "1",
+        "WANDB_MODE": "offline",
+        "GLOO_SOCKET_IFNAME": os.environ.get("GLOO_SOCKET_IFNAME", "lo"),
+    }
+    return subprocess.run(
+        [str(torchrun), "--standalone", "--nproc_per_node=2", *args],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+    )
+
+
 def tail(result: subprocess.CompletedProcess[str], n: int = 4000) -> str:
     return f"exit {result.returncode}\n--- stderr ---\n{result.stderr[-n:]}\n--- stdout ---\n{result.stdout[-n:]}"

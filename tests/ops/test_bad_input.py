@@ -54,6 +54,16 @@ def _make_datamodule(
     return dm
 
 
+def _assert_skip_takes_the_next_item(
+    root: Path, train: NuScenesDataset, position: int, **datamodule_args: object
+) -> None:
+    """With ``on_bad_sample: skip`` the unreadable item ``position`` is replaced by the next one
+    and counted once."""
+    skipping = _make_datamodule(root, on_bad_sample="skip", **datamodule_args).train_set
+    assert skipping[position].token == train.index.keyframes[train.items[position + 1]].token
+    assert skipping.bad_sample_count() == 1
+
+
 def _corrupt_first_image(dm: NuScenesDataModule, root: Path) -> Path:
     train = dm.train_set
     camera = train.index.keyframes[train.items[0]].cameras[1]
@@ -98,9 +108,7 @@ def test_missing_pseudo_label_entry_names_it_and_skip_substitutes(
     entry.unlink()
     with pytest.raises(PseudoLabelMissingError, match=Path(camera.filename).stem):
         train[1]
-    skipping = _make_datamodule(root, on_bad_sample="skip").train_set
-    assert skipping[1].token == train.index.keyframes[train.items[2]].token
-    assert skipping.bad_sample_count() == 1
+    _assert_skip_takes_the_next_item(root, train, 1)
 
 
 def test_on_bad_sample_must_be_raise_or_skip(simtown_root: Path) -> None:
@@ -183,11 +191,7 @@ def test_empty_or_truncated_lidar_file_names_it_and_skip_substitutes(
     expected = f"{lidar}: lidar file is {size} bytes; expected a positive multiple of 20"
     with pytest.raises(ValueError, match=re.escape(expected)):
         train[0]
-    skipping = _make_datamodule(
-        root, source="lidar", use_semantics=False, on_bad_sample="skip"
-    ).train_set
-    assert skipping[0].token == train.index.keyframes[train.items[1]].token
-    assert skipping.bad_sample_count() == 1
+    _assert_skip_takes_the_next_item(root, train, 0, source="lidar", use_semantics=False)
 
 
 # --- the pseudo-label manifest -----------------------------------------------------------------
@@ -256,9 +260,7 @@ def test_malformed_depth_entry_names_the_file_and_skip_substitutes(
     np.save(entry, array)
     with pytest.raises(ValueError, match=re.escape(str(entry)) + ": " + match):
         train[1]
-    skipping = _make_datamodule(root, on_bad_sample="skip").train_set
-    assert skipping[1].token == train.index.keyframes[train.items[2]].token
-    assert skipping.bad_sample_count() == 1
+    _assert_skip_takes_the_next_item(root, train, 1)
 
 
 def test_out_of_range_semantic_id_names_the_png_and_skip_substitutes(
@@ -274,9 +276,7 @@ def test_out_of_range_semantic_id_names_the_png_and_skip_substitutes(
     expected = f"{png}: holds class id(s) [17, 20]; expected trained ids 0..14 or 255 (unknown)"
     with pytest.raises(ValueError, match=re.escape(expected)):
         train[0]
-    skipping = _make_datamodule(root, on_bad_sample="skip").train_set
-    assert skipping[0].token == train.index.keyframes[train.items[1]].token
-    assert skipping.bad_sample_count() == 1
+    _assert_skip_takes_the_next_item(root, train, 0)
 
 
 # --- missing table records ---------------------------------------------------------------------

@@ -5,13 +5,10 @@ test sample is evaluated exactly once (3 samples over 2 ranks: no padding duplic
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
-import pytest
 import yaml
+from shipped_runs import run_torchrun
 
 from queryocc_pl.cli.main import cli_main
 from queryocc_pl.data.sampling import EpochIndexSampler
@@ -98,30 +95,8 @@ def test_eval_shares_partition_the_set_and_train_shares_are_padded() -> None:
 
 
 def test_two_process_ddp_test_metrics_equal_a_single_process_run(tmp_path: Path) -> None:
-    torchrun = Path(sys.executable).parent / "torchrun"
-    if not torchrun.is_file():
-        pytest.skip("torchrun is not installed beside the interpreter")
     config = _make_config(tmp_path / "ddp", devices=2)
-    env = {
-        **os.environ,
-        "PYTHONPATH": os.pathsep.join([str(HERE), os.environ.get("PYTHONPATH", "")]),
-        "OMP_NUM_THREADS": "1",
-        "WANDB_MODE": "offline",
-        "GLOO_SOCKET_IFNAME": os.environ.get("GLOO_SOCKET_IFNAME", "lo"),
-    }
-    result = subprocess.run(
-        [
-            str(torchrun),
-            "--standalone",
-            "--nproc_per_node=2",
-            str(HERE / "ddp_worker.py"),
-            str(config),
-        ],
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=240,
-    )
+    result = run_torchrun([str(HERE / "ddp_worker.py"), str(config)])
     assert result.returncode == 0, result.stderr[-4000:]
     ddp_reports = sorted((tmp_path / "ddp").rglob("test_metrics.json"))
     assert len(ddp_reports) == 1
@@ -139,37 +114,12 @@ def test_two_process_ddp_test_metrics_equal_a_single_process_run(tmp_path: Path)
 
 def test_a_non_finite_loss_on_one_rank_skips_the_step_on_every_rank(tmp_path: Path) -> None:
     """Rank 1's loss is non-finite at step 0, rank 0's is not: both skip it (no hang)."""
-    torchrun = Path(sys.executable).parent / "torchrun"
-    if not torchrun.is_file():
-        pytest.skip("torchrun is not installed beside the interpreter")
     config_path = _make_config(tmp_path / "nan", devices=2)
     config = yaml.safe_load(config_path.read_text())
     config["model"]["class_path"] = "ops_synthetic.NonFiniteOnRankOne"
     config["trainer"]["max_steps"] = 2
     config_path.write_text(yaml.safe_dump(config))
-    env = {
-        **os.environ,
-        "PYTHONPATH": os.pathsep.join([str(HERE), os.environ.get("PYTHONPATH", "")]),
-        "OMP_NUM_THREADS": "1",
-        "WANDB_MODE": "offline",
-        "GLOO_SOCKET_IFNAME": os.environ.get("GLOO_SOCKET_IFNAME", "lo"),
-    }
-    result = subprocess.run(
-        [
-            str(torchrun),
-            "--standalone",
-            "--nproc_per_node=2",
-            "-m",
-            "queryocc_pl.cli.main",
-            "fit",
-            "--config",
-            str(config_path),
-        ],
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=240,
-    )
+    result = run_torchrun(["-m", "queryocc_pl.cli.main", "fit", "--config", str(config_path)])
     assert result.returncode == 0, result.stderr[-4000:]
     # both ranks skipped the step (a rank that stepped alone would have hung the other) and
     # went on in lock-step to max_steps

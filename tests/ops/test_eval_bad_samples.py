@@ -6,10 +6,7 @@ substitutes (tests/ops/test_bad_input.py)."""
 from __future__ import annotations
 
 import json
-import os
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import lightning.pytorch as pl
@@ -17,6 +14,7 @@ import pytest
 import torch
 from ops_bad_samples import BadSampleDataModule
 from ops_synthetic import _make_network_config
+from shipped_runs import run_torchrun
 
 from queryocc_pl.data import BadSample, QueryOccSample
 from queryocc_pl.data.nuscenes_datamodule import NuScenesDataModule
@@ -159,33 +157,11 @@ def test_two_ranks_with_uneven_shards_skip_and_list_the_bad_sample(tmp_path: Pat
     """3 samples over 2 ranks, the one of rank 1 unreadable: no deadlock (the predict folder is
     resolved once per rank), the report counts and lists over ranks, and the metrics equal a
     single-process evaluation of the 2 readable samples."""
-    torchrun = Path(sys.executable).parent / "torchrun"
-    if not torchrun.is_file():
-        pytest.skip("torchrun is not installed beside the interpreter")
     module = QueryOccModule(network=_make_network_config(), eval_chunk_size=320_000)
     weights = tmp_path / "weights.pt"
     torch.save(module.state_dict(), weights)
     out = tmp_path / "ddp"
-    env = {
-        **os.environ,
-        "PYTHONPATH": os.pathsep.join([str(HERE), os.environ.get("PYTHONPATH", "")]),
-        "OMP_NUM_THREADS": "1",
-        "GLOO_SOCKET_IFNAME": os.environ.get("GLOO_SOCKET_IFNAME", "lo"),
-    }
-    result = subprocess.run(
-        [
-            str(torchrun),
-            "--standalone",
-            "--nproc_per_node=2",
-            str(HERE / "ddp_bad_samples_worker.py"),
-            str(weights),
-            str(out),
-        ],
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=240,
-    )
+    result = run_torchrun([str(HERE / "ddp_bad_samples_worker.py"), str(weights), str(out)])
     assert result.returncode == 0, result.stderr[-4000:]
     (report_path,) = out.rglob("test_metrics.json")
     report = json.loads(report_path.read_text())
