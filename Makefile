@@ -40,7 +40,7 @@ format: install
 	$(BIN)/ruff check --fix src tests
 
 demo: install  ## generate simtown if missing (cached), train on CPU, test the best checkpoint
-	$(BIN)/python -m queryocc_pl.cli.demo --config configs/demo.yaml --data data/simtown
+	$(BIN)/python -m simtown.demo --config configs/demo.yaml --data data/simtown
 
 docker-build:  ## build the training image (torch from BASE_IMAGE, the rest from pyproject)
 	docker build -f docker/Dockerfile --build-arg BASE_IMAGE=$(BASE_IMAGE) -t $(IMAGE) .

@@ -5,7 +5,7 @@
 #
 #   queryocc-cli fit --config configs/demo-mixed.yaml
 #
-# Fresh clone: nothing to run first. `data.init_args.prepare_simtown` makes MixedDataModule's
+# Fresh clone: nothing to run first. `data.init_args.prepare_simtown` makes SimtownMixedDataModule's
 # prepare_data (Lightning runs it once per node, before setup) generate whichever of
 # data/simtown-mixed/{nuscenes,av2,nuplan} is missing (queryocc-sim and its AV2/nuPlan exporters,
 # a few minutes on 2 cores); later runs reuse the folders. Generating by hand is the same:
@@ -59,7 +59,7 @@ trainer:
     - class_path: queryocc_pl.callbacks.AtomicCheckpointIO
 model: model/tiny.yaml
 data:
-  class_path: queryocc_pl.data.mixed_datamodule.MixedDataModule
+  class_path: simtown.datamodule.SimtownMixedDataModule   # MixedDataModule + generation
   init_args:
     weights: [0.5, 0.25, 0.25]   # nuScenes, AV2, nuPlan
     eval_dataset: 0              # validation/test on simtown-as-nuScenes (it has Occ3D GT)

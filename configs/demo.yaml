@@ -47,7 +47,7 @@ trainer:
     - class_path: queryocc_pl.callbacks.AtomicCheckpointIO
 model: model/tiny.yaml
 data:
-  class_path: queryocc_pl.sim.datamodule.SimtownDataModule   # NuScenesDataModule + generation
+  class_path: simtown.datamodule.SimtownDataModule   # NuScenesDataModule + generation
   init_args:
     dataroot: data/simtown
     version: v1.0-simtown

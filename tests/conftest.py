@@ -25,22 +25,12 @@ MIXED_CONFIG_ROOT = "data/simtown-mixed"
 @pytest.fixture(scope="session")
 def simtown_root(tmp_path_factory: pytest.TempPathFactory):
     """A tiny simtown (2 scenes x 4 keyframes at 160x90, scene-0001 is val), made once per session."""
-    from queryocc_pl.sim.cli import main as sim_main
+    from simtown.generate import write_world
+    from simtown.pipeline import SimConfig
 
     root = tmp_path_factory.mktemp("simtown")
-    args = [
-        "--out",
-        str(root),
-        "--scenes",
-        "2",
-        "--frames",
-        "4",
-        "--seed",
-        "3",
-        "--val-scenes",
-        "1",
-    ]
-    assert sim_main([*args, "--image-size", "160", "90", "--workers", "1"]) == 0
+    config = SimConfig(scenes=2, frames=4, seed=3, val_scenes=1, image_width=160, image_height=90)
+    write_world(config, root, progress=False)
     return root
 
 

@@ -18,8 +18,20 @@ from queryocc_pl.atomic_io import (
 )
 
 SAMPLE_ROOT = Path(__file__).resolve().parent / "data" / "nuscenes-mini-1sample"
-TINY_SIM = ["--scenes", "1", "--frames", "1", "--val-scenes", "0", "--seed", "2"]
-TINY_SIM += ["--image-size", "64", "36", "--lidar-azimuth-steps", "64", "--workers", "1"]
+
+
+def _tiny_sim_config():
+    from simtown.pipeline import SimConfig
+
+    return SimConfig(
+        scenes=1,
+        frames=1,
+        val_scenes=0,
+        seed=2,
+        image_width=64,
+        image_height=36,
+        lidar_azimuth_steps=64,
+    )
 
 
 @pytest.fixture
@@ -150,21 +162,27 @@ def test_pseudolabel_cache_files_follow_the_umask(tmp_path, mask, expected):
 
 @pytest.mark.usefixtures("umask")
 def test_simtown_nuscenes_files_are_readable_by_others_under_umask_022(tmp_path):
-    from queryocc_pl.sim.cli import main as sim_main
+    from simtown.generate import write_world
 
     os.umask(0o022)
-    assert sim_main(["--out", str(tmp_path), *TINY_SIM]) == 0
+    write_world(_tiny_sim_config(), tmp_path, progress=False)
     # images, sweeps, Occ3D labels, pseudo-labels, map, tables, splits, manifest
     _assert_all_modes(tmp_path, 0o644, at_least=20)
 
 
 @pytest.mark.usefixtures("umask")
 def test_simtown_nuplan_export_follows_umask_077(tmp_path):
-    from queryocc_pl.sim.cli import main as sim_main
+    from simtown.generate import write_world
 
     os.umask(0o077)
-    argv = ["--format", "nuplan", "--pseudolabels", "--sweeps-per-keyframe", "1"]
-    assert sim_main([*argv, "--out", str(tmp_path), *TINY_SIM]) == 0
+    write_world(
+        _tiny_sim_config(),
+        tmp_path,
+        "nuplan",
+        sweeps_per_keyframe=1,
+        pseudolabels=True,
+        progress=False,
+    )
     assert any(name.endswith(".db") for name in _modes(tmp_path))
     _assert_all_modes(tmp_path, 0o600, at_least=10)
 

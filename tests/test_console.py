@@ -51,7 +51,7 @@ def test_other_ranks_log_warnings_only(
 
 
 def test_only_the_console_command_configures_logging() -> None:
-    """``main(argv)`` called in-process (ensure_simtown runs queryocc-sim's main) leaves the
+    """``main(argv)`` called in-process (e.g. by a test) leaves the
     caller's logging alone; the console command (argv None) configures it."""
     import argparse
 

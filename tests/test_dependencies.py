@@ -1,5 +1,6 @@
-"""Every third-party package ``src/queryocc_pl`` imports is a declared dependency, and every
-declared runtime dependency is imported (directly, or through the extra it exists for)."""
+"""Every third-party package the distribution's packages (``src/queryocc_pl``, ``src/simtown``)
+import is a declared dependency, and every declared runtime dependency is imported (directly,
+or through the extra it exists for)."""
 
 from __future__ import annotations
 
@@ -12,7 +13,8 @@ from pathlib import Path
 import tomllib
 
 REPO = Path(__file__).resolve().parents[1]
-SRC = REPO / "src" / "queryocc_pl"
+#: the packages of the one distribution (queryocc_pl and its sibling, the simtown generator)
+PACKAGES = ("queryocc_pl", "simtown")
 #: declared for what they bring, not imported by name: wandb (Lightning's WandbLogger, the
 #: configs' logger), torchvision (timm imports it; the pair must match torch)
 NOT_IMPORTED_BY_NAME = {"wandb", "torchvision"}
@@ -31,15 +33,13 @@ def _declared() -> set[str]:
 
 def _imported_top_level() -> set[str]:
     modules = set()
-    for path in SRC.rglob("*.py"):
+    for path in (p for name in PACKAGES for p in (REPO / "src" / name).rglob("*.py")):
         for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
             if isinstance(node, ast.Import):
                 modules.update(alias.name.split(".")[0] for alias in node.names)
             elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
                 modules.add(node.module.split(".")[0])
-    return (
-        modules - set(sys.stdlib_module_names) - {"queryocc_pl", "__future__"} - OPTIONAL_PROVIDERS
-    )
+    return modules - set(sys.stdlib_module_names) - {*PACKAGES, "__future__"} - OPTIONAL_PROVIDERS
 
 
 def test_every_imported_package_is_declared_and_every_declared_one_is_used() -> None:

@@ -66,7 +66,7 @@ def configure_logging(verbose: bool = False, quiet: bool = False) -> int:
 def configure_console_logging(args: argparse.Namespace, argv: list[str] | None) -> None:
     """:func:`configure_logging` from ``--verbose``/``--quiet`` when a script's ``main`` runs as
     the console command (``argv`` None: read from ``sys.argv``); a ``main(argv)`` called in-process
-    (``ensure_simtown``, tests) leaves the caller's logging as it is."""
+    (tests, another program) leaves the caller's logging as it is."""
     if argv is None:
         configure_logging(
             bool(getattr(args, "verbose", False)), bool(getattr(args, "quiet", False))

@@ -26,11 +26,11 @@ def test_config_parses(config: Path, capsys: pytest.CaptureFixture[str]) -> None
 
 
 def test_demo_config_generates_the_world_make_demo_trains_on() -> None:
-    """configs/demo.yaml's prepare_simtown and `make demo` (cli/demo.py) make the same world."""
+    """configs/demo.yaml's prepare_simtown and `make demo` (simtown/demo.py) make the same world."""
     import yaml
 
-    from queryocc_pl.cli.demo import DEMO_SIM
-    from queryocc_pl.sim.exports import SimtownWorld
+    from simtown.demo import DEMO_SIM
+    from simtown.exports import SimtownWorld
 
     config = yaml.safe_load((Path(__file__).parents[2] / "configs" / "demo.yaml").read_text())
     world = SimtownWorld(**config["data"]["init_args"]["prepare_simtown"])

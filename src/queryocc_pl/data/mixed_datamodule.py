@@ -24,9 +24,9 @@ test and predict use the ``eval_dataset`` child alone (an Occ3D-format, nuScenes
 The loader settings of this module (batch size, workers, ...) apply; the children's own are
 ignored. Per-dataset losses and sample counts are logged by the model from ``batch.dataset``.
 
-``prepare_simtown`` makes a config self-contained on a fresh clone: ``prepare_data`` (run by
-Lightning once per node before ``setup``) generates the missing simtown formats with
-:func:`~queryocc_pl.sim.exports.ensure_simtown` before the children's own ``prepare_data``.
+``configs/demo-mixed.yaml`` uses the subclass ``simtown.datamodule.SimtownMixedDataModule``,
+which generates its simtown formats when missing (the generator is a sibling package; this one
+never imports it).
 """
 
 from __future__ import annotations
@@ -38,7 +38,6 @@ from torch.utils.data import DataLoader
 
 from queryocc_pl.data.base_datamodule import QueryOccDataModule
 from queryocc_pl.data.mixed_sampler import MixedDataset, WeightedMixSampler
-from queryocc_pl.sim.exports import SimtownSpec
 
 log = logging.getLogger(__name__)
 
@@ -60,7 +59,6 @@ class MixedDataModule(QueryOccDataModule):
             children's train set sizes).
         seed: seeds the mixture stream (the children's ``seed`` seeds their query draws).
         eval_dataset: index of the child used for validation, test and predict.
-        prepare_simtown: generate these simtown formats in ``prepare_data`` when missing.
 
     Raises:
         ValueError: no children, a weight list of another length, negative weights, a bad
@@ -79,7 +77,6 @@ class MixedDataModule(QueryOccDataModule):
         samples_per_epoch: int | None = None,
         seed: int = 0,
         eval_dataset: int = 0,
-        prepare_simtown: SimtownSpec | None = None,
     ) -> None:
         super().__init__(
             batch_size, eval_batch_size, num_workers, persistent_workers, pin_memory, seed
@@ -123,15 +120,10 @@ class MixedDataModule(QueryOccDataModule):
         self.weights = weights
         self.samples_per_epoch = samples_per_epoch
         self.eval_dataset = eval_dataset
-        self.prepare_simtown = prepare_simtown
         self.image_size = next(iter(sizes.values()))
 
     # ------------------------------------------------------------------ lifecycle
     def prepare_data(self) -> None:
-        if self.prepare_simtown is not None:
-            from queryocc_pl.sim.exports import ensure_simtown
-
-            ensure_simtown(self.prepare_simtown)
         for dm in self.datasets:
             dm.prepare_data()
 

@@ -5,8 +5,8 @@ world of ``generate_world(scene_rng(config, i, STREAM_WORLD), config.frames)``, 
 same global frame (``global_SE3_town``) on the same clock (``BASE_TIMESTAMP_US + i *
 SCENE_SPACING_US``, keyframes every 0.5 s), so the three formats hold one drive seen by three
 rigs. Only the sensors differ: each exporter builds its own rig from
-:class:`~queryocc_pl.sim.rig.CameraCalibration` / :class:`~queryocc_pl.sim.rig.LidarCalibration`
-and renders it with :mod:`queryocc_pl.sim.render`.
+:class:`~simtown.rig.CameraCalibration` / :class:`~simtown.rig.LidarCalibration`
+and renders it with :mod:`simtown.render`.
 
 Completion: an export writes ``SIMTOWN.json`` (its parameters) last, atomically. A folder with a
 matching ``SIMTOWN.json`` is complete; one with different parameters is an error rather than a
@@ -24,9 +24,9 @@ from typing import Any, Final
 import numpy as np
 
 from queryocc_pl.pseudolabels import PseudoLabelCache
-from queryocc_pl.sim.layout import generate_world
-from queryocc_pl.sim.nuscenes_writer import write_json
-from queryocc_pl.sim.pipeline import (
+from simtown.layout import generate_world
+from simtown.nuscenes_writer import write_json
+from simtown.pipeline import (
     BASE_TIMESTAMP_US,
     SCENE_SPACING_US,
     STREAM_WORLD,
@@ -34,10 +34,10 @@ from queryocc_pl.sim.pipeline import (
     global_SE3_town,
     scene_rng,
 )
-from queryocc_pl.sim.render import CameraImage, LidarSweep, render_camera, render_lidar
-from queryocc_pl.sim.rig import CameraCalibration, LidarCalibration, se3_matrix
-from queryocc_pl.sim.rig import quaternion_wxyz_to_matrix as quat_to_rotation
-from queryocc_pl.sim.world import KEYFRAME_PERIOD_S, World
+from simtown.render import CameraImage, LidarSweep, render_camera, render_lidar
+from simtown.rig import CameraCalibration, LidarCalibration, se3_matrix
+from simtown.rig import quaternion_wxyz_to_matrix as quat_to_rotation
+from simtown.world import KEYFRAME_PERIOD_S, World
 
 MANIFEST_NAME: Final[str] = "SIMTOWN.json"
 KEYFRAME_PERIOD_US: Final[int] = round(KEYFRAME_PERIOD_S * 1e6)
@@ -85,7 +85,7 @@ def yaw_camera_rotation_wxyz(yaw_deg: float, pitch_deg: float = 0.0) -> tuple[fl
 
     ``pitch_deg`` > 0 tilts it down. The camera frame is x right, y down, z forward.
     """
-    from queryocc_pl.sim.nuscenes_writer import matrix_to_quaternion_wxyz
+    from simtown.nuscenes_writer import matrix_to_quaternion_wxyz
 
     yaw, pitch = np.radians(yaw_deg), np.radians(pitch_deg)
     level = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])  # ego_R_cam, yaw 0

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from queryocc_pl.classes import TRAIN_CLASS_NAMES
-from queryocc_pl.sim.primitives import BOX, CYLINDER, Primitives
-from queryocc_pl.sim.rig import CameraCalibration
-from queryocc_pl.sim.world import GROUND_ROAD, GroundMap
+from simtown.primitives import BOX, CYLINDER, Primitives
+from simtown.rig import CameraCalibration
+from simtown.world import GROUND_ROAD, GroundMap
 
 TID = {name: i for i, name in enumerate(TRAIN_CLASS_NAMES)}
 

@@ -21,14 +21,14 @@ import cv2
 import numpy as np
 
 from queryocc_pl.atomic_io import atomic_write_bytes
-from queryocc_pl.sim.nuscenes_static import (
+from simtown.nuscenes_static import (
     ATTRIBUTE_TABLE,
     CATEGORY_TABLE,
     SENSOR_TABLE,
     VISIBILITY_TABLE,
 )
-from queryocc_pl.sim.rig import LIDAR_CHANNEL, Rig
-from queryocc_pl.sim.world import GROUND_MARKING, GROUND_ROAD, GroundMap
+from simtown.rig import LIDAR_CHANNEL, Rig
+from simtown.world import GROUND_MARKING, GROUND_ROAD, GroundMap
 
 TABLE_NAMES: Final[tuple[str, ...]] = (
     "attribute",

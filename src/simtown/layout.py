@@ -1,11 +1,11 @@
 """The simtown layout: street grid, ground map, blocks (built, parks, plazas), the construction
-zone and lane traffic, drawn into a :class:`~queryocc_pl.sim.world.World` (``generate_world``)."""
+zone and lane traffic, drawn into a :class:`~simtown.world.World` (``generate_world``)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from queryocc_pl.sim.primitives import (
+from simtown.primitives import (
     BOX,
     CYLINDER,
     TEX_FACADE,
@@ -14,7 +14,7 @@ from queryocc_pl.sim.primitives import (
     TEX_NOISE,
     TEX_STRIPES,
 )
-from queryocc_pl.sim.templates import (
+from simtown.templates import (
     add_box_object,
     add_bush,
     add_pole,
@@ -22,7 +22,7 @@ from queryocc_pl.sim.templates import (
     pedestrian_parts,
     vehicle_parts,
 )
-from queryocc_pl.sim.world import (
+from simtown.world import (
     ALBEDO,
     BACK_HALF_WIDTH_M,
     CATEGORY_OF_CLASS,

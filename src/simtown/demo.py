@@ -1,7 +1,8 @@
 """``make demo``: generate simtown if missing, train the tiny model on CPU, test the best checkpoint.
 
-It runs exactly the commands a user would type (``queryocc-sim``, ``queryocc-cli fit``,
-``queryocc-cli test``), in one process so the best checkpoint of the fit is known to the test::
+It runs what a user would type (``queryocc-sim``, ``queryocc-cli fit``, ``queryocc-cli test``) in
+one process, so the best checkpoint of the fit is known to the test; the world is written through
+:func:`simtown.exports.ensure_simtown_nuscenes` (what ``queryocc-sim`` runs)::
 
     queryocc-sim --out data/simtown --scenes 16 --frames 10 --seed 0 --val-scenes 4
     queryocc-cli fit  --config configs/demo.yaml
@@ -18,13 +19,13 @@ from pathlib import Path
 
 from queryocc_pl.cli.main import cli_main
 from queryocc_pl.model.lightning_module import run_report_dir
+from simtown.exports import SimtownWorld, ensure_simtown_nuscenes
 
 #: The demo's simtown split: many short scenes, so that built blocks, parks and plazas all occur in
 #: training (8 scenes x 20 frames left the val parks unlike anything trained on).
-DEMO_SIM = {"scenes": 16, "frames": 10, "seed": 0, "val_scenes": 4}
-DEFAULT_SIM_ARGS = [
-    arg for key, value in DEMO_SIM.items() for arg in (f"--{key.replace('_', '-')}", str(value))
-]
+#: (``SimtownWorld``'s defaults, the ``prepare_simtown`` block of ``configs/demo.yaml``)
+DEMO_WORLD = SimtownWorld()
+DEMO_SIM = {key: getattr(DEMO_WORLD, key) for key in ("scenes", "frames", "seed", "val_scenes")}
 SUMMARY_KEYS = ("RayIoU", "RayIoU@1", "RayIoU@2", "RayIoU@4", "mIoU", "mIoU_dynamic", "IoU_geo")
 
 
@@ -46,11 +47,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"[demo] {mismatch}", file=sys.stderr)
         return 2
     if not (data / "v1.0-simtown" / "sample.json").is_file():
-        from queryocc_pl.sim.cli import main as sim_main
-
         print(f"[demo] generating simtown in {data} (cached for later runs)", flush=True)
-        if sim_main(["--out", str(data), *DEFAULT_SIM_ARGS]) != 0:
-            return 1
+        try:
+            ensure_simtown_nuscenes(data, DEMO_WORLD.config(), DEMO_WORLD.workers)
+        except ValueError as err:
+            print(f"[demo] {err}", file=sys.stderr)
+            return 2
     overrides = [f"--data.init_args.dataroot={data}", *args.extra]
 
     print(f"[demo] training: queryocc-cli fit --config {args.config}", flush=True)

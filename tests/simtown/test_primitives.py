@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from queryocc_pl.sim.primitives import (
+from simtown.primitives import (
     BOX,
     CYLINDER,
     ELLIPSOID,

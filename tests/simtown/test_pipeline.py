@@ -11,13 +11,14 @@ from nuscenes.nuscenes import NuScenes
 
 from queryocc_pl.classes import OCC3D_FREE_ID, TRAIN_TO_OCC3D
 from queryocc_pl.pseudolabels import PseudoLabelCache
-from queryocc_pl.sim import nuscenes_writer as nw
-from queryocc_pl.sim.cli import main
-from queryocc_pl.sim.layout import generate_world
-from queryocc_pl.sim.occupancy import occupancy_semantics
-from queryocc_pl.sim.pipeline import SimConfig, flip_labels, noisy_depth
-from queryocc_pl.sim.rig import quaternion_wxyz_to_matrix, se3_matrix
-from queryocc_pl.sim.world import KEYFRAME_PERIOD_S
+from simtown import nuscenes_writer as nw
+from simtown.cli import main
+from simtown.generate import write_world
+from simtown.layout import generate_world
+from simtown.occupancy import occupancy_semantics
+from simtown.pipeline import SimConfig, flip_labels, noisy_depth
+from simtown.rig import quaternion_wxyz_to_matrix, se3_matrix
+from simtown.world import KEYFRAME_PERIOD_S
 
 ARGS = [
     "--scenes",
@@ -182,15 +183,17 @@ def test_pseudolabels_cache(dataset: Path, nusc: NuScenes) -> None:
     assert depth[~sky].max() < 300.0
 
 
-def test_determinism_and_resume(dataset: Path, tmp_path: Path) -> None:
+def test_determinism_and_resume(
+    dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     # Same seed, fresh folder, resumed after a partial run: byte-identical to the fixture.
     reference = _tree_bytes(dataset)
     partial = tmp_path / "b"
     assert main(["--out", str(partial), "--seed", "0", *ARGS[:1], "1", *ARGS[2:]]) == 0
     # That was a 1-scene dataset: its scene-0000 is reusable only with the same parameters,
     # so rerunning with 2 scenes is refused; reuse its scene files for a 2-scene resume instead.
-    with pytest.raises(ValueError, match="made with parameters"):
-        _run(partial)
+    assert main(["--out", str(partial), "--seed", "0", *ARGS]) == 2
+    assert "made with parameters" in capsys.readouterr().err
     for p in (partial / ".simtown" / "scenes").glob("*.json"):
         p.unlink()
     resumed = tmp_path / "c"
@@ -250,9 +253,25 @@ def test_different_seed_gives_different_data(dataset: Path, tmp_path: Path) -> N
     }
 
 
-def test_rerun_with_other_parameters_is_refused(dataset: Path) -> None:
+def test_rerun_with_other_parameters_is_refused(
+    dataset: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    before = _tree_bytes(dataset)
+    argv = ["--out", str(dataset), "--seed", "0", *ARGS, "--depth-noise", "0.01"]
+    assert main(argv) == 2
+    assert "made with parameters" in capsys.readouterr().err
+    config = SimConfig(
+        scenes=2,
+        frames=3,
+        image_width=160,
+        image_height=90,
+        val_scenes=1,
+        lidar_azimuth_steps=512,
+        depth_noise=0.01,
+    )
     with pytest.raises(ValueError, match="made with parameters"):
-        main(["--out", str(dataset), "--seed", "0", *ARGS, "--depth-noise", "0.01"])
+        write_world(config, dataset, progress=False)
+    assert _tree_bytes(dataset) == before  # nothing overwritten
 
 
 def test_noise_models() -> None:

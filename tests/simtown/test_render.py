@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from _helpers import TID, make_forward_camera, make_ground, make_prims, make_wall_world
 
-from queryocc_pl.sim.layout import generate_world
-from queryocc_pl.sim.primitives import BOX, intersect_all
-from queryocc_pl.sim.render import (
+from simtown.layout import generate_world
+from simtown.primitives import BOX, intersect_all
+from simtown.render import (
     GROUND_INDEX,
     UNKNOWN_ID,
     camera_rays,
@@ -16,7 +16,7 @@ from queryocc_pl.sim.render import (
     render_camera,
     render_lidar,
 )
-from queryocc_pl.sim.rig import make_rig
+from simtown.rig import make_rig
 
 
 def test_camera_depth_of_wall_and_ground_is_analytic() -> None:

@@ -5,15 +5,15 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from queryocc_pl.cli.demo import DEFAULT_SIM_ARGS, DEMO_SIM, _other_simtown, main
+from simtown.demo import DEMO_SIM, DEMO_WORLD, _other_simtown, main
 
 
 def test_absent_or_matching_simtown_is_accepted(tmp_path: Path) -> None:
     assert _other_simtown(tmp_path / "missing") is None
     (tmp_path / "SIMTOWN.json").write_text(json.dumps({**DEMO_SIM, "image_width": 400}))
     assert _other_simtown(tmp_path) is None
-    assert DEFAULT_SIM_ARGS[:2] == ["--scenes", str(DEMO_SIM["scenes"])]
-    assert "--val-scenes" in DEFAULT_SIM_ARGS
+    assert DEMO_SIM == {"scenes": 16, "frames": 10, "seed": 0, "val_scenes": 4}
+    assert DEMO_WORLD.config().as_dict()["scenes"] == 16
 
 
 def test_other_parameters_are_refused_with_the_folder_named(tmp_path: Path, capsys) -> None:

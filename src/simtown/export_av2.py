@@ -45,7 +45,7 @@ import pyarrow as pa
 import pyarrow.feather as feather
 
 from queryocc_pl.pseudolabels import PseudoLabelCache
-from queryocc_pl.sim.export_common import (
+from simtown.export_common import (
     ExportScene,
     export_parameters,
     export_status,
@@ -57,9 +57,9 @@ from queryocc_pl.sim.export_common import (
     sweep_times_us,
     write_pseudolabels,
 )
-from queryocc_pl.sim.nuscenes_writer import matrix_to_quaternion_wxyz, write_jpeg
-from queryocc_pl.sim.pipeline import SimConfig
-from queryocc_pl.sim.rig import CameraCalibration, LidarCalibration
+from simtown.nuscenes_writer import matrix_to_quaternion_wxyz, write_jpeg
+from simtown.pipeline import SimConfig
+from simtown.rig import CameraCalibration, LidarCalibration
 
 FORMAT: Final[str] = "av2"
 DATASET_NAME: Final[str] = "simtown-av2"

@@ -14,9 +14,9 @@ from queryocc_pl.data.nuplan_dataset import read_nuplan_lidar, read_pcd
 from queryocc_pl.data.nuplan_db import NUPLAN_CAMERAS, build_nuplan_index
 from queryocc_pl.geometry import project, se3_apply, se3_inverse
 from queryocc_pl.pseudolabels import PseudoLabelCache
-from queryocc_pl.sim.export_nuplan import export_nuplan
-from queryocc_pl.sim.pipeline import SimConfig
 from queryocc_pl.supervision.builder import SupervisionConfig
+from simtown.export_nuplan import export_nuplan
+from simtown.pipeline import SimConfig
 
 CONFIG = SimConfig(
     scenes=1, frames=2, seed=5, image_width=160, image_height=90, val_scenes=0,
@@ -112,7 +112,7 @@ def test_rerun_is_a_no_op(nuplan_root: Path) -> None:
 
 
 def test_queryocc_sim_format_flag_writes_the_export(tmp_path: Path) -> None:
-    from queryocc_pl.sim.cli import main as sim_main
+    from simtown.cli import main as sim_main
 
     args = ["--format", "nuplan", "--out", str(tmp_path), "--scenes", "1", "--frames", "1"]
     args += ["--val-scenes", "0", "--image-size", "64", "36", "--lidar-azimuth-steps", "64"]

@@ -21,12 +21,12 @@ import numpy as np
 
 from queryocc_pl.classes import NUM_TRAIN_CLASSES
 from queryocc_pl.pseudolabels import PseudoLabelCache
-from queryocc_pl.sim import nuscenes_writer as nw
-from queryocc_pl.sim.layout import generate_world
-from queryocc_pl.sim.occupancy import camera_visibility, lidar_visibility, occupancy_semantics
-from queryocc_pl.sim.render import UNKNOWN_ID, render_camera, render_lidar
-from queryocc_pl.sim.rig import LIDAR_CHANNEL, Rig, make_rig
-from queryocc_pl.sim.world import KEYFRAME_PERIOD_S, World
+from simtown import nuscenes_writer as nw
+from simtown.layout import generate_world
+from simtown.occupancy import camera_visibility, lidar_visibility, occupancy_semantics
+from simtown.render import UNKNOWN_ID, render_camera, render_lidar
+from simtown.rig import LIDAR_CHANNEL, Rig, make_rig
+from simtown.world import KEYFRAME_PERIOD_S, World
 
 GENERATOR_VERSION: Final[str] = "simtown-2"
 DATASET_NAME: Final[str] = "simtown"

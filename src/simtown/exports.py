@@ -12,20 +12,21 @@ parameters (a folder made with other parameters is an error, never silently reus
 :class:`~queryocc_pl.data.mixed_datamodule.MixedDataModule` calls it from ``prepare_data``, which
 Lightning runs once per node before ``setup``. :func:`ensure_simtown_nuscenes` does the same for
 one nuScenes-layout world at the dataroot of a
-:class:`~queryocc_pl.sim.datamodule.SimtownDataModule` (the ``prepare_simtown`` block of
+:class:`~simtown.datamodule.SimtownDataModule` (the ``prepare_simtown`` block of
 ``configs/demo.yaml``, a :class:`SimtownWorld`).
 """
 
 from __future__ import annotations
 
 import json
+import logging
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Final
 
-from queryocc_pl.sim.pipeline import SimConfig
+from simtown.generate import FORMATS, write_world
+from simtown.pipeline import SimConfig
 
-FORMATS: Final[tuple[str, ...]] = ("nuscenes", "av2", "nuplan")
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -114,56 +115,26 @@ def ensure_simtown(spec: SimtownSpec) -> dict[str, Path]:
     """Generate the formats of ``spec`` that are missing; returns ``format -> folder``.
 
     Raises:
-        RuntimeError: ``queryocc-sim`` failed (its message is on stderr).
-        ValueError: a folder holds a dataset made with other parameters.
+        ValueError: a folder holds a dataset made with other parameters, or is not writable.
     """
-    from queryocc_pl.sim.export_av2 import DEFAULT_SWEEPS_PER_KEYFRAME as AV2_SWEEPS
-    from queryocc_pl.sim.export_av2 import export_av2
-    from queryocc_pl.sim.export_nuplan import DEFAULT_SWEEPS_PER_KEYFRAME as NUPLAN_SWEEPS
-    from queryocc_pl.sim.export_nuplan import export_nuplan
-
     config = spec.config()
     root = Path(spec.root)
     folders = {fmt: root / fmt for fmt in spec.formats}
-    if "nuscenes" in folders:
-        ensure_simtown_nuscenes(folders["nuscenes"], config, spec.workers)
-    if "av2" in folders:
-        export_av2(config, folders["av2"], spec.sweeps_per_keyframe or AV2_SWEEPS)
-    if "nuplan" in folders:
-        export_nuplan(config, folders["nuplan"], spec.sweeps_per_keyframe or NUPLAN_SWEEPS)
+    for fmt, folder in folders.items():
+        if fmt == "nuscenes":
+            ensure_simtown_nuscenes(folder, config, spec.workers)
+        else:
+            write_world(config, folder, fmt, sweeps_per_keyframe=spec.sweeps_per_keyframe)
     return folders
 
 
 def ensure_simtown_nuscenes(out: Path, config: SimConfig, workers: int = 1) -> Path:
-    """Run ``queryocc-sim`` into ``out`` unless it holds a finished world of ``config``.
+    """Write the nuScenes-layout world of ``config`` into ``out`` unless it is finished there.
 
     Raises:
-        RuntimeError: ``queryocc-sim`` failed (its message, e.g. a folder made with other
-            parameters, is on stderr).
+        ValueError: ``out`` holds a world of other parameters, or is not writable.
     """
-    if _nuscenes_done(out, config):
-        return out
-    from queryocc_pl.sim.cli import main as sim_main
-
-    argv = [
-        "--out",
-        str(out),
-        "--scenes",
-        str(config.scenes),
-        "--frames",
-        str(config.frames),
-        "--seed",
-        str(config.seed),
-        "--val-scenes",
-        str(config.val_scenes),
-        "--image-size",
-        str(config.image_width),
-        str(config.image_height),
-        "--lidar-azimuth-steps",
-        str(config.lidar_azimuth_steps),
-        "--workers",
-        str(workers),
-    ]
-    if sim_main(argv) != 0:
-        raise RuntimeError(f"queryocc-sim failed for {out} (args {argv})")
+    if not _nuscenes_done(out, config):
+        report = write_world(config, out, workers=workers)
+        log.info("simtown: %d scenes (%d rendered) in %s", report.scenes, report.rendered, out)
     return out

@@ -10,7 +10,7 @@ path, so that every one of the 15 trained classes is seen in every scene.
 
 Everything is drawn from one ``numpy.random.Generator``, so a world is a pure function of its
 seed and parameters. This module holds the world's data types, constants and the builder;
-:mod:`queryocc_pl.sim.templates` the object shapes, :mod:`queryocc_pl.sim.layout` the street
+:mod:`simtown.templates` the object shapes, :mod:`simtown.layout` the street
 grid and traffic (``generate_world``).
 """
 
@@ -22,7 +22,7 @@ from typing import Final
 import numpy as np
 
 from queryocc_pl.classes import TRAIN_CLASS_NAMES
-from queryocc_pl.sim.primitives import Primitives
+from simtown.primitives import Primitives
 
 TID: Final[dict[str, int]] = {name: i for i, name in enumerate(TRAIN_CLASS_NAMES)}
 

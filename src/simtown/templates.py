@@ -1,11 +1,11 @@
 """Simtown object templates: vehicles, pedestrians, trees, bushes, poles and boxes as primitive
-parts, added to a :class:`~queryocc_pl.sim.world.WorldBuilder`."""
+parts, added to a :class:`~simtown.world.WorldBuilder`."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from queryocc_pl.sim.primitives import (
+from simtown.primitives import (
     BOX,
     CYLINDER,
     ELLIPSOID,
@@ -14,7 +14,7 @@ from queryocc_pl.sim.primitives import (
     TEX_NOISE,
     TEX_STRIPES,
 )
-from queryocc_pl.sim.world import (
+from simtown.world import (
     ALBEDO,
     WorldBuilder,
 )

@@ -3,7 +3,7 @@
 Fast path (see :func:`cast`): every primitive's bounding box is mapped to a conservative
 rectangle of the sensor's ray image (pinhole projection of the near-plane-clipped box for a
 camera, azimuth/elevation bounds for the lidar), and only the rays inside that rectangle are
-tested against it, z-buffer style. :func:`queryocc_pl.sim.primitives.intersect_all` is the
+tested against it, z-buffer style. :func:`simtown.primitives.intersect_all` is the
 uncullled reference it is tested against. The ground plane z = 0 is intersected analytically
 and classed by the world's ground map.
 
@@ -18,7 +18,7 @@ from typing import Final
 
 import numpy as np
 
-from queryocc_pl.sim.primitives import (
+from simtown.primitives import (
     BOX_EDGES,
     TEX_FACADE,
     TEX_FOLIAGE,
@@ -29,8 +29,8 @@ from queryocc_pl.sim.primitives import (
     normals_at,
     ray_distance,
 )
-from queryocc_pl.sim.rig import CameraCalibration, LidarCalibration
-from queryocc_pl.sim.world import GROUND_ALBEDO, GROUND_CODE_TO_TRAIN, GROUND_MARKING, GroundMap
+from simtown.rig import CameraCalibration, LidarCalibration
+from simtown.world import GROUND_ALBEDO, GROUND_CODE_TO_TRAIN, GROUND_MARKING, GroundMap
 
 SUN_DIRECTION: Final[np.ndarray] = np.array([0.45, 0.3, 0.84]) / np.linalg.norm([0.45, 0.3, 0.84])
 AMBIENT: Final[float] = 0.35

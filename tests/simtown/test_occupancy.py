@@ -7,11 +7,11 @@ from _helpers import make_forward_camera, make_ground, make_prims, make_wall_wor
 
 from queryocc_pl.classes import OCC3D_CLASS_NAMES, OCC3D_FREE_ID
 from queryocc_pl.geometry import OCC3D_GRID
-from queryocc_pl.sim.occupancy import camera_visibility, lidar_visibility, occupancy_semantics
-from queryocc_pl.sim.primitives import BOX, CYLINDER
-from queryocc_pl.sim.render import render_camera, render_lidar
-from queryocc_pl.sim.rig import make_rig
-from queryocc_pl.sim.world import GROUND_SIDEWALK
+from simtown.occupancy import camera_visibility, lidar_visibility, occupancy_semantics
+from simtown.primitives import BOX, CYLINDER
+from simtown.render import render_camera, render_lidar
+from simtown.rig import make_rig
+from simtown.world import GROUND_SIDEWALK
 
 OCC = {name: i for i, name in enumerate(OCC3D_CLASS_NAMES)}
 

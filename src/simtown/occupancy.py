@@ -27,9 +27,9 @@ import numpy as np
 
 from queryocc_pl.classes import OCC3D_FREE_ID, TRAIN_TO_OCC3D
 from queryocc_pl.geometry import OCC3D_GRID, VoxelGrid
-from queryocc_pl.sim.primitives import Primitives, bounding_corners, contains_local, to_local
-from queryocc_pl.sim.rig import CameraCalibration, LidarCalibration
-from queryocc_pl.sim.world import GroundMap
+from simtown.primitives import Primitives, bounding_corners, contains_local, to_local
+from simtown.rig import CameraCalibration, LidarCalibration
+from simtown.world import GroundMap
 
 TRAIN_TO_OCC3D_ARRAY: Final[np.ndarray] = np.array(TRAIN_TO_OCC3D, np.uint8)
 HALF_DIAGONAL_M: Final[float] = float(np.sqrt(3.0) / 2.0 * OCC3D_GRID.voxel_size_m)

@@ -9,10 +9,12 @@ between keyframes. A rerun with the same parameters skips finished scenes; the t
 written after the last scene.
 
 ``--format av2`` / ``--format nuplan`` write the same scenes in the Argoverse 2 Sensor or the
-nuPlan layout instead (``queryocc_pl.sim.export_av2`` / ``export_nuplan``: their own camera rigs,
-lidar only unless ``--pseudolabels``)::
+nuPlan layout instead (``simtown.export_av2`` / ``export_nuplan``: their own camera rigs, lidar
+only unless ``--pseudolabels``)::
 
     queryocc-sim --format av2 --out data/simtown-av2 --scenes 16 --frames 10 --seed 0 --val-scenes 4
+
+The same from Python: :func:`simtown.generate.write_world`.
 """
 
 from __future__ import annotations
@@ -21,15 +23,12 @@ import argparse
 import json
 import os
 import sys
-import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
-
-from tqdm import tqdm
 
 from queryocc_pl.atomic_io import folder_write_problem
 from queryocc_pl.console import add_common_arguments, configure_console_logging
-from queryocc_pl.sim.pipeline import SimConfig, finalize, generate_scene, load_fragment
+from simtown.generate import FORMATS, write_world
+from simtown.pipeline import SimConfig
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -76,7 +75,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--profile", action="store_true", help="print time per stage and per keyframe")
     p.add_argument(
         "--format",
-        choices=("nuscenes", "av2", "nuplan"),
+        choices=FORMATS,
         default="nuscenes",
         help="dataset layout to write (default nuscenes)",
     )
@@ -111,86 +110,38 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
     )
 
 
-def _worker(job: tuple[SimConfig, Path, int]) -> tuple[int, dict]:
-    config, root, index = job
-    return index, generate_scene(config, root, index)
-
-
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     configure_console_logging(args, argv)
-    try:
-        config = config_from_args(args)
-    except ValueError as err:
-        print(f"queryocc-sim: {err}", file=sys.stderr)
-        return 2
-    root: Path = args.out
-    problem = folder_write_problem(root)
+    problem = folder_write_problem(args.out)
     if problem is not None:
-        print(f"queryocc-sim: --out {root}: {problem}", file=sys.stderr)
+        print(f"queryocc-sim: --out {args.out}: {problem}", file=sys.stderr)
         return 2
-    root.mkdir(parents=True, exist_ok=True)
-    if args.format != "nuscenes":
-        return _export(args, config, root)
-    fragments: dict[int, dict] = {}
-    for i in range(config.scenes):
-        frag = load_fragment(root, i, config)
-        if frag is not None:
-            fragments[i] = frag
-    todo = [i for i in range(config.scenes) if i not in fragments]
-    timings: dict[str, float] | None = {} if args.profile else None
-    start = time.perf_counter()
-    with tqdm(
-        total=len(todo) * config.frames, unit="keyframe", desc="simtown", disable=None
-    ) as bar:
-        if args.workers <= 1 or len(todo) <= 1:
-            for i in todo:
-                fragments[i] = generate_scene(config, root, i, progress=bar.update, timings=timings)
-        else:
-            with ProcessPoolExecutor(max_workers=args.workers) as pool:
-                for i, frag in pool.map(_worker, [(config, root, i) for i in todo]):
-                    fragments[i] = frag
-                    bar.update(config.frames)
-    finalize(root, config, [fragments[i] for i in range(config.scenes)])
-    elapsed = time.perf_counter() - start
-    if timings is not None:
-        n = max(1, len(todo) * config.frames)
-        report = {
-            "keyframes": len(todo) * config.frames,
-            "wall_s": round(elapsed, 2),
-            "per_keyframe_s": {k: round(v / n, 4) for k, v in sorted(timings.items())},
-        }
-        print(json.dumps(report, indent=1))
-    print(
-        f"queryocc-sim: {config.scenes} scenes ({len(todo)} rendered) in {root} ({elapsed:.1f} s)"
-    )
-    return 0
-
-
-def _export(args: argparse.Namespace, config: SimConfig, root: Path) -> int:
-    """``--format av2|nuplan``: render the scenes with that dataset's rig and layout."""
-    from queryocc_pl.sim import export_av2, export_nuplan
-
-    module = export_av2 if args.format == "av2" else export_nuplan
-    export = export_av2.export_av2 if args.format == "av2" else export_nuplan.export_nuplan
-    sweeps = args.sweeps_per_keyframe or module.DEFAULT_SWEEPS_PER_KEYFRAME
-    start = time.perf_counter()
     try:
-        with tqdm(
-            total=config.scenes, unit="scene", desc=f"simtown-{args.format}", disable=None
-        ) as bar:
-            export(
-                config,
-                root,
-                sweeps_per_keyframe=sweeps,
-                pseudolabels=args.pseudolabels,
-                progress=bar.update,
-            )
+        report = write_world(
+            config_from_args(args),
+            args.out,
+            args.format,
+            workers=args.workers,
+            sweeps_per_keyframe=args.sweeps_per_keyframe,
+            pseudolabels=args.pseudolabels,
+            timings=args.profile,
+        )
     except ValueError as err:
         print(f"queryocc-sim: {err}", file=sys.stderr)
         return 2
-    elapsed = time.perf_counter() - start
-    print(f"queryocc-sim: {config.scenes} scenes as {args.format} in {root} ({elapsed:.1f} s)")
+    if args.profile and report.fmt == "nuscenes":
+        profile = {
+            "keyframes": report.keyframes,
+            "wall_s": round(report.wall_s, 2),
+            "per_keyframe_s": {k: round(v, 4) for k, v in report.per_keyframe_s.items()},
+        }
+        print(json.dumps(profile, indent=1))
+    if report.fmt == "nuscenes":
+        done = f"{report.scenes} scenes ({report.rendered} rendered)"
+    else:
+        done = f"{report.scenes} scenes as {report.fmt}"
+    print(f"queryocc-sim: {done} in {report.root} ({report.wall_s:.1f} s)")
     return 0
 
 
