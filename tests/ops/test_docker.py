@@ -1,16 +1,14 @@
 """The docker targets: `make -n docker-train` prints the documented build and run commands, and
-the image's dependency list is pyproject's minus the torch pair the base image provides."""
+the image installs docker/requirements.lock with --no-deps beside the base image's torch."""
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import shutil
 import subprocess
 from pathlib import Path
 
 import pytest
-import tomllib
 
 ROOT = Path(__file__).parents[2]
 
@@ -59,20 +57,14 @@ def test_operations_doc_shows_the_same_commands() -> None:
     assert "make docker-train CONFIG=configs/queryocc.yaml DATA=" in doc
 
 
-def test_image_requirements_are_pyproject_minus_torch() -> None:
-    spec = importlib.util.spec_from_file_location(
-        "requirements", ROOT / "docker" / "requirements.py"
-    )
-    assert spec is not None
-    assert spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    listed = module.requirements(ROOT / "pyproject.toml")
-    declared = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dependencies"]
-    assert [d for d in declared if d.split("==")[0] not in ("torch", "torchvision")] == listed
-    assert not any(r.startswith(("torch=", "torchvision=")) for r in listed)
-    assert "timm>=1.0.20" in listed
+def test_image_installs_the_lock_and_keeps_the_base_torch() -> None:
     dockerfile = (ROOT / "docker" / "Dockerfile").read_text()
-    assert "pip install -c /tmp/constraints.txt -r /tmp/requirements.txt" in dockerfile
+    assert (
+        "pip install --no-deps --find-links /tmp/wheels -r docker/requirements.lock" in dockerfile
+    )
+    assert "pip check" in dockerfile
     assert "pip install --no-deps -e ." in dockerfile
     assert 'ENTRYPOINT ["queryocc-cli"]' in dockerfile
+    for name in ("requirements.lock", "base-image.txt", "av2_headless.py", "image_check.py"):
+        assert f"docker/{name}" in dockerfile
+        assert (ROOT / "docker" / name).is_file()

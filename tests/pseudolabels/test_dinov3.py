@@ -8,8 +8,9 @@ import timm
 import torch
 
 from queryocc_pl.cli.prep import main
-from queryocc_pl.pseudolabels import PrepError, PseudoLabelCache
+from queryocc_pl.pseudolabels import PseudoLabelCache
 from queryocc_pl.pseudolabels.dinov3 import PcaBasis, fit_pca, load_dinov3, pca_subset
+from queryocc_pl.pseudolabels.images import PrepError
 
 from .conftest import SAMPLE_ROOT, VERSION
 

@@ -7,8 +7,9 @@ import pytest
 import torch
 
 from queryocc_pl.cli.prep import main
-from queryocc_pl.pseudolabels import PrepError, PseudoLabelCache
+from queryocc_pl.pseudolabels import PseudoLabelCache
 from queryocc_pl.pseudolabels.frequencies import cache_frequencies, count_labels
+from queryocc_pl.pseudolabels.images import PrepError
 from queryocc_pl.supervision import log_frequency_weights
 
 

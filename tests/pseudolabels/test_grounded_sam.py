@@ -5,8 +5,8 @@ import pytest
 
 from queryocc_pl.classes import GROUNDED_SAM_PROMPTS, TRAIN_CLASS_NAMES
 from queryocc_pl.cli.prep import main
-from queryocc_pl.pseudolabels import PrepError
 from queryocc_pl.pseudolabels import grounded_sam as gsam
+from queryocc_pl.pseudolabels.images import PrepError
 
 from .conftest import SAMPLE_ROOT, VERSION
 

@@ -7,7 +7,8 @@ import numpy as np
 
 from queryocc_pl.classes import TRAIN_CLASS_NAMES
 from queryocc_pl.cli.prep import main
-from queryocc_pl.pseudolabels import PseudoLabelCache, select_images
+from queryocc_pl.pseudolabels import PseudoLabelCache
+from queryocc_pl.pseudolabels.images import select_images
 from queryocc_pl.pseudolabels.lidar_depth import read_lidar_file, sparse_depth_map, transform_points
 from queryocc_pl.pseudolabels.lidarseg import lidarseg_lookup
 

@@ -8,8 +8,9 @@ import pytest
 import torch
 
 from queryocc_pl.cli.prep import main
-from queryocc_pl.pseudolabels import PrepError, PseudoLabelCache, select_images
+from queryocc_pl.pseudolabels import PseudoLabelCache
 from queryocc_pl.pseudolabels import metric3d as m3d
+from queryocc_pl.pseudolabels.images import PrepError, select_images
 
 from .conftest import SAMPLE_ROOT, VERSION
 

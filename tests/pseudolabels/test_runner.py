@@ -7,8 +7,10 @@ import numpy as np
 import pytest
 
 from queryocc_pl.cli.prep import main
-from queryocc_pl.pseudolabels import PrepError, ProductSpec, PseudoLabelCache, run_resumable
+from queryocc_pl.pseudolabels import PseudoLabelCache
+from queryocc_pl.pseudolabels.images import PrepError
 from queryocc_pl.pseudolabels.lidar_depth import LidarDepthProvider
+from queryocc_pl.pseudolabels.runner import ProductSpec, run_resumable
 
 from .conftest import SAMPLE_ROOT, VERSION
 

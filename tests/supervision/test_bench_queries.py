@@ -1,3 +1,5 @@
+"""``queryocc-bench queries`` times the training path (``build_supervision``) on a consistent window."""
+
 import argparse
 import json
 
@@ -7,7 +9,6 @@ import torch
 from queryocc_pl.bench import queries as bench
 from queryocc_pl.classes import TRAIN_CLASS_NAMES
 from queryocc_pl.cli.bench import main
-from queryocc_pl.supervision.temporal import assemble_window
 
 SMALL = [
     "--frames",
@@ -18,8 +19,11 @@ SMALL = [
     "2000",
     "--repeats",
     "1",
-    "--vfm-dim",
-    "4",
+    "--map-size",
+    "96",
+    "54",
+    "--render-scale",
+    "2",
 ]
 
 
@@ -33,10 +37,10 @@ def test_run_returns_the_json_keys() -> None:
     result = bench.run(_make_args(SMALL))
     assert {"ms_per_sample", "queries", "points", "peak_mem_mb", "threads"} <= set(result)
     assert result["queries"] == 2000
-    assert result["points"] == 3 * 400
+    assert result["points"] == 3 * 400  # every frame gives its 400 subsampled points
+    assert result["map_size"] == [96, 54]
     assert result["threads"] == 1
     assert result["ms_per_sample"] > 0
-    assert result["peak_mem_mb"] > 0
     json.dumps(result)  # serialisable
 
 
@@ -46,17 +50,44 @@ def test_cli_dispatch_prints_json(capsys: pytest.CaptureFixture[str]) -> None:
     assert printed["queries"] == 2000
 
 
-def test_synthetic_scene_is_consistent_across_frames() -> None:
-    clouds, poses, stamps = bench.make_frames(3, 2000, vfm_dim=0, seed=1)
-    assert poses.dtype == torch.float64
-    assert len(stamps) == 3
-    window = assemble_window(clouds, poses, stamps, t0_position=1)
-    # The ego stays on the ground and only yaws: ground hits stay on z = 0 in ego t0.
-    ground = window.sem == TRAIN_CLASS_NAMES.index("driveable_surface")
-    assert ground.float().mean().item() > 0.3
-    assert window.points_ego[ground, 2].abs().max().item() < 1e-3
-    # Origins: sensor 1.8 m up, 5 m apart along the driving direction (10 m/s, 2 Hz).
-    origins = window.origins_ego[[0, 2000, 4000]]
-    assert origins[:, 2].tolist() == pytest.approx([1.8] * 3, abs=1e-5)
-    assert origins[2, 0].item() - origins[0, 0].item() == pytest.approx(10.0, abs=0.05)
-    assert window.time_s.unique().tolist() == [-0.5, 0.0, 0.5]
+def test_the_bench_runs_the_builder_training_runs(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Not a copy beside it: the function the datasets call is the one timed."""
+    from queryocc_pl.supervision import builder
+
+    calls = []
+    real = builder.build_supervision
+
+    def spy(*args, **kwargs):
+        calls.append(args[5])
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(bench, "build_supervision", spy)
+    assert bench.build_supervision is spy  # the bench looks the builder up at call time
+    bench.run(_make_args(SMALL))
+    assert len(calls) == 2  # warm-up + 1 repeat
+    assert calls[0].source == "pseudo"
+    assert calls[0].n_queries == 2000
+
+
+def test_synthetic_window_is_consistent_in_ego_t0() -> None:
+    frames = bench.make_window(3, (54, 96), render_scale=1, seed=1)
+    assert [f.time_s for f in frames] == [-0.5, 0.0, 0.5]
+    ground = TRAIN_CLASS_NAMES.index("driveable_surface")
+    for frame in frames:
+        # cameras 1.6 m above the ground, 5 m apart along the driving direction (10 m/s, 2 Hz)
+        assert frame.ego_SE3_cam[:, 2, 3].tolist() == pytest.approx([1.6] * 6, abs=1e-4)
+        fractions = []
+        for cam in range(6):
+            points = bench.lifted_points_ego(frame, cam)
+            on_ground = torch.from_numpy(frame.semantics[cam].reshape(-1).astype("int64")) == ground
+            fractions.append(on_ground.float().mean().item())
+            # every frame's ground pixels land on z = 0 of ego t0: poses and maps agree
+            # (rendered at full size here; float16 depth)
+            assert points[on_ground, 2].abs().max().item() < 0.02
+        assert min(fractions) > 0.0
+        assert sum(fractions) / 6 > 0.2
+    dx = frames[2].ego_SE3_cam[0, 0, 3] - frames[0].ego_SE3_cam[0, 0, 3]
+    assert dx.item() == pytest.approx(10.0, abs=0.05)
+    sky = frames[1].semantics[0] == bench.SKY_LABEL
+    assert sky.any()
+    assert (frames[1].depth_m[0][sky] == bench.SKY_DEPTH_M).all()

@@ -5,7 +5,8 @@ import pytest
 import torch
 
 from queryocc_pl.geometry import project, se3_apply, se3_from_rotation_translation, se3_inverse
-from queryocc_pl.supervision.pseudo_source import lift_cameras, lift_depth_map
+from queryocc_pl.supervision.point_cloud import PointCloud
+from queryocc_pl.supervision.pseudo_source import lift_depth_map
 
 H, W = 24, 32
 FX = 20.0
@@ -135,17 +136,18 @@ def test_stride_max_points_and_invalid_depth() -> None:
         lift_depth_map(depth, torch.eye(4), camera)
 
 
-def test_lift_cameras_concatenates_rigs_with_partial_vfm() -> None:
-    intrinsics = torch.stack([_make_intrinsics(), _make_intrinsics()])
-    cameras = torch.stack([_make_camera((0, 0, 1)), _make_camera((2, 0, 1))])
-    depths = [torch.full((H, W), 4.0), torch.full((H, W), 6.0)]
+def test_two_cameras_concatenate_with_partial_vfm() -> None:
+    """How the builder joins a frame's cameras: one camera with VFM features, one without."""
+    cameras = [_make_camera((0, 0, 1)), _make_camera((2, 0, 1))]
     vfm = [torch.ones(H // 2, W // 2, 3), None]
-    cloud = lift_cameras(depths, intrinsics, cameras, time_s=[0.0, 0.1], vfm=vfm)
+    clouds = [
+        lift_depth_map(torch.full((H, W), depth), _make_intrinsics(), camera, time_s, vfm=v)
+        for depth, camera, time_s, v in zip((4.0, 6.0), cameras, (0.0, 0.1), vfm, strict=True)
+    ]
+    cloud = PointCloud.concat(clouds)
     assert len(cloud) == 2 * H * W
     assert cloud.vfm_mask is not None
     assert cloud.vfm_mask[: H * W].all()
     assert not cloud.vfm_mask[H * W :].any()
     assert cloud.time_s[H * W :].unique().tolist() == pytest.approx([0.1])
     assert torch.allclose(cloud.points_ego[H * W :, 0], torch.full((H * W,), 8.0))
-    with pytest.raises(ValueError, match="time_s has 3 entries for 2 cameras"):
-        lift_cameras(depths, intrinsics, cameras, time_s=[0.0, 0.1, 0.2])

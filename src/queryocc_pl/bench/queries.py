@@ -1,12 +1,17 @@
-"""``queryocc-bench queries``: the per-sample cost of the supervision pipeline on the CPU.
+"""``queryocc-bench queries``: the per-sample cost of the supervision builder training runs.
 
-Builds a synthetic window of frames with realistic geometry (a ground plane and box-shaped cars
-and buildings, ray-cast from a sensor 1.8 m above the ground, the ego driving at 10 m/s with a
-gentle turn, 2 Hz keyframes), then times, per sample: per-frame subsampling to
-``--points-per-frame`` (from twice as many raw points), moving every frame to ego t0,
-:func:`generate_queries` and depth targets for 6 cameras at 224 x 704 / stride 16.
-Scene building is not timed. ``peak_mem_mb`` is the process's peak resident set size (torch's
-own footprint included); ``stage_ms`` gives the median of each stage.
+Times :func:`queryocc_pl.supervision.builder.build_supervision`, the function every dataset's
+``__getitem__`` calls, on a synthetic window of ``FrameObservation`` s with realistic geometry:
+a ground plane and box-shaped cars and buildings, seen by a ring of 6 cameras 1.6 m above the
+ground from an ego driving at 10 m/s with a gentle turn (2 Hz keyframes). Every camera of every
+frame has a pseudo depth map and a semantic map at ``--map-size`` (rendered at 1/``--render-scale``
+and repeated up to it, so that building the window stays quick; sky pixels get a far depth, as a
+metric-depth network gives, and become free-space rays). The builder lifts them, subsamples
+``--points-per-frame`` per frame, draws ``--queries`` 4D queries and the depth targets of the
+224 x 704 input (paper defaults: 7 frames, 30k points, 800k queries, stride 16). Building the
+window is not timed; reading and decoding the cache files are not part of it (``bench data``
+will time those). ``peak_mem_mb`` is the process's peak resident set size (torch's own footprint
+included).
 """
 
 from __future__ import annotations
@@ -19,24 +24,34 @@ import statistics
 import time
 from typing import Any, Final
 
+import numpy as np
 import torch
 from torch import Tensor
 
 from queryocc_pl.classes import TRAIN_CLASS_NAMES
-from queryocc_pl.geometry import se3_from_rotation_translation
-from queryocc_pl.supervision.depth_targets import depth_targets
-from queryocc_pl.supervision.point_cloud import PointCloud
-from queryocc_pl.supervision.queries import DEFAULT_DELTA_M, generate_queries
-from queryocc_pl.supervision.subsample import subsample
-from queryocc_pl.supervision.temporal import assemble_window
+from queryocc_pl.geometry import (
+    scale_crop_intrinsics,
+    se3_apply,
+    se3_compose,
+    se3_from_rotation_translation,
+    se3_inverse,
+)
+from queryocc_pl.supervision.builder import (
+    FrameObservation,
+    SupervisionConfig,
+    build_supervision,
+)
+from queryocc_pl.supervision.queries import DEFAULT_DELTA_M
 
-SENSOR_HEIGHT_M: Final[float] = 1.8
+CAMERA_HEIGHT_M: Final[float] = 1.6
 EGO_SPEED_MPS: Final[float] = 10.0
 YAW_RATE_RADPS: Final[float] = 0.05
-FRAME_PERIOD_NS: Final[int] = 500_000_000
-MAX_RANGE_M: Final[float] = 100.0
-IMAGE_HW: Final[tuple[int, int]] = (224, 704)
+FRAME_PERIOD_S: Final[float] = 0.5
+#: the depth a metric-depth network returns for the sky (beyond ``max_depth_m``: free space)
+SKY_DEPTH_M: Final[float] = 300.0
+INPUT_HW: Final[tuple[int, int]] = (224, 704)
 N_CAMERAS: Final[int] = 6
+SKY_LABEL: Final[int] = 255
 _DRIVEABLE: Final[int] = TRAIN_CLASS_NAMES.index("driveable_surface")
 _CAR: Final[int] = TRAIN_CLASS_NAMES.index("car")
 _MANMADE: Final[int] = TRAIN_CLASS_NAMES.index("manmade")
@@ -80,93 +95,40 @@ def make_boxes(generator: torch.Generator) -> tuple[Tensor, Tensor, Tensor]:
     return lower, upper, label
 
 
-def ray_cast(
+def cast_depth(
     origin_global: Tensor, directions: Tensor, boxes: tuple[Tensor, Tensor, Tensor]
-) -> tuple[Tensor, Tensor, Tensor]:
+) -> tuple[Tensor, Tensor]:
     """First hit of each ray with the ground plane z = 0 or a box (slab test), float64.
 
+    Args:
+        origin_global: ``(3,)`` the camera centre.
+        directions: ``(r, 3)`` ray directions whose camera-z component is 1, so that the ray
+            parameter of a hit is its z-depth.
+
     Returns:
-        ``hit_m (r, 3)`` hit points, ``label (r,)`` and ``valid (r,)`` (hit within range).
+        ``depth_m (r,)`` (``SKY_DEPTH_M`` where nothing is hit) and ``label (r,)`` trained ids
+        (``SKY_LABEL`` for the sky).
     """
     lower, upper, box_label = boxes
     dz = directions[:, 2]
-    t_ground = torch.where(dz < -1e-6, -origin_global[2] / dz.clamp(max=-1e-6), math.inf)
+    t_ground = torch.where(dz < -1e-9, -origin_global[2] / dz.clamp(max=-1e-9), math.inf)
     inv = 1.0 / torch.where(directions.abs() < 1e-9, 1e-9, directions)
     t1 = (lower.unsqueeze(0) - origin_global) * inv.unsqueeze(1)  # (r, k, 3)
     t2 = (upper.unsqueeze(0) - origin_global) * inv.unsqueeze(1)
     t_near = torch.minimum(t1, t2).amax(dim=-1)
     t_far = torch.maximum(t1, t2).amin(dim=-1)
     hits_box = (t_far >= t_near) & (t_near > 0)
-    t_box = torch.where(hits_box, t_near, math.inf)
-    t_box_min, box_index = t_box.min(dim=1)
+    t_box_min, box_index = torch.where(hits_box, t_near, math.inf).min(dim=1)
     use_box = t_box_min < t_ground
     t_hit = torch.where(use_box, t_box_min, t_ground)
     label = torch.where(use_box, box_label[box_index], _DRIVEABLE)
-    valid = t_hit < MAX_RANGE_M
-    hit = origin_global + t_hit.clamp(max=MAX_RANGE_M).unsqueeze(1) * directions
-    return hit, label, valid
+    sky = ~torch.isfinite(t_hit) | (t_hit > SKY_DEPTH_M)
+    return torch.where(sky, SKY_DEPTH_M, t_hit), torch.where(sky, SKY_LABEL, label)
 
 
-def make_frames(
-    n_frames: int, raw_points_per_frame: int, vfm_dim: int, seed: int = 0
-) -> tuple[list[PointCloud], Tensor, list[int]]:
-    """A synthetic window: per-frame clouds in their own ego, ``global_SE3_ego``, timestamps.
-
-    Returns:
-        ``clouds`` (each with about ``raw_points_per_frame`` points), ``(f, 4, 4)`` float64
-        poses, timestamps in nanoseconds; the keyframe is the middle frame.
-    """
-    generator = torch.Generator().manual_seed(seed)
-    boxes = make_boxes(generator)
-    clouds, poses, stamps = [], [], []
-    for i in range(n_frames):
-        t_s = (i - n_frames // 2) * FRAME_PERIOD_NS * 1e-9
-        yaw = YAW_RATE_RADPS * t_s
-        global_R_ego = yaw_matrix(yaw)
-        position = torch.tensor(
-            [EGO_SPEED_MPS * t_s, 0.5 * EGO_SPEED_MPS * YAW_RATE_RADPS * t_s**2, 0.0]
-        )
-        global_SE3_ego = se3_from_rotation_translation(global_R_ego, position.double())
-        sensor_ego = torch.tensor([0.0, 0.0, SENSOR_HEIGHT_M], dtype=torch.float64)
-        sensor_global = global_R_ego @ sensor_ego + position.double()
-        # Oversample rays: some miss everything (up into the sky) and are dropped.
-        n_rays = int(raw_points_per_frame * 1.5)
-        azimuth = torch.rand(n_rays, generator=generator, dtype=torch.float64) * 2 * math.pi
-        elevation = torch.deg2rad(
-            torch.rand(n_rays, generator=generator, dtype=torch.float64) * 35.0 - 25.0
-        )
-        dirs_ego = torch.stack(
-            [elevation.cos() * azimuth.cos(), elevation.cos() * azimuth.sin(), elevation.sin()],
-            dim=1,
-        )
-        dirs_global = dirs_ego @ global_R_ego.T
-        # In chunks: the slab test holds (rays, boxes, 3) float64 at once.
-        hits = [ray_cast(sensor_global, chunk, boxes) for chunk in dirs_global.split(8192)]
-        hit_global = torch.cat([h[0] for h in hits])
-        label = torch.cat([h[1] for h in hits])
-        valid = torch.cat([h[2] for h in hits])
-        hit_global, label = (
-            hit_global[valid][:raw_points_per_frame],
-            label[valid][:raw_points_per_frame],
-        )
-        points_ego = ((hit_global - position.double()) @ global_R_ego).float()
-        p = points_ego.shape[0]
-        clouds.append(
-            PointCloud(
-                points_ego=points_ego,
-                origins_ego=sensor_ego.float().expand(p, 3).contiguous(),
-                time_s=torch.zeros(p),
-                sem=label,
-                vfm=torch.randn(p, vfm_dim, generator=generator) if vfm_dim > 0 else None,
-            )
-        )
-        poses.append(global_SE3_ego)
-        stamps.append(1_600_000_000_000_000_000 + i * FRAME_PERIOD_NS)
-    return clouds, torch.stack(poses), stamps
-
-
-def make_cameras(n_cameras: int = N_CAMERAS) -> tuple[Tensor, Tensor]:
-    """A ring of cameras at 224 x 704: ``ego_SE3_cam (n, 4, 4)`` and ``intrinsics (n, 3, 3)``."""
+def make_cameras(image_hw: tuple[int, int], n_cameras: int = N_CAMERAS) -> tuple[Tensor, Tensor]:
+    """A ring of cameras (70 deg horizontal field of view each): ``ego_SE3_cam (n, 4, 4)`` and
+    ``intrinsics (n, 3, 3)`` of images of ``image_hw``, float32."""
     # Camera axes (x right, y down, z forward) of a forward-looking camera, in the ego frame.
     ego_R_cam_front = torch.tensor([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
     rotations = torch.stack(
@@ -175,20 +137,109 @@ def make_cameras(n_cameras: int = N_CAMERAS) -> tuple[Tensor, Tensor]:
             for k in range(n_cameras)
         ]
     )
-    translations = torch.tensor([0.0, 0.0, 1.6]).expand(n_cameras, 3)
-    h, w = IMAGE_HW
+    translations = torch.tensor([0.0, 0.0, CAMERA_HEIGHT_M]).expand(n_cameras, 3)
+    h, w = image_hw
     fx = 0.5 * w / math.tan(math.radians(35.0))
     intrinsics = torch.tensor([[fx, 0.0, w / 2], [0.0, fx, h / 2], [0.0, 0.0, 1.0]])
     return se3_from_rotation_translation(rotations, translations), intrinsics.expand(
         n_cameras, 3, 3
+    ).clone()
+
+
+def global_SE3_ego_at(time_s: float) -> Tensor:  # noqa: N802 (frame-named transform)
+    """The synthetic ego's pose at ``time_s`` (10 m/s, yaw rate 0.05 rad/s), float64."""
+    yaw = YAW_RATE_RADPS * time_s
+    position = torch.tensor(
+        [EGO_SPEED_MPS * time_s, 0.5 * EGO_SPEED_MPS * YAW_RATE_RADPS * time_s**2, 0.0],
+        dtype=torch.float64,
     )
+    return se3_from_rotation_translation(yaw_matrix(yaw), position)
+
+
+def make_window(
+    n_frames: int,
+    map_hw: tuple[int, int],
+    render_scale: int = 4,
+    seed: int = 0,
+) -> list[FrameObservation]:
+    """The window of ``n_frames`` keyframes around the middle one, geometry in its ego frame.
+
+    Each camera's depth and semantic maps are ray cast at ``map_hw / render_scale`` and repeated
+    up to ``map_hw`` (float16 depth and uint8 ids, as the cache stores them).
+    """
+    generator = torch.Generator().manual_seed(seed)
+    boxes = make_boxes(generator)
+    render_hw = (map_hw[0] // render_scale, map_hw[1] // render_scale)
+    ego_SE3_cam, intrinsics = make_cameras(map_hw)
+    render_K = scale_crop_intrinsics(intrinsics[0], 1.0 / render_scale, 1.0 / render_scale)
+    rows, cols = torch.meshgrid(
+        torch.arange(render_hw[0], dtype=torch.float64) + 0.5,
+        torch.arange(render_hw[1], dtype=torch.float64) + 0.5,
+        indexing="ij",
+    )
+    k = render_K.double()
+    dirs_cam = torch.stack(
+        [(cols - k[0, 2]) / k[0, 0], (rows - k[1, 2]) / k[1, 1], torch.ones_like(rows)], dim=-1
+    ).reshape(-1, 3)
+    t0 = n_frames // 2
+    ego_t0_SE3_global = se3_inverse(global_SE3_ego_at(0.0))
+    frames = []
+    for i in range(n_frames):
+        time_s = (i - t0) * FRAME_PERIOD_S
+        global_SE3_cam = se3_compose(global_SE3_ego_at(time_s), ego_SE3_cam.double())
+        depth_maps, semantic_maps = [], []
+        for cam in range(N_CAMERAS):
+            centre = global_SE3_cam[cam, :3, 3]
+            dirs_global = dirs_cam @ global_SE3_cam[cam, :3, :3].T
+            # in chunks: the slab test holds (rays, boxes, 3) float64 at once
+            cast = [cast_depth(centre, chunk, boxes) for chunk in dirs_global.split(16384)]
+            depth = torch.cat([c[0] for c in cast]).reshape(render_hw)
+            label = torch.cat([c[1] for c in cast]).reshape(render_hw)
+            depth = depth.repeat_interleave(render_scale, 0).repeat_interleave(render_scale, 1)
+            label = label.repeat_interleave(render_scale, 0).repeat_interleave(render_scale, 1)
+            depth_maps.append(depth.numpy().astype(np.float16))
+            semantic_maps.append(label.numpy().astype(np.uint8))
+        frames.append(
+            FrameObservation(
+                time_s=time_s,
+                ego_SE3_cam=se3_compose(ego_t0_SE3_global, global_SE3_cam).float(),
+                intrinsics=intrinsics,
+                image_hw=[map_hw] * N_CAMERAS,
+                cam_time_s=torch.full((N_CAMERAS,), time_s),
+                depth_m=depth_maps,
+                semantics=semantic_maps,
+            )
+        )
+    return frames
+
+
+def lifted_points_ego(frame: FrameObservation, cam: int) -> Tensor:
+    """Every pixel of one camera's depth map in ego t0 (a plain reference for the tests)."""
+    depth = torch.from_numpy(frame.depth_m[cam].astype(np.float32))
+    h, w = depth.shape
+    rows, cols = torch.meshgrid(torch.arange(h) + 0.5, torch.arange(w) + 0.5, indexing="ij")
+    k = frame.intrinsics[cam]
+    points_cam = torch.stack(
+        [(cols - k[0, 2]) / k[0, 0] * depth, (rows - k[1, 2]) / k[1, 1] * depth, depth], dim=-1
+    )
+    return se3_apply(frame.ego_SE3_cam[cam], points_cam.reshape(-1, 3))
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--frames", type=int, default=7, help="frames in the temporal window")
     parser.add_argument("--points-per-frame", type=int, default=30_000)
     parser.add_argument("--queries", type=int, default=800_000, help="queries per sample")
-    parser.add_argument("--vfm-dim", type=int, default=16, help="VFM feature width (0 = none)")
+    parser.add_argument(
+        "--map-size",
+        type=int,
+        nargs=2,
+        metavar=("W", "H"),
+        default=(1600, 900),
+        help="pseudo-label map size per camera (nuScenes: 1600 900)",
+    )
+    parser.add_argument(
+        "--render-scale", type=int, default=4, help="maps are ray cast at 1/scale, repeated up"
+    )
     parser.add_argument("--delta-m", type=float, default=DEFAULT_DELTA_M)
     parser.add_argument("--threads", type=int, default=1, help="torch.set_num_threads")
     parser.add_argument("--repeats", type=int, default=10, help="timed samples (after 1 warm-up)")
@@ -197,33 +248,33 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     torch.set_num_threads(args.threads)
-    clouds, poses, stamps = make_frames(
-        args.frames, 2 * args.points_per_frame, args.vfm_dim, seed=args.seed
-    )
-    ego_SE3_cam, intrinsics = make_cameras()
+    map_hw = (int(args.map_size[1]), int(args.map_size[0]))
+    frames = make_window(args.frames, map_hw, args.render_scale, seed=args.seed)
     t0 = args.frames // 2
+    config = SupervisionConfig(
+        source="pseudo",
+        offsets=tuple(range(-t0, args.frames - t0)),
+        points_per_frame=args.points_per_frame,
+        n_queries=args.queries,
+        delta_m=args.delta_m,
+    )
+    input_ego_SE3_cam = frames[t0].ego_SE3_cam
+    scale = INPUT_HW[1] / map_hw[1], INPUT_HW[0] / map_hw[0]
+    input_intrinsics = torch.stack(
+        [scale_crop_intrinsics(k, scale[0], scale[1]) for k in frames[t0].intrinsics]
+    )
     generator = torch.Generator().manual_seed(args.seed)
-    stages = ("subsample", "temporal", "queries", "depth")
-    stage_ms: dict[str, list[float]] = {name: [] for name in stages}
     times_ms: list[float] = []
-    n_points = 0
-    n_queries = 0
+    n_points = n_queries = 0
     for repeat in range(args.repeats + 1):
-        ticks = [time.perf_counter()]
-        frames = [subsample(c, args.points_per_frame, generator=generator) for c in clouds]
-        ticks.append(time.perf_counter())
-        window = assemble_window(frames, poses, stamps, t0)
-        ticks.append(time.perf_counter())
-        targets = generate_queries(window, args.queries, delta_m=args.delta_m, generator=generator)
-        ticks.append(time.perf_counter())
-        depth = depth_targets(frames[t0].points_ego, ego_SE3_cam, intrinsics, IMAGE_HW)
-        ticks.append(time.perf_counter())
+        start = time.perf_counter()
+        targets = build_supervision(
+            frames, t0, input_ego_SE3_cam, input_intrinsics, INPUT_HW, config, generator
+        )
         if repeat > 0:  # the first run pays one-off allocation and dispatch warm-up
-            times_ms.append((ticks[-1] - ticks[0]) * 1e3)
-            for i, name in enumerate(stages):
-                stage_ms[name].append((ticks[i + 1] - ticks[i]) * 1e3)
-        n_points, n_queries = len(window), targets.num_queries
-        del targets, depth
+            times_ms.append((time.perf_counter() - start) * 1e3)
+        n_points, n_queries = targets.num_points, int(targets.queries.shape[0])
+        del targets
     peak_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux
     return {
         "ms_per_sample": statistics.median(times_ms),
@@ -231,11 +282,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "queries": n_queries,
         "points": n_points,
         "frames": args.frames,
-        "vfm_dim": args.vfm_dim,
+        "map_size": [map_hw[1], map_hw[0]],
         "peak_mem_mb": peak_kib / 1024.0,
         "threads": torch.get_num_threads(),
         "repeats": args.repeats,
-        "stage_ms": {name: statistics.median(values) for name, values in stage_ms.items()},
         # Transparent huge pages for large CPU tensors (env var read by torch at start-up) cut
         # the page-fault cost of the ~80 MB of fresh query targets per sample.
         "thp_alloc": os.environ.get("THP_MEM_ALLOC_ENABLE", "0"),

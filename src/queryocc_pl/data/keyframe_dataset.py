@@ -20,7 +20,7 @@ from torch.utils.data import Dataset
 
 from queryocc_pl.data.batch import QueryOccSample
 from queryocc_pl.data.sampling import unpack_index
-from queryocc_pl.pseudolabels import PseudoLabelCache
+from queryocc_pl.pseudolabels.cache import PseudoLabelCache
 from queryocc_pl.supervision.builder import (
     FrameObservation,
     SupervisionConfig,

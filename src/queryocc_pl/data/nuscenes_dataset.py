@@ -24,7 +24,7 @@ from queryocc_pl.data.image_transform import ResizeCrop, normalise, read_rgb
 from queryocc_pl.data.keyframe_dataset import KeyframeDataset, pseudo_maps, sensor_to_ego_t0
 from queryocc_pl.data.nuscenes_index import CameraInfo, KeyframeInfo, NuScenesIndex
 from queryocc_pl.data.sampling import unpack_index
-from queryocc_pl.metrics.ray_origins import load_occ3d_labels, rayiou_origins_from_poses
+from queryocc_pl.occ3d import load_occ3d_labels, rayiou_origins_from_poses
 from queryocc_pl.supervision.builder import (
     FrameObservation,
     SupervisionConfig,

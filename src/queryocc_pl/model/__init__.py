@@ -16,14 +16,13 @@ from queryocc_pl.model.deformable_attention import (
     ms_deform_attn_sample,
 )
 from queryocc_pl.model.dynamic_conv import DynamicConv
-from queryocc_pl.model.encoder import FEATURE_STRIDE, ImageEncoder
+from queryocc_pl.model.encoder import ImageEncoder
 from queryocc_pl.model.lift_contract_splat import LiftContractSplat, make_depth_bins
 from queryocc_pl.model.network import QueryOccNetwork, SceneEncoding
 from queryocc_pl.model.point_encoding import FourierFeatures, PointEncoding
 from queryocc_pl.model.splat import BEVGridSpec, splat_fast, splat_reference, splat_to_grid
 
 __all__ = [
-    "FEATURE_STRIDE",
     "BEVConfig",
     "BEVGridSpec",
     "BEVProcessor",

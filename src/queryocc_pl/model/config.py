@@ -23,7 +23,7 @@ from typing import Any, Literal
 
 import yaml
 
-from queryocc_pl.supervision.depth_targets import FEATURE_STRIDES
+from queryocc_pl.geometry.strides import FEATURE_STRIDES
 
 
 @dataclass

@@ -23,6 +23,7 @@ import torch.nn.functional as F
 from jaxtyping import Bool, Float
 from torch import Tensor, nn
 
+from queryocc_pl.geometry.strides import DEFAULT_FEATURE_STRIDE
 from queryocc_pl.model.config import EncoderConfig
 from queryocc_pl.model.pretrained import (
     EncoderWeightsError,
@@ -31,7 +32,6 @@ from queryocc_pl.model.pretrained import (
 )
 
 #: The paper's feature stride (``EncoderConfig.feature_stride`` may choose 8 instead).
-FEATURE_STRIDE: Final = 16
 _FUSED_STRIDES: Final = (8, 16, 32)
 
 
@@ -184,9 +184,9 @@ class ImageEncoder(nn.Module):
             ValueError: if H or W is not divisible by 16.
         """
         b, n, _, height, width = images.shape
-        if height % FEATURE_STRIDE or width % FEATURE_STRIDE:
+        if height % DEFAULT_FEATURE_STRIDE or width % DEFAULT_FEATURE_STRIDE:
             raise ValueError(
-                f"images: H and W must be divisible by {FEATURE_STRIDE}, got {height}x{width}"
+                f"images: H and W must be divisible by {DEFAULT_FEATURE_STRIDE}, got {height}x{width}"
             )
         flat_images = images.flatten(0, 1)
         flat_mask = camera_mask.flatten()

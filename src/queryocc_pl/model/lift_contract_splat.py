@@ -26,8 +26,9 @@ from queryocc_pl.geometry import (
     uniform_depth_bins,
     unproject,
 )
+from queryocc_pl.geometry.strides import DEFAULT_FEATURE_STRIDE
 from queryocc_pl.model.config import LCSConfig
-from queryocc_pl.model.encoder import FEATURE_STRIDE, group_norm
+from queryocc_pl.model.encoder import group_norm
 from queryocc_pl.model.point_encoding import FourierFeatures, PointEncoding
 from queryocc_pl.model.splat import BEVGridSpec, splat_ranks, splat_to_grid
 
@@ -78,7 +79,7 @@ class LiftContractSplat(nn.Module):
     depth_bins_m: Tensor
 
     def __init__(
-        self, config: LCSConfig, channels: int, feature_stride: int = FEATURE_STRIDE
+        self, config: LCSConfig, channels: int, feature_stride: int = DEFAULT_FEATURE_STRIDE
     ) -> None:
         super().__init__()
         self.config = config

@@ -1,26 +1,12 @@
 """Pseudo-label caches (metric depth, semantic pseudo-labels, VFM features) and their providers.
 
-Providers with heavy dependencies (``metric3d``, ``grounded_sam``, ``dinov3``) are modules to
-import on demand; only the cache, the image selection and the resumable runner load here.
+The cache format (:mod:`.cache`) sits below the data stage, which reads it, and the providers,
+which write it: this package's namespace loads only the cache. The image selection
+(:mod:`.images`), the resumable runner (:mod:`.runner`), the providers (``lidar_depth``,
+``metric3d``, ``grounded_sam``, ``dinov3``, ``lidarseg``) and importers (``gaussianflowocc``)
+read datasets through ``queryocc_pl.data`` and are imported from their modules.
 """
 
 from queryocc_pl.pseudolabels.cache import PseudoLabelCache, PseudoLabelMissingError
-from queryocc_pl.pseudolabels.images import (
-    DatasetSelection,
-    ImageRecord,
-    PrepError,
-    select_images,
-)
-from queryocc_pl.pseudolabels.runner import ProductSpec, RunStats, run_resumable
 
-__all__ = [
-    "DatasetSelection",
-    "ImageRecord",
-    "PrepError",
-    "ProductSpec",
-    "PseudoLabelCache",
-    "PseudoLabelMissingError",
-    "RunStats",
-    "run_resumable",
-    "select_images",
-]
+__all__ = ["PseudoLabelCache", "PseudoLabelMissingError"]

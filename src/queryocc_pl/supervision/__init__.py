@@ -4,8 +4,7 @@ The one training path is :func:`queryocc_pl.supervision.builder.build_supervisio
 dataset hands it ``FrameObservation`` s already in ego t0): sources (``pseudo_source``,
 ``lidar_source``) make each frame's :class:`PointCloud`, ``subsample`` keeps N points per frame,
 ``generate_queries`` draws the balanced 4D queries, ``depth_targets`` gives the depth-bin
-targets; :class:`QueryOccLoss` combines the terms. ``temporal`` and ``lift_cameras`` are an older
-second path that only ``queryocc-bench queries`` and their tests still use (to be retired).
+targets; :class:`QueryOccLoss` combines the terms; ``queryocc-bench queries`` times the builder.
 The builder is imported from its module, not re-exported here (it imports this package).
 """
 
@@ -14,7 +13,7 @@ from queryocc_pl.supervision.depth_targets import depth_targets, pool_depth_map
 from queryocc_pl.supervision.lidar_source import label_lidar_points, min_depth_visibility
 from queryocc_pl.supervision.losses import LossOutput, QueryOccLoss
 from queryocc_pl.supervision.point_cloud import PointCloud
-from queryocc_pl.supervision.pseudo_source import lift_cameras, lift_depth_map
+from queryocc_pl.supervision.pseudo_source import lift_depth_map
 from queryocc_pl.supervision.queries import (
     DEFAULT_DELTA_M,
     QueryTargets,
@@ -22,13 +21,6 @@ from queryocc_pl.supervision.queries import (
     generate_queries,
 )
 from queryocc_pl.supervision.subsample import subsample, subsample_indices
-from queryocc_pl.supervision.temporal import (
-    TemporalWindow,
-    assemble_window,
-    move_to_t0,
-    relative_ego_pose,
-    time_offset_s,
-)
 
 __all__ = [
     "DEFAULT_DELTA_M",
@@ -36,21 +28,15 @@ __all__ = [
     "PointCloud",
     "QueryOccLoss",
     "QueryTargets",
-    "TemporalWindow",
-    "assemble_window",
     "class_weights",
     "depth_targets",
     "free_space_queries",
     "generate_queries",
     "label_lidar_points",
-    "lift_cameras",
     "lift_depth_map",
     "log_frequency_weights",
     "min_depth_visibility",
-    "move_to_t0",
     "pool_depth_map",
-    "relative_ego_pose",
     "subsample",
     "subsample_indices",
-    "time_offset_s",
 ]

@@ -19,6 +19,7 @@ import torch
 from torch import Tensor
 
 from queryocc_pl.geometry import scale_crop_intrinsics
+from queryocc_pl.geometry.strides import FEATURE_STRIDES
 from queryocc_pl.supervision import (
     DEFAULT_DELTA_M,
     PointCloud,
@@ -29,7 +30,6 @@ from queryocc_pl.supervision import (
     lift_depth_map,
     subsample,
 )
-from queryocc_pl.supervision.depth_targets import FEATURE_STRIDES
 from queryocc_pl.supervision.lidar_source import (
     DEFAULT_MIN_DEPTH_MARGIN_M,
     DEFAULT_NEIGHBOURHOOD_PX,

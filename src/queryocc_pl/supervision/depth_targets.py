@@ -24,10 +24,8 @@ from jaxtyping import Float
 from torch import Tensor
 
 from queryocc_pl.geometry import in_image, project, se3_apply, se3_inverse
+from queryocc_pl.geometry.strides import DEFAULT_FEATURE_STRIDE
 
-DEFAULT_FEATURE_STRIDE: Final[int] = 16
-#: Feature strides the encoder supports (``encoder.feature_stride`` / ``supervision.depth_stride``).
-FEATURE_STRIDES: Final[tuple[int, ...]] = (8, 16)
 #: Points nearer than this to the camera give no target (behind, or on the lens).
 MIN_TARGET_DEPTH_M: Final[float] = 0.1
 

@@ -4,8 +4,8 @@ A :class:`PointCloud` is a set of surface observations: where a point was seen (
 from where (``origins_ego``, the sensor centre, so the free ray ``o -> p`` is known), when
 (``time_s``), with which semantic label (``sem``, trained ids 0..14, -1 unknown) and, optionally,
 which VFM feature (``vfm`` with its validity ``vfm_mask``). All geometry is in one ego frame; which
-one is the caller's contract: a source returns its own frame's ego, :mod:`.temporal` moves clouds
-to ego t0.
+one is the caller's contract: the datasets hand the builder (:mod:`.builder`) every frame's
+cameras and lidar already in ego t0, so the sources return ego-t0 clouds.
 
 Dimension names: ``p`` points, ``d`` VFM feature width.
 

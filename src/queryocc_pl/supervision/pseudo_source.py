@@ -12,7 +12,6 @@ Depth is z-depth along the optical axis (Metric3D and the cache store it this wa
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from typing import Literal
 
 import numpy as np
@@ -110,53 +109,6 @@ def lift_depth_map(
         sem=sem,
         vfm=vfm_points,
     )
-
-
-def lift_cameras(
-    depth_m: Sequence[ArrayLike],
-    intrinsics: Float[Tensor, "n 3 3"],
-    ego_SE3_cam: Float[Tensor, "n 4 4"],
-    time_s: Sequence[float] | float = 0.0,
-    semantics: Sequence[ArrayLike | None] | None = None,
-    vfm: Sequence[ArrayLike | None] | None = None,
-    max_points_per_camera: int | None = None,
-    **kwargs: object,
-) -> PointCloud:
-    """Lift the depth maps of all cameras of one frame and concatenate them.
-
-    Args:
-        depth_m: ``n`` depth maps (sizes may differ per camera, e.g. AV2's portrait front camera).
-        intrinsics, ego_SE3_cam: ``(n, 3, 3)`` of each depth map's resolution, ``(n, 4, 4)``.
-        time_s: one capture time per camera, or one for all.
-        semantics, vfm: per-camera maps (entries may be ``None``) or ``None``. When only some
-            cameras have VFM features the others get ``vfm_mask`` false (``PointCloud.concat``).
-        max_points_per_camera: ``max_points`` of each :func:`lift_depth_map` call.
-        **kwargs: passed on to :func:`lift_depth_map` (``pixel_stride``, depth range, generator).
-    """
-    n = len(depth_m)
-    if intrinsics.shape[0] != n or ego_SE3_cam.shape[0] != n:
-        raise ValueError(
-            f"lift_cameras: {n} depth maps but intrinsics {tuple(intrinsics.shape)} and "
-            f"ego_SE3_cam {tuple(ego_SE3_cam.shape)}"
-        )
-    times = [float(time_s)] * n if isinstance(time_s, (int, float)) else [float(t) for t in time_s]
-    for name, seq in (("time_s", times), ("semantics", semantics), ("vfm", vfm)):
-        if seq is not None and len(seq) != n:
-            raise ValueError(f"lift_cameras: {name} has {len(seq)} entries for {n} cameras")
-    clouds = [
-        lift_depth_map(
-            depth_m[i],
-            intrinsics[i],
-            ego_SE3_cam[i],
-            time_s=times[i],
-            semantics=None if semantics is None else semantics[i],
-            vfm=None if vfm is None else vfm[i],
-            max_points=max_points_per_camera,
-            **kwargs,  # type: ignore[arg-type]
-        )
-        for i in range(n)
-    ]
-    return PointCloud.concat(clouds)
 
 
 def _check_matrix(name: str, value: object, size: int) -> None:

@@ -1,0 +1,120 @@
+"""Imports run one way (../shared/DESIGN.md, "Layout"): cli -> model -> data -> supervision, metrics
+-> geometry; nothing imports back up that chain, and ``queryocc_pl`` never imports the generator.
+
+Every ``import`` / ``from ... import`` of every module counts, those inside functions included.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+SRC = Path(__file__).resolve().parents[1] / "src"
+PACKAGE = SRC / "queryocc_pl"
+
+#: the modules at the bottom: anything may import them, they import only each other
+BASE = {"classes", "atomic_io", "console", "occ3d", "geometry"}
+#: stage -> the stages it may import (besides itself and BASE)
+ALLOWED: dict[str, set[str]] = {
+    "geometry": set(),
+    "supervision": set(),
+    "metrics": set(),
+    # the cache format sits below both the datasets (which read it) and the providers
+    "pseudolabels.cache": set(),
+    "data": {"supervision", "pseudolabels.cache"},
+    "pseudolabels": {"pseudolabels.cache", "data", "supervision"},
+    "model": {"data", "supervision", "metrics"},
+    "viz": {"data", "supervision", "metrics"},
+    "callbacks": {"model", "data", "supervision", "metrics", "viz"},
+    "bench": {"model", "data", "supervision", "metrics", "pseudolabels", "pseudolabels.cache"},
+    "cli": {
+        "model",
+        "data",
+        "supervision",
+        "metrics",
+        "pseudolabels",
+        "pseudolabels.cache",
+        "viz",
+        "callbacks",
+        "bench",
+    },
+}
+
+
+def _stage(module: str) -> str:
+    """``queryocc_pl.data.batch`` -> ``data``; the pseudo-label cache is a stage of its own."""
+    parts = module.split(".")[1:]
+    if parts[:2] == ["pseudolabels", "cache"]:
+        return "pseudolabels.cache"
+    return parts[0] if parts else ""
+
+
+def _module_name(path: Path) -> str:
+    parts = list(path.relative_to(SRC).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts = parts[:-1]
+    return ".".join(parts)
+
+
+def _imports(path: Path) -> list[tuple[int, str]]:
+    found = []
+    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+        if isinstance(node, ast.Import):
+            found += [(node.lineno, alias.name) for alias in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names = [f"{node.module}.{alias.name}" for alias in node.names]
+            # `from queryocc_pl import pseudolabels` names the submodule
+            found += [(node.lineno, name) for name in names]
+    return found
+
+
+def _violations() -> list[str]:
+    problems = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        source = _module_name(path)
+        stage = _stage(source)
+        allowed = BASE | {stage} if stage in BASE else BASE | {stage} | ALLOWED.get(stage, set())
+        for line, target in _imports(path):
+            top = target.split(".")[0]
+            where = f"{path.relative_to(SRC)}:{line}"
+            if top == "simtown":
+                problems.append(f"{where} imports the generator ({target})")
+                continue
+            if top != "queryocc_pl" or target.count(".") < 1:
+                continue
+            target_stage = _stage(target)
+            first = target.split(".")[1]
+            if not ((PACKAGE / first).is_dir() or (PACKAGE / f"{first}.py").is_file()):
+                continue  # a name of the package root (queryocc_pl.__version__)
+            if stage in BASE and target_stage not in BASE:
+                problems.append(f"{where}: base module {stage} imports {target}")
+            elif stage not in ALLOWED and stage not in BASE:
+                problems.append(f"{where}: stage {stage!r} is not in the layout table")
+            elif target_stage not in allowed:
+                problems.append(f"{where}: {stage} imports {target} (stage {target_stage})")
+    return problems
+
+
+def test_imports_run_one_way_and_never_reach_the_generator() -> None:
+    problems = _violations()
+    assert not problems, "\n".join(problems)
+
+
+def test_every_stage_folder_is_in_the_layout_table() -> None:
+    folders = {p.name for p in PACKAGE.iterdir() if (p / "__init__.py").is_file()}
+    assert folders <= set(ALLOWED) | BASE, folders - set(ALLOWED) - BASE
+
+
+@pytest.mark.parametrize(
+    ("module", "stage"),
+    [
+        ("queryocc_pl.data.batch", "data"),
+        ("queryocc_pl.pseudolabels.cache", "pseudolabels.cache"),
+        ("queryocc_pl.pseudolabels.metric3d", "pseudolabels"),
+        ("queryocc_pl.classes", "classes"),
+    ],
+)
+def test_stage_of_a_module(module: str, stage: str) -> None:
+    assert _stage(module) == stage
