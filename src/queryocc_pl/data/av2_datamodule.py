@@ -10,19 +10,19 @@ cache has them); the model's loss masks the terms whose targets are absent.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 from queryocc_pl.data.av2_dataset import LIDAR_SUPERVISION, AV2Dataset, AV2SampleConfig
 from queryocc_pl.data.av2_index import AV2_RING_CAMERAS, AV2Index, build_av2_index
 from queryocc_pl.data.base_datamodule import (
-    QueryOccDataModule,
-    pseudolabel_cache_root,
     spread_items,
 )
+from queryocc_pl.data.keyframe_datamodule import KeyframeDataModule, stage_table
 from queryocc_pl.data.nuplan_db import read_log_list
 from queryocc_pl.supervision.builder import SupervisionConfig
 
 
-class AV2DataModule(QueryOccDataModule):
+class AV2DataModule(KeyframeDataModule):
     """Argoverse 2 Sensor keyframes with their temporal window, lidar and/or pseudo-labels.
 
     Args:
@@ -30,15 +30,11 @@ class AV2DataModule(QueryOccDataModule):
         train_split, val_split, test_split: split folder names (test defaults to val).
         train_logs, val_logs, test_logs: optional log allow-lists (ids or a list file).
         keyframe_hz: keyframe rate (10 Hz sweeps subsampled; 2 Hz matches nuScenes).
-        pseudolabel_root: pseudo-label cache (default ``<root>/pseudolabels`` when it exists);
-            one the supervision reads must hold its ``manifest.json`` (else set-up fails).
-        image_size: network input ``[H, W]``.
-        supervision: how queries are made (default lidar).
         horizon_fraction: where the principal-point row lands in the crop (see ``av2_dataset``).
-        max_train_samples, max_val_samples: keep only N keyframes, spread evenly over the
-            split's scenes (quick runs).
+        supervision: how queries are made (default lidar).
         dataset_name: provenance written into each sample.
-        **loader: see :class:`QueryOccDataModule`.
+        **kwargs: the shared arguments (image size, pseudo-label cache, limits, bad samples,
+            loader): see :class:`KeyframeDataModule`.
     """
 
     def __init__(
@@ -51,38 +47,17 @@ class AV2DataModule(QueryOccDataModule):
         val_logs: str | list[str] | None = None,
         test_logs: str | list[str] | None = None,
         keyframe_hz: float = 2.0,
-        pseudolabel_root: str | None = None,
-        image_size: tuple[int, int] = (224, 704),
-        supervision: SupervisionConfig = LIDAR_SUPERVISION,
         horizon_fraction: float = 0.3,
-        max_train_samples: int | None = None,
-        max_val_samples: int | None = None,
+        supervision: SupervisionConfig = LIDAR_SUPERVISION,
         dataset_name: str = "av2",
-        batch_size: int = 4,
-        eval_batch_size: int = 1,
-        num_workers: int = 4,
-        persistent_workers: bool = True,
-        pin_memory: bool = True,
-        seed: int = 0,
+        **kwargs: Any,
     ) -> None:
-        super().__init__(
-            batch_size, eval_batch_size, num_workers, persistent_workers, pin_memory, seed
-        )
+        super().__init__(supervision=supervision, dataset_name=dataset_name, **kwargs)
         self.root = Path(root)
-        self.splits = {"train": train_split, "val": val_split, "test": test_split or val_split}
-        self.logs = {
-            "train": train_logs,
-            "val": val_logs,
-            "test": test_logs if test_split else val_logs,
-        }
+        self.splits = stage_table(train_split, val_split, test_split, test_split is not None)
+        self.logs = stage_table(train_logs, val_logs, test_logs, test_split is not None)
         self.keyframe_hz = keyframe_hz
-        self.pseudolabel_root = pseudolabel_root
-        self.image_size = (int(image_size[0]), int(image_size[1]))
-        self.supervision = supervision
         self.horizon_fraction = horizon_fraction
-        self.max_train_samples = max_train_samples
-        self.max_val_samples = max_val_samples
-        self.dataset_name = dataset_name
 
     def _index(self, stage: str) -> AV2Index:
         logs = self.logs[stage]
@@ -99,20 +74,10 @@ class AV2DataModule(QueryOccDataModule):
             )
         return index
 
-    def _dataset(self, stage: str, limit: int | None) -> AV2Dataset:
+    def _dataset(self, role: str, limit: int | None) -> AV2Dataset:
         config = AV2SampleConfig(
-            image_hw=self.image_size,
-            supervision=self.supervision,
-            pseudolabel_root=pseudolabel_cache_root(
-                self.pseudolabel_root, self.root, self.supervision
-            ),
-            seed=self.seed,
-            horizon_fraction=self.horizon_fraction,
+            **self._sample_options(self.root, role), horizon_fraction=self.horizon_fraction
         )
-        index = self._index(stage)
+        index = self._index("test" if role == "predict" else role)
         items = spread_items(len(index.keyframes), limit)
         return AV2Dataset(index, config, dataset_name=self.dataset_name, items=items)
-
-    def _split_dataset(self, role: str) -> AV2Dataset:
-        limit = self.max_train_samples if role == "train" else self.max_val_samples
-        return self._dataset("test" if role == "predict" else role, limit)

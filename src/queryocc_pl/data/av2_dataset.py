@@ -32,8 +32,15 @@ import torch
 from torch import Tensor
 
 from queryocc_pl.data.av2_index import LASERS_PER_LIDAR, AV2Index, AV2Keyframe
-from queryocc_pl.data.image_transform import ResizeCrop, normalise, read_rgb
-from queryocc_pl.data.keyframe_dataset import KeyframeDataset, pseudo_maps, sensor_to_ego_t0
+from queryocc_pl.data.image_transform import ResizeCrop, normalise
+from queryocc_pl.data.keyframe_dataset import (
+    KeyframeDataset,
+    SampleConfig,
+    camera_frame,
+    pseudo_maps,
+    read_camera_image,
+    sensor_to_ego_t0,
+)
 from queryocc_pl.data.nuscenes_index import CameraInfo
 from queryocc_pl.supervision.builder import (
     FrameObservation,
@@ -109,23 +116,16 @@ def read_av2_sweep(path: Path) -> tuple[np.ndarray, np.ndarray]:
 
 
 @dataclass(frozen=True)
-class AV2SampleConfig:
+class AV2SampleConfig(SampleConfig):
     """Per-sample options of :class:`AV2Dataset` (the datamodule builds it from its arguments).
 
     Attributes:
-        image_hw: network input ``(H, W)``.
         supervision: how queries are made; ``lidar`` is the natural source for AV2.
-        pseudolabel_root: the AV2 pseudo-label cache, or None.
-        seed: seeds the per-sample query draws.
-        min_lidar_range_m: drop returns nearer than this to their own lidar (own body, rain).
         horizon_fraction: see :func:`horizon_resize_crop`.
+        (the others: :class:`SampleConfig`)
     """
 
-    image_hw: tuple[int, int] = (224, 704)
     supervision: SupervisionConfig = LIDAR_SUPERVISION
-    pseudolabel_root: str | None = None
-    seed: int = 0
-    min_lidar_range_m: float = 1.0
     horizon_fraction: float = 0.3
 
 
@@ -147,26 +147,13 @@ class AV2Dataset(KeyframeDataset):
         dataset_name: str = "av2",
         items: list[int] | None = None,
     ) -> None:
-        self.index = index
-        self.config = config
-        self.dataset_name = dataset_name
-        self.items = list(range(len(index.keyframes))) if items is None else list(items)
-        self.root = Path(index.root)
-        self._open_cache(config.pseudolabel_root)
+        super().__init__(index, config, dataset_name, items, Path(index.root))
 
     def _frame(self, info: AV2Keyframe, t0: AV2Keyframe, t0_inv: np.ndarray) -> FrameObservation:
         sup = self.config.supervision
         cams = info.cameras
-        t0_us = t0.lidar_timestamp_ns // 1000
-        frame = FrameObservation(
-            time_s=(info.lidar_timestamp_ns - t0.lidar_timestamp_ns) * 1e-9,
-            ego_SE3_cam=torch.stack(
-                [sensor_to_ego_t0(t0_inv, c.global_SE3_ego, c.ego_SE3_cam) for c in cams]
-            ),
-            intrinsics=torch.from_numpy(np.stack([c.intrinsics for c in cams])).float(),
-            image_hw=[(c.height_px, c.width_px) for c in cams],
-            cam_time_s=torch.tensor([(c.timestamp_us - t0_us) * 1e-6 for c in cams]),
-        )
+        time_s = (info.lidar_timestamp_ns - t0.lidar_timestamp_ns) * 1e-9
+        frame = camera_frame(cams, t0_inv, time_s, t0.lidar_timestamp_ns // 1000)
         pseudo_maps(self.cache, self.cache_products, sup, cams, frame)
         if sup.uses_lidar:
             points, lidar_id = read_av2_sweep(self.root / info.lidar_filename)
@@ -182,12 +169,8 @@ class AV2Dataset(KeyframeDataset):
 
     def _input_camera(self, cam: CameraInfo) -> tuple[Tensor, Tensor]:
         """Normalised, resized/cropped image and its intrinsics."""
-        image = read_rgb(self.root / cam.filename)
-        if image.shape[:2] != (cam.height_px, cam.width_px):
-            raise ValueError(
-                f"{self.root / cam.filename}: image is {image.shape[1]}x{image.shape[0]} but "
-                f"intrinsics.feather says {cam.width_px}x{cam.height_px} for {cam.channel}"
-            )
+        recorded = f"intrinsics.feather says {cam.width_px}x{cam.height_px} for {cam.channel}"
+        image = read_camera_image(self.root / cam.filename, cam, recorded)
         h_out, w_out = self.config.image_hw
         transform = horizon_resize_crop(
             cam.width_px,

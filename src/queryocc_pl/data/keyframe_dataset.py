@@ -4,21 +4,26 @@ A dataset (nuScenes, AV2, nuPlan) provides four hooks — the reference pose of 
 :class:`FrameObservation` of any frame of the window expressed in ego t0, the input image of a
 camera with its intrinsics, and optional evaluation fields — and this base class does the rest
 identically for all of them: per-sample seeding from ``(seed, epoch, keyframe)``, the temporal
-window, :func:`build_supervision`, and the :class:`QueryOccSample`.
+window, :func:`build_supervision`, the :class:`QueryOccSample`, and the handling of samples whose
+files cannot be read (``on_bad_sample``).
 """
 
 from __future__ import annotations
 
 import logging
+import multiprocessing
 from collections.abc import Sequence
-from typing import Any
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Final, Literal
 
 import numpy as np
 import torch
 from torch import Tensor
 from torch.utils.data import Dataset
 
-from queryocc_pl.data.batch import QueryOccSample
+from queryocc_pl.data.batch import BadSample, QueryOccSample
+from queryocc_pl.data.image_transform import read_rgb
 from queryocc_pl.data.sampling import unpack_index
 from queryocc_pl.pseudolabels.cache import PseudoLabelCache
 from queryocc_pl.supervision.builder import (
@@ -28,6 +33,40 @@ from queryocc_pl.supervision.builder import (
 )
 
 log = logging.getLogger(__name__)
+
+#: Errors of one sample's files (missing/corrupt image, lidar or pseudo-label entry, a size
+#: mismatch) that ``on_bad_sample="skip"`` replaces; anything else is a bug and always raises.
+BAD_SAMPLE_ERRORS: Final[tuple[type[Exception], ...]] = (OSError, ValueError)
+#: Further items tried, in order, before a skip gives up (a whole run of bad files is a setup
+#: problem, not a bad sample).
+MAX_SUBSTITUTE_TRIES: Final[int] = 8
+
+
+@dataclass(frozen=True)
+class SampleConfig:
+    """Per-sample options every keyframe dataset has (the datamodule builds them).
+
+    Attributes:
+        image_hw: network input ``(H, W)``.
+        supervision: how queries are made.
+        pseudolabel_root: the pseudo-label cache, or None.
+        seed: seeds the per-sample query draws.
+        min_lidar_range_m: drop returns nearer than this to their lidar (the ego's own body).
+        on_bad_sample: ``raise`` stops at an unreadable sample; ``skip`` counts and logs it.
+        max_bad_samples: with ``skip``, raise once more samples than this were unreadable.
+        substitute_bad_samples: with ``skip``: replace an unreadable item by the next readable
+            one (training), or return a :class:`BadSample` marker that the collate drops
+            (evaluation and prediction: a substitute would be evaluated twice).
+    """
+
+    image_hw: tuple[int, int] = (224, 704)
+    supervision: SupervisionConfig = field(default_factory=SupervisionConfig)
+    pseudolabel_root: str | None = None
+    seed: int = 0
+    min_lidar_range_m: float = 1.0
+    on_bad_sample: Literal["raise", "skip"] = "raise"
+    max_bad_samples: int = 100
+    substitute_bad_samples: bool = True
 
 
 def sensor_to_ego_t0(
@@ -68,6 +107,33 @@ def pseudo_maps(
         frame.vfm.append(cache.read_vfm(c.filename, hw) if want_vfm else None)
 
 
+def camera_frame(
+    cams: Sequence[Any], t0_inv: np.ndarray, time_s: float, t0_us: int
+) -> FrameObservation:
+    """The camera part of a frame: ``cams`` (with ``global_SE3_ego``, ``ego_SE3_cam``,
+    ``intrinsics``, sizes and ``timestamp_us``) in the ego frame at t0, times relative to
+    ``t0_us``."""
+    return FrameObservation(
+        time_s=time_s,
+        ego_SE3_cam=torch.stack(
+            [sensor_to_ego_t0(t0_inv, c.global_SE3_ego, c.ego_SE3_cam) for c in cams]
+        ),
+        intrinsics=torch.from_numpy(np.stack([c.intrinsics for c in cams])).float(),
+        image_hw=[(c.height_px, c.width_px) for c in cams],
+        cam_time_s=torch.tensor([(c.timestamp_us - t0_us) * 1e-6 for c in cams]),
+    )
+
+
+def read_camera_image(path: Path, cam: Any, recorded: str) -> np.ndarray:
+    """The ``(h, w, 3)`` RGB image of ``cam`` at ``path``, checked against the size the dataset's
+    metadata gives (``recorded`` says where: "the tables say 1600x900"; a size of 0 there means
+    unrecorded, not checked)."""
+    image = read_rgb(path)
+    if image.shape[:2] != (cam.height_px, cam.width_px) and cam.height_px > 0:
+        raise ValueError(f"{path}: image is {image.shape[1]}x{image.shape[0]} but {recorded}")
+    return image
+
+
 def sample_seed(seed: int, epoch: int, keyframe: int) -> int:
     """The query-generation seed of one keyframe in one epoch (same in every worker and rank)."""
     return (seed * 1_000_003 + epoch * 7919 + keyframe) % (2**63)
@@ -76,21 +142,48 @@ def sample_seed(seed: int, epoch: int, keyframe: int) -> int:
 class KeyframeDataset(Dataset[QueryOccSample]):
     """Base of the keyframe datasets.
 
-    Subclasses set ``index`` (with ``keyframes`` and ``neighbour(i, offset)``), ``items`` (the
-    keyframe indices served), ``config`` (with ``seed``, ``image_hw`` and
-    ``supervision``) and ``dataset_name``, call :meth:`_open_cache`, and implement the hooks
-    below.
+    Args:
+        index: the split's keyframes (with ``keyframes`` and ``neighbour(i, offset)``).
+        config: a :class:`SampleConfig` (or a subclass of it).
+        dataset_name: written to each sample's ``dataset`` key.
+        items: keyframe indices served as items (default all); the rest of the index still
+            provides temporal neighbours (and, for nuScenes, RayIoU origins).
+        root: the folder the index's file names are relative to.
+
+    Subclasses implement the hooks below.
+
+    Raises:
+        ValueError: an unknown ``on_bad_sample``, or the pseudo source without a cache.
     """
 
-    index: Any
-    items: list[int]
-    config: Any
-    dataset_name: str
-    cache: PseudoLabelCache | None
-    cache_products: set[str]
+    def __init__(
+        self,
+        index: Any,
+        config: SampleConfig,
+        dataset_name: str,
+        items: list[int] | None,
+        root: Path,
+    ) -> None:
+        self.index = index
+        self.items = list(range(len(index.keyframes))) if items is None else list(items)
+        self.config = config
+        self.dataset_name = dataset_name
+        self.root = Path(root)
+        self._open_cache(config.pseudolabel_root)
+        if config.on_bad_sample not in ("raise", "skip"):
+            raise ValueError(
+                f"on_bad_sample must be 'raise' or 'skip', got {config.on_bad_sample!r}"
+            )
+        # shared with DataLoader workers, so the main process (and the Throughput callback)
+        # sees the count of every worker
+        self._bad_samples = multiprocessing.Value("q", 0)
 
     def __len__(self) -> int:
         return len(self.items)
+
+    def bad_sample_count(self) -> int:
+        """Samples found unreadable so far (all workers)."""
+        return int(self._bad_samples.value)
 
     def _open_cache(self, pseudolabel_root: str | None) -> None:
         """Set ``cache`` and ``cache_products`` (the manifest is read here, once, not per frame).
@@ -158,9 +251,60 @@ class KeyframeDataset(Dataset[QueryOccSample]):
         return {}
 
     # ----------------------------------------------------------------------------- sample
-    def __getitem__(self, item: int | tuple[int, int]) -> QueryOccSample:
+    def __getitem__(self, item: int | tuple[int, int]) -> QueryOccSample | BadSample:
+        """The sample at ``item``.
+
+        With ``on_bad_sample="skip"`` a sample whose files cannot be read is counted and, with
+        ``substitute_bad_samples`` (training), replaced by the next readable item
+        (deterministic: positions ``p+1, p+2, ...`` modulo the length, same epoch); without it
+        (evaluation, prediction) a :class:`BadSample` marker is returned. Past
+        ``max_bad_samples`` it raises.
+        """
         position, epoch = unpack_index(item)
-        return self._sample(position, epoch)
+        if self.config.on_bad_sample == "raise":
+            return self._sample(position, epoch)
+        if not self.config.substitute_bad_samples:
+            try:
+                return self._sample(position, epoch)
+            except BAD_SAMPLE_ERRORS as err:
+                token = self._count_bad_sample(position, err)
+                return BadSample(
+                    dataset=self.dataset_name, token=token, error=f"{type(err).__name__}: {err}"
+                )
+        tries = min(MAX_SUBSTITUTE_TRIES, len(self.items) - 1)
+        for attempt in range(tries + 1):
+            candidate = (position + attempt) % len(self.items)
+            try:
+                return self._sample(candidate, epoch)
+            except BAD_SAMPLE_ERRORS as err:
+                self._count_bad_sample(candidate, err)
+        raise RuntimeError(
+            f"{self.dataset_name}: items {position}..{position + tries} (mod {len(self.items)}) "
+            "are all unreadable; check the dataroot and the pseudo-label cache"
+        )
+
+    def _count_bad_sample(self, position: int, err: Exception) -> str:
+        """Count and log the unreadable item ``position``; its token. Raises past the limit."""
+        with self._bad_samples.get_lock():
+            self._bad_samples.value += 1
+            count = self._bad_samples.value
+        token = self.index.keyframes[self.items[position]].token
+        action = "replaced" if self.config.substitute_bad_samples else "left out"
+        log.warning(
+            "%s: bad sample %s (item %d) %s, %d so far: %s",
+            self.dataset_name,
+            token,
+            position,
+            action,
+            count,
+            err,
+        )
+        if count > self.config.max_bad_samples:
+            raise RuntimeError(
+                f"{self.dataset_name}: {count} bad samples exceed max_bad_samples="
+                f"{self.config.max_bad_samples}; last: {token}: {err}"
+            ) from err
+        return token
 
     def _sample(self, position: int, epoch: int) -> QueryOccSample:
         i = self.items[position]

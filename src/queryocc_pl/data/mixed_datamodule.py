@@ -53,12 +53,12 @@ class MixedDataModule(QueryOccDataModule):
     Args:
         datasets: the children (each a :class:`QueryOccDataModule` subclass).
         weights: sampling weight per child (default equal); normalised.
-        batch_size, eval_batch_size, num_workers, persistent_workers, pin_memory: loader
-            settings (see :class:`QueryOccDataModule`).
         samples_per_epoch: training samples per epoch over all ranks (default: the sum of the
             children's train set sizes).
-        seed: seeds the mixture stream (the children's ``seed`` seeds their query draws).
         eval_dataset: index of the child used for validation, test and predict.
+        **loader: batch sizes, workers, ``pin_memory`` and ``seed`` (which seeds the mixture
+            stream; the children's ``seed`` seeds their query draws): see
+            :class:`QueryOccDataModule`.
 
     Raises:
         ValueError: no children, a weight list of another length, negative weights, a bad
@@ -69,18 +69,11 @@ class MixedDataModule(QueryOccDataModule):
         self,
         datasets: list[QueryOccDataModule],
         weights: list[float] | None = None,
-        batch_size: int = 4,
-        eval_batch_size: int = 1,
-        num_workers: int = 4,
-        persistent_workers: bool = True,
-        pin_memory: bool = True,
         samples_per_epoch: int | None = None,
-        seed: int = 0,
         eval_dataset: int = 0,
+        **loader: Any,
     ) -> None:
-        super().__init__(
-            batch_size, eval_batch_size, num_workers, persistent_workers, pin_memory, seed
-        )
+        super().__init__(**loader)
         if not datasets:
             raise ValueError("MixedDataModule: 'datasets' is empty; give at least one datamodule")
         for i, dm in enumerate(datasets):

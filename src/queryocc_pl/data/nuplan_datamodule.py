@@ -15,13 +15,13 @@ training-style samples (lidar supervision by default).
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 from queryocc_pl.data.av2_dataset import LIDAR_SUPERVISION
 from queryocc_pl.data.base_datamodule import (
-    QueryOccDataModule,
-    pseudolabel_cache_root,
     spread_items,
 )
+from queryocc_pl.data.keyframe_datamodule import KeyframeDataModule, stage_table
 from queryocc_pl.data.nuplan_dataset import NuPlanDataset, NuPlanSampleConfig
 from queryocc_pl.data.nuplan_db import (
     NUPLAN_CAMERAS,
@@ -32,7 +32,7 @@ from queryocc_pl.data.nuplan_db import (
 from queryocc_pl.supervision.builder import SupervisionConfig
 
 
-class NuPlanDataModule(QueryOccDataModule):
+class NuPlanDataModule(KeyframeDataModule):
     """nuPlan keyframes with their temporal window, lidar and/or pseudo-labels.
 
     Args:
@@ -42,14 +42,10 @@ class NuPlanDataModule(QueryOccDataModule):
         train_logs, val_logs, test_logs: log-name allow-lists (None = every DB of the folder).
         sensor_dir: the ``sensor_blobs`` folder (relative to ``root`` or absolute).
         keyframe_hz: keyframe rate (20 Hz lidar subsampled; 2 Hz matches nuScenes).
-        pseudolabel_root: pseudo-label cache (default ``<root>/pseudolabels`` when it exists);
-            one the supervision reads must hold its ``manifest.json`` (else set-up fails).
-        image_size: network input ``[H, W]``.
         supervision: how queries are made (default lidar).
-        max_train_samples, max_val_samples: keep only N keyframes, spread evenly over the
-            split's scenes (quick runs).
         dataset_name: provenance written into each sample.
-        **loader: see :class:`QueryOccDataModule`.
+        **kwargs: the shared arguments (image size, pseudo-label cache, limits, bad samples,
+            loader): see :class:`KeyframeDataModule`.
     """
 
     def __init__(
@@ -63,37 +59,16 @@ class NuPlanDataModule(QueryOccDataModule):
         test_logs: str | list[str] | None = None,
         sensor_dir: str = "sensor_blobs",
         keyframe_hz: float = 2.0,
-        pseudolabel_root: str | None = None,
-        image_size: tuple[int, int] = (224, 704),
         supervision: SupervisionConfig = LIDAR_SUPERVISION,
-        max_train_samples: int | None = None,
-        max_val_samples: int | None = None,
         dataset_name: str = "nuplan",
-        batch_size: int = 4,
-        eval_batch_size: int = 1,
-        num_workers: int = 4,
-        persistent_workers: bool = True,
-        pin_memory: bool = True,
-        seed: int = 0,
+        **kwargs: Any,
     ) -> None:
-        super().__init__(
-            batch_size, eval_batch_size, num_workers, persistent_workers, pin_memory, seed
-        )
+        super().__init__(supervision=supervision, dataset_name=dataset_name, **kwargs)
         self.root = Path(root)
-        self.db_dirs = {"train": train_db_dir, "val": val_db_dir, "test": test_db_dir or val_db_dir}
-        self.logs = {
-            "train": train_logs,
-            "val": val_logs,
-            "test": test_logs if test_db_dir else val_logs,
-        }
+        self.db_dirs = stage_table(train_db_dir, val_db_dir, test_db_dir, test_db_dir is not None)
+        self.logs = stage_table(train_logs, val_logs, test_logs, test_db_dir is not None)
         self.sensor_dir = sensor_dir
         self.keyframe_hz = keyframe_hz
-        self.pseudolabel_root = pseudolabel_root
-        self.image_size = (int(image_size[0]), int(image_size[1]))
-        self.supervision = supervision
-        self.max_train_samples = max_train_samples
-        self.max_val_samples = max_val_samples
-        self.dataset_name = dataset_name
 
     def _index(self, stage: str) -> NuPlanIndex:
         if not self.root.is_dir():
@@ -113,19 +88,8 @@ class NuPlanDataModule(QueryOccDataModule):
             )
         return index
 
-    def _dataset(self, stage: str, limit: int | None) -> NuPlanDataset:
-        config = NuPlanSampleConfig(
-            image_hw=self.image_size,
-            supervision=self.supervision,
-            pseudolabel_root=pseudolabel_cache_root(
-                self.pseudolabel_root, self.root, self.supervision
-            ),
-            seed=self.seed,
-        )
-        index = self._index(stage)
+    def _dataset(self, role: str, limit: int | None) -> NuPlanDataset:
+        config = NuPlanSampleConfig(**self._sample_options(self.root, role))
+        index = self._index("test" if role == "predict" else role)
         items = spread_items(len(index.keyframes), limit)
         return NuPlanDataset(index, config, dataset_name=self.dataset_name, items=items)
-
-    def _split_dataset(self, role: str) -> NuPlanDataset:
-        limit = self.max_train_samples if role == "train" else self.max_val_samples
-        return self._dataset("test" if role == "predict" else role, limit)

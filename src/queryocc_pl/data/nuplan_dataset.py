@@ -23,8 +23,15 @@ import torch
 from torch import Tensor
 
 from queryocc_pl.data.av2_dataset import LIDAR_SUPERVISION
-from queryocc_pl.data.image_transform import ResizeCrop, normalise, read_rgb
-from queryocc_pl.data.keyframe_dataset import KeyframeDataset, pseudo_maps, sensor_to_ego_t0
+from queryocc_pl.data.image_transform import ResizeCrop, normalise
+from queryocc_pl.data.keyframe_dataset import (
+    KeyframeDataset,
+    SampleConfig,
+    camera_frame,
+    pseudo_maps,
+    read_camera_image,
+    sensor_to_ego_t0,
+)
 from queryocc_pl.data.nuplan_db import NuPlanIndex, NuPlanKeyframe
 from queryocc_pl.data.nuscenes_index import CameraInfo
 from queryocc_pl.supervision.builder import (
@@ -110,22 +117,15 @@ def read_nuplan_lidar(path: Path) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class NuPlanSampleConfig:
+class NuPlanSampleConfig(SampleConfig):
     """Per-sample options of :class:`NuPlanDataset` (the datamodule builds it from its arguments).
 
     Attributes:
-        image_hw: network input ``(H, W)``.
         supervision: how queries are made; ``lidar`` is the natural source for nuPlan.
-        pseudolabel_root: the nuPlan pseudo-label cache, or None.
-        seed: seeds the per-sample query draws.
-        min_lidar_range_m: drop returns nearer than this to the lidar (the ego vehicle's body).
+        (the others: :class:`SampleConfig`)
     """
 
-    image_hw: tuple[int, int] = (224, 704)
     supervision: SupervisionConfig = LIDAR_SUPERVISION
-    pseudolabel_root: str | None = None
-    seed: int = 0
-    min_lidar_range_m: float = 1.0
 
 
 class NuPlanDataset(KeyframeDataset):
@@ -145,27 +145,15 @@ class NuPlanDataset(KeyframeDataset):
         dataset_name: str = "nuplan",
         items: list[int] | None = None,
     ) -> None:
-        self.index = index
-        self.config = config
-        self.dataset_name = dataset_name
-        self.items = list(range(len(index.keyframes))) if items is None else list(items)
-        self.root = Path(index.sensor_root)
-        self._open_cache(config.pseudolabel_root)
+        super().__init__(index, config, dataset_name, items, Path(index.sensor_root))
 
     def _frame(
         self, info: NuPlanKeyframe, t0: NuPlanKeyframe, t0_inv: np.ndarray
     ) -> FrameObservation:
         sup = self.config.supervision
         cams = info.cameras
-        frame = FrameObservation(
-            time_s=(info.timestamp_us - t0.timestamp_us) * 1e-6,
-            ego_SE3_cam=torch.stack(
-                [sensor_to_ego_t0(t0_inv, c.global_SE3_ego, c.ego_SE3_cam) for c in cams]
-            ),
-            intrinsics=torch.from_numpy(np.stack([c.intrinsics for c in cams])).float(),
-            image_hw=[(c.height_px, c.width_px) for c in cams],
-            cam_time_s=torch.tensor([(c.timestamp_us - t0.timestamp_us) * 1e-6 for c in cams]),
-        )
+        time_s = (info.timestamp_us - t0.timestamp_us) * 1e-6
+        frame = camera_frame(cams, t0_inv, time_s, t0.timestamp_us)
         pseudo_maps(self.cache, self.cache_products, sup, cams, frame)
         if sup.uses_lidar:
             points = read_nuplan_lidar(self.root / info.lidar_filename)
@@ -181,12 +169,8 @@ class NuPlanDataset(KeyframeDataset):
         return frame
 
     def _input_camera(self, cam: CameraInfo) -> tuple[Tensor, Tensor]:
-        image = read_rgb(self.root / cam.filename)
-        if image.shape[:2] != (cam.height_px, cam.width_px):
-            raise ValueError(
-                f"{self.root / cam.filename}: image is {image.shape[1]}x{image.shape[0]} but table "
-                f"'camera' says {cam.width_px}x{cam.height_px} for {cam.channel}"
-            )
+        recorded = f"table 'camera' says {cam.width_px}x{cam.height_px} for {cam.channel}"
+        image = read_camera_image(self.root / cam.filename, cam, recorded)
         h_out, w_out = self.config.image_hw
         transform = ResizeCrop.fit(cam.width_px, cam.height_px, w_out, h_out)
         intrinsics = transform.intrinsics(torch.from_numpy(cam.intrinsics).float())
