@@ -46,7 +46,7 @@ def _assert_handled_failure(proc: subprocess.CompletedProcess[str], message: str
 
 def test_queryocc_bench() -> None:
     tiny = ["--frames", "1", "--points-per-frame", "200", "--queries", "200", "--repeats", "1"]
-    proc = _run("queryocc-bench", "queries", *tiny, "--vfm-dim", "0")
+    proc = _run("queryocc-bench", "queries", *tiny, "--map-size", "64", "36")
     _assert_success(proc)
     result = json.loads(proc.stdout)
     assert result["frames"] == 1
