@@ -42,6 +42,10 @@ trainer:
     - class_path: queryocc_pl.callbacks.LastCheckpoint
       init_args:
         every_n_train_steps: 100
+    # predict's files: <token>.npz (Occ3D submission, key pred) and predict_report.json, in
+    # <log dir>/predictions; kept last so that --trainer.callbacks.output_dir=DIR and
+    # --trainer.callbacks.pictures=true set it from the command line
+    - class_path: queryocc_pl.callbacks.OccupancyPredictionWriter
   # checkpoints are written to a temp file beside the target and renamed: never a truncated last
   plugins:
     - class_path: queryocc_pl.callbacks.AtomicCheckpointIO

@@ -6,6 +6,8 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
+import torch
 
 from queryocc_pl.cli.main import cli_main
 from queryocc_pl.model.lightning_module import run_report_dir
@@ -65,7 +67,29 @@ def test_demo_config_fits_and_tests(simtown_root: Path, tmp_path: Path) -> None:
     report = json.loads((report_dir / "test_metrics.json").read_text())
     for key in ("RayIoU", "RayIoU@1", "RayIoU@2", "RayIoU@4", "mIoU", "mIoU_dynamic", "IoU_geo"):
         assert key in report
-    assert report["occ_threshold"] == 0.55
+    assert report["source"] == {"command": "test", "occ_threshold": 0.55}
+
+    # a checkpoint from before the prediction writer (hyper-parameters with predict_dir /
+    # predict_pictures) still loads through the CLI; its predict_dir is ignored, with a warning
+    old = torch.load(last, weights_only=True)
+    old["hyper_parameters"].update(predict_dir=str(tmp_path / "ignored"), predict_pictures=False)
+    old_path = tmp_path / "old.ckpt"
+    torch.save(old, old_path)
+    out = tmp_path / "old-pred"
+    with pytest.warns(UserWarning, match="predict_dir=.* is ignored"):
+        cli_main(
+            [
+                "predict",
+                "--config",
+                CONFIG,
+                *_overrides(simtown_root, tmp_path),
+                f"--ckpt_path={old_path}",
+                "--trainer.limit_predict_batches=1",
+                f"--trainer.callbacks.output_dir={out}",
+            ]
+        )
+    assert len(list(out.glob("*.npz"))) == 1
+    assert not (tmp_path / "ignored").exists()
 
 
 def test_predict_writes_occ3d_submission_files(simtown_root: Path, tmp_path: Path) -> None:
@@ -76,12 +100,14 @@ def test_predict_writes_occ3d_submission_files(simtown_root: Path, tmp_path: Pat
             "--config",
             CONFIG,
             *_overrides(simtown_root, tmp_path),
-            f"--model.init_args.predict_dir={out}",
+            f"--trainer.callbacks.output_dir={out}",  # the config's last callback: the writer
             "--trainer.limit_predict_batches=1",
         ]
     )
     files = sorted(out.glob("*.npz"))
     assert len(files) == 1
+    report = json.loads((out / "predict_report.json").read_text())
+    assert report == {"num_samples": 1, "bad_samples": 0, "bad_tokens": []}
     pred = np.load(files[0])["pred"]
     assert pred.shape == (200, 200, 16)
     assert pred.dtype == np.uint8

@@ -15,6 +15,7 @@ import pytest
 import torch
 
 from queryocc_pl.bench import rayiou as bench_rayiou
+from queryocc_pl.classes import OCC3D_CLASS_NAMES
 from queryocc_pl.cli.evaluate import main
 from queryocc_pl.metrics import occupancy_iou, rayiou
 
@@ -51,12 +52,31 @@ def test_ground_truth_as_prediction_is_perfect(tmp_path, capsys):
     assert result["num_samples"] == 1
     for key in ("mIoU", "IoU_geo", "RayIoU", "RayIoU@1", "RayIoU@2", "RayIoU@4", "RayIoU_geo"):
         assert result[key] == 1.0
-    assert result["IoU_per_class"]["car"] == 1.0
-    assert result["IoU_per_class"]["bicycle"] is None  # no bicycle here: NaN -> null
-    assert result["RayIoU@1_per_class"]["manmade"] == 1.0
+    assert result["per_class"]["car"] == {
+        "IoU": 1.0,
+        "RayIoU@1": 1.0,
+        "RayIoU@2": 1.0,
+        "RayIoU@4": 1.0,
+    }
+    # no bicycle in ground truth nor prediction: undefined, null (the NaN policy)
+    assert result["per_class"]["bicycle"] == {
+        "IoU": None,
+        "RayIoU@1": None,
+        "RayIoU@2": None,
+        "RayIoU@4": None,
+    }
+    assert result["per_class"]["manmade"]["RayIoU@1"] == 1.0
+    assert result["bad_samples"] == 0  # no predict_report.json in the folder
+    assert result["source"] == {
+        "command": "eval",
+        "pred_dir": str(pred_dir),
+        "gt_root": str(GT_ROOT),
+        "num_ground_truth": 1,
+    }
     printed = capsys.readouterr().out
     assert "driveable_surface" in printed
     assert "RayIoU@4" in printed
+    assert any(line.split()[:3] == ["bicycle", "|", "-"] for line in printed.splitlines())
 
 
 @pytest.mark.parametrize("protocol", ["occ3d", "self_supervised"])
@@ -79,8 +99,17 @@ def test_perturbed_prediction_matches_the_metric_functions(tmp_path, protocol):
     assert result["RayIoU"] == pytest.approx(float(rays["RayIoU"]), abs=1e-12)
     assert 0.0 < result["RayIoU@1"] < result["RayIoU@4"] < 1.0
     assert 0.0 < result["mIoU"] < 1.0
-    if protocol == "self_supervised":
-        assert "others" not in result["RayIoU@1_per_class"]
+    for j, key in enumerate(("RayIoU@1", "RayIoU@2", "RayIoU@4")):
+        for c, name in enumerate(OCC3D_CLASS_NAMES[:17]):
+            value = result["per_class"][name][key]
+            expected = float(rays["per_class"][j, c])
+            if protocol == "self_supervised" and name in ("others", "other_flat"):
+                assert value is None  # not scored by the protocol
+            elif np.isnan(expected):
+                assert value is None
+            else:
+                assert value == expected, (name, key)
+    assert result["per_class"]["free"]["RayIoU@1"] is None
 
 
 def test_prediction_without_ground_truth_is_an_error(tmp_path, capsys):
@@ -159,6 +188,19 @@ def test_temp_files_of_an_atomic_write_are_not_predictions(tmp_path):
     assert result["num_samples"] == 1
 
 
+def test_bad_tokens_come_from_the_folders_predict_report(tmp_path, capsys):
+    pred_dir, origins = _make_inputs(tmp_path, _gt()["semantics"])
+    report = {"num_samples": 1, "bad_samples": 2, "bad_tokens": ["tokB", "tokA"]}
+    (pred_dir / "predict_report.json").write_text(json.dumps(report))
+    rc, result = _run(tmp_path, pred_dir, origins)
+    assert rc == 0
+    assert (result["num_samples"], result["bad_samples"]) == (1, 2)
+    assert result["bad_tokens"] == ["tokA", "tokB"]
+    (pred_dir / "predict_report.json").write_text("{}")
+    assert _run(tmp_path, pred_dir, origins)[0] == 2
+    assert "predict_report.json: not a predict report" in capsys.readouterr().err
+
+
 def test_unwritable_metrics_file_is_a_one_line_error(tmp_path, capsys):
     pred_dir, origins = _make_inputs(tmp_path, _gt()["semantics"])
     blocker = tmp_path / "a-file"
@@ -177,19 +219,6 @@ def test_bench_reports_timing():
     assert result["device"] == "cpu"
     assert result["ms_per_sample"] > 0
     assert 0.0 < result["RayIoU"] < 1.0
-
-
-def test_class_table_formatting():
-    from queryocc_pl.metrics.report import format_class_table
-
-    values = [float("nan")] * 18
-    values[4] = 0.5
-    table = format_class_table({"IoU": values}, {"mean": [0.5]}, class_ids=(3, 4))
-    lines = table.splitlines()
-    assert lines[0].split("|")[1].strip() == "IoU"
-    assert lines[2].split() == ["bus", "|", "-"]
-    assert lines[3].split() == ["car", "|", "50.00"]
-    assert lines[-1].split() == ["mean", "|", "50.00"]
 
 
 NUSCENES_MINI = Path(__file__).resolve().parents[1] / "data/nuscenes-mini-1sample"

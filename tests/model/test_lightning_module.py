@@ -3,15 +3,19 @@
 from __future__ import annotations
 
 import json
+import warnings
 from pathlib import Path
 
 import lightning.pytorch as pl
 import numpy as np
+import ops_synthetic
 import pytest
 import torch
 from ops_synthetic import SyntheticDataModule, _make_network_config, _make_sample
 
-from queryocc_pl.classes import TRAIN_TO_OCC3D
+from queryocc_pl.callbacks import OccupancyPredictionWriter
+from queryocc_pl.classes import OCC3D_CLASS_NAMES, TRAIN_TO_OCC3D
+from queryocc_pl.metrics.report import SCALAR_KEYS
 from queryocc_pl.model.lightning_module import NonFiniteLossError, QueryOccModule
 from queryocc_pl.supervision.losses import LossOutput
 
@@ -60,8 +64,8 @@ def test_fit_test_and_predict_through_the_trainer(tmp_path: Path) -> None:
     assert set(report["per_class"]) >= {"car", "driveable_surface", "free"}
 
     out = tmp_path / "preds"
-    module.hparams.predict_dir = str(out)
-    trainer.predict(module, datamodule=datamodule)
+    trainer.callbacks.append(OccupancyPredictionWriter(output_dir=str(out)))
+    trainer.predict(module, datamodule=datamodule, return_predictions=False)
     pred = np.load(out / "token200.npz")["pred"]
     assert pred.dtype == np.uint8
     assert pred.shape == (200, 200, 16)
@@ -124,3 +128,77 @@ def test_nonfinite_loss_skips_the_step_then_aborts(monkeypatch: pytest.MonkeyPat
     assert not optimizer.state
     with pytest.raises(NonFiniteLossError, match="2 consecutive non-finite"):
         module.training_step(batch, 1)
+
+
+def test_undefined_metrics_are_null_in_the_report_and_not_logged(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Ground truth and prediction hold only driveable_surface (the car column removed): every
+    dynamic class is absent, so mIoU_dynamic and RayIoU_dynamic are undefined (NaN) -- null in
+    test_metrics.json and absent from the logged metrics, not 0.0."""
+    make_sample = ops_synthetic._make_sample
+
+    def without_car(*args, **kwargs):  # type: ignore[no-untyped-def]
+        sample = make_sample(*args, **kwargs)
+        if sample.occ3d_semantics is not None:
+            sample.occ3d_semantics[sample.occ3d_semantics == 4] = 17
+        return sample
+
+    monkeypatch.setattr(ops_synthetic, "_make_sample", without_car)
+    ground = torch.full((1, 200, 200, 16), 17, dtype=torch.uint8)
+    ground[..., 2] = 11  # the synthetic ground layer: a perfect prediction
+    module = QueryOccModule(network=_make_network_config(), eval_protocol="occ3d")
+    monkeypatch.setattr(module, "predict_voxels", lambda scene: ground)
+    trainer = _make_trainer(tmp_path)
+    trainer.test(module, datamodule=SyntheticDataModule(n_test=1))
+    report = json.loads((Path(trainer.log_dir) / "test_metrics.json").read_text())
+    logged = trainer.logged_metrics
+    assert report["mIoU_dynamic"] is None
+    assert report["RayIoU_dynamic"] is None
+    assert "test/mIoU_dynamic" not in logged
+    assert "test/RayIoU_dynamic" not in logged
+    assert report["per_class"]["car"] == {
+        "IoU": None,
+        "RayIoU@1": None,
+        "RayIoU@2": None,
+        "RayIoU@4": None,
+    }
+    # the defined ones are logged with the report's values (driveable_surface only: 1.0)
+    assert report["mIoU"] == 1.0
+    assert report["per_class"]["driveable_surface"]["IoU"] == 1.0
+    for key in SCALAR_KEYS:
+        if report[key] is None:
+            assert f"test/{key}" not in logged, key
+        else:
+            assert float(logged[f"test/{key}"]) == pytest.approx(report[key], abs=1e-6), key
+    assert set(report["per_class"]) == set(OCC3D_CLASS_NAMES)
+
+
+def test_checkpoints_with_the_moved_predict_arguments_still_load(tmp_path: Path) -> None:
+    """``predict_dir`` / ``predict_pictures`` moved to OccupancyPredictionWriter: hyper-parameters
+    that still list them load (a warning when set), and new checkpoints no longer save them."""
+    module = QueryOccModule(network=_make_network_config())
+    assert "predict_dir" not in module.hparams
+    assert "predict_pictures" not in module.hparams
+    old = {
+        "state_dict": module.state_dict(),
+        "hyper_parameters": {
+            **module.hparams,
+            "predict_dir": "old/preds",
+            "predict_pictures": True,
+        },
+        "pytorch-lightning_version": pl.__version__,
+    }
+    path = tmp_path / "old.ckpt"
+    torch.save(old, path)
+    with pytest.warns(UserWarning, match=r"predict_dir='old/preds'\) is ignored") as caught:
+        loaded = QueryOccModule.load_from_checkpoint(path, weights_only=True)
+    assert any("OccupancyPredictionWriter; set its pictures" in str(w.message) for w in caught)
+    assert "predict_dir" not in loaded.hparams
+    for name, tensor in module.state_dict().items():
+        assert torch.equal(loaded.state_dict()[name], tensor), name
+    old["hyper_parameters"].update(predict_dir=None, predict_pictures=False)  # the old defaults
+    torch.save(old, path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        QueryOccModule.load_from_checkpoint(path, weights_only=True)

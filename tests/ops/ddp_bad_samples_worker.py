@@ -15,14 +15,13 @@ import torch
 from ops_bad_samples import BadSampleDataModule
 from ops_synthetic import _make_network_config
 
+from queryocc_pl.callbacks import OccupancyPredictionWriter
 from queryocc_pl.model.lightning_module import QueryOccModule
 
 if __name__ == "__main__":
     torch.set_num_threads(1)
     weights, out = Path(sys.argv[1]), Path(sys.argv[2])
-    module = QueryOccModule(
-        network=_make_network_config(), eval_chunk_size=320_000, predict_dir=str(out / "preds")
-    )
+    module = QueryOccModule(network=_make_network_config(), eval_chunk_size=320_000)
     module.load_state_dict(torch.load(weights, weights_only=True))
     trainer = pl.Trainer(
         accelerator="cpu",
@@ -33,6 +32,7 @@ if __name__ == "__main__":
         enable_checkpointing=False,
         enable_progress_bar=False,
         enable_model_summary=False,
+        callbacks=[OccupancyPredictionWriter(output_dir=str(out / "preds"))],
     )
     datamodule = BadSampleDataModule(ids=[200, 201, 202], bad=[201])
     trainer.test(module, datamodule=datamodule)

@@ -16,6 +16,7 @@ from ops_bad_samples import BadSampleDataModule
 from ops_synthetic import _make_network_config
 from shipped_runs import run_torchrun
 
+from queryocc_pl.callbacks import OccupancyPredictionWriter
 from queryocc_pl.data import BadSample, QueryOccSample
 from queryocc_pl.data.nuscenes_datamodule import NuScenesDataModule
 from queryocc_pl.model.lightning_module import QueryOccModule
@@ -123,13 +124,11 @@ def test_predict_writes_the_readable_samples_and_lists_the_bad_one(
 ) -> None:
     root, tokens = broken_root
     out = tmp_path / "preds"
-    module = QueryOccModule(
-        network=_make_network_config(), eval_chunk_size=320_000, predict_dir=str(out)
-    )
+    module = QueryOccModule(network=_make_network_config(), eval_chunk_size=320_000)
+    trainer = _make_trainer(tmp_path / "predict")
+    trainer.callbacks.append(OccupancyPredictionWriter(output_dir=str(out)))
     # batches of 2: the bad item shares its batch with a readable one
-    _make_trainer(tmp_path / "predict").predict(
-        module, datamodule=_make_datamodule(root, eval_batch_size=2)
-    )
+    trainer.predict(module, datamodule=_make_datamodule(root, eval_batch_size=2))
     report = json.loads((out / "predict_report.json").read_text())
     assert report == {
         "num_samples": len(tokens) - 1,

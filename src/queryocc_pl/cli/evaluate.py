@@ -14,7 +14,12 @@ Inputs:
   metrics are computed.
 
 Every prediction must have ground truth (extra ground truth is fine: a subset can be scored).
-Prints per-class tables and writes the metrics (fractions, per-class lists by class name) as JSON.
+Prints the per-class table and, with ``--out FILE``, writes the metrics report of
+:mod:`queryocc_pl.metrics.report` -- the schema of ``queryocc-cli test``'s ``test_metrics.json``
+(same keys, null for an undefined value), ``source`` = ``{"command": "eval", "pred_dir",
+"gt_root", "num_ground_truth"}``. ``bad_samples`` / ``bad_tokens`` are those of the prediction
+folder's ``predict_report.json`` (samples ``queryocc-cli predict`` could not read), none without
+one.
 Exit status: 0 on success, 2 with a one-line error on stderr for a missing or malformed input or
 an output that cannot be written.
 """
@@ -23,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -33,19 +37,18 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from queryocc_pl.atomic_io import atomic_write_text
-from queryocc_pl.classes import (
-    OCC3D_CLASS_NAMES,
-    OCC3D_EVAL_IDS,
-    OCC3D_FREE_ID,
-    SELF_SUPERVISED_EVAL_IDS,
-)
+from queryocc_pl.classes import OCC3D_FREE_ID, SELF_SUPERVISED_EVAL_IDS
 from queryocc_pl.console import add_common_arguments, configure_console_logging
 from queryocc_pl.geometry.voxel_grid import OCC3D_GRID
 from queryocc_pl.metrics.occupancy_iou import PROTOCOLS, OccupancyIoU
 from queryocc_pl.metrics.ray_origins import load_occ3d_labels
-from queryocc_pl.metrics.rayiou import RAYIOU_THRESHOLDS_M, RayIoU
-from queryocc_pl.metrics.report import format_class_table
+from queryocc_pl.metrics.rayiou import RayIoU
+from queryocc_pl.metrics.report import (
+    PREDICT_REPORT_NAME,
+    build_metrics_report,
+    format_report,
+    write_metrics_report,
+)
 
 PRED_KEYS: tuple[str, ...] = ("pred", "arr_0", "semantics")
 _EXAMPLES = 5
@@ -169,21 +172,22 @@ def _unmatched_error(tokens: list[str], gt_root: Path) -> EvaluationInputError:
     )
 
 
-def _named(values: torch.Tensor, ids: range | tuple[int, ...]) -> dict[str, float | None]:
-    out = {}
-    for c in ids:
-        value = float(values[c])
-        out[OCC3D_CLASS_NAMES[c]] = None if math.isnan(value) else value
-    return out
-
-
-def _scalar(value: torch.Tensor) -> float | None:
-    number = float(value)
-    return None if math.isnan(number) else number
+def read_bad_tokens(pred_dir: Path) -> list[str]:
+    """The ``bad_tokens`` of ``pred_dir/predict_report.json`` (none when there is no report)."""
+    path = pred_dir / PREDICT_REPORT_NAME
+    if not path.is_file():
+        return []
+    try:
+        tokens = json.loads(path.read_text())["bad_tokens"]
+    except (json.JSONDecodeError, KeyError, TypeError) as error:
+        raise EvaluationInputError(f"{path}: not a predict report ({error!r})") from error
+    if not isinstance(tokens, list) or not all(isinstance(t, str) for t in tokens):
+        raise EvaluationInputError(f"{path}: bad_tokens must be a list of sample tokens")
+    return tokens
 
 
 def evaluate(args: argparse.Namespace) -> dict[str, Any]:
-    """Run the evaluation and return the JSON-ready result."""
+    """Run the evaluation and return the metrics report (:func:`build_metrics_report`)."""
     gt_index = index_ground_truth(Path(args.gt_root))
     pred_index = index_predictions(Path(args.pred_dir))
     unmatched = [t for t in pred_index if t not in gt_index]
@@ -202,34 +206,24 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         occupancy.update(pred, gt, mask)
         if ray_metric is not None and origins_of is not None:
             ray_metric.update(pred, gt, [origins_of(token).to(device)])
-    voxel = occupancy.compute()
-    eval_ids = SELF_SUPERVISED_EVAL_IDS if args.protocol == "self_supervised" else OCC3D_EVAL_IDS
-    result: dict[str, Any] = {
-        "protocol": args.protocol,
-        "num_samples": len(pred_index),
-        "num_ground_truth": len(gt_index),
-        "mIoU": _scalar(voxel["mIoU"]),
-        "mIoU_dynamic": _scalar(voxel["mIoU_dynamic"]),
-        "IoU_geo": _scalar(voxel["IoU_geo"]),
-        "IoU_per_class": _named(voxel["per_class"], range(OCC3D_FREE_ID + 1)),
-    }
-    columns: dict[str, Any] = {"IoU": voxel["per_class"]}
-    summary = {"mean": [voxel["mIoU"]]}
-    if ray_metric is not None:
-        rays = ray_metric.compute()
-        for key in ("RayIoU", "RayIoU_dynamic", "RayIoU_geo"):
-            result[key] = _scalar(rays[key])
-        for j, tau in enumerate(RAYIOU_THRESHOLDS_M):
-            name = f"RayIoU@{tau:g}"
-            result[name] = _scalar(rays[name])
-            result[f"{name}_per_class"] = _named(rays["per_class"][j], eval_ids)
-            columns[name] = rays["per_class"][j]
-            summary["mean"].append(rays[name])
-    print(format_class_table(columns, summary, class_ids=eval_ids))
-    print(json.dumps({k: v for k, v in result.items() if not k.endswith("per_class")}, indent=2))
+    report = build_metrics_report(
+        occupancy.compute(),
+        ray_metric.compute() if ray_metric is not None else None,
+        protocol=args.protocol,
+        num_samples=len(pred_index),
+        bad_tokens=read_bad_tokens(Path(args.pred_dir)),
+        source={
+            "command": "eval",
+            "pred_dir": str(args.pred_dir),
+            "gt_root": str(args.gt_root),
+            "num_ground_truth": len(gt_index),
+        },
+    )
+    print(format_report(report))
     if args.out is not None:
-        atomic_write_text(Path(args.out), json.dumps(result, indent=2, sort_keys=True) + "\n")
-    return result
+        path = write_metrics_report(report, args.out)
+        print(f"metrics written to {path}")
+    return report
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -247,7 +241,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--nuscenes-version", default="v1.0-trainval")
     parser.add_argument("--protocol", choices=PROTOCOLS, default="occ3d")
     parser.add_argument("--device", default="cpu", help="torch device for RayIoU (cpu, cuda)")
-    parser.add_argument("--out", help="write the metrics JSON here")
+    parser.add_argument("--out", help="write the metrics report (JSON) here")
     add_common_arguments(parser)
     return parser
 

@@ -4,13 +4,15 @@ Training: one forward of the unified batch, the multi-task loss (terms whose tar
 masked by the loss), per-term and per-dataset logging, non-finite steps skipped and counted.
 Validation/test: the 640k Occ3D voxel centres are queried at t = 0 in chunks, thresholded
 (occupancy) and arg-maxed (semantics) into Occ3D labels, and fed to ``OccupancyIoU`` and
-``RayIoU``; ``test`` prints a per-class table and writes ``test_metrics.json`` into the log
-directory. ``predict`` writes Occ3D submission files ``<token>.npz`` (key ``pred``) and, with
-``predict_pictures``, ``<token>_top.png`` / ``<token>_cam.png`` (:mod:`queryocc_pl.viz`).
-Samples that could not be read (``on_bad_sample: skip``) reach evaluation only as tokens in
-``batch.bad_tokens`` (never as a substitute): ``test_metrics.json`` and the predict folder's
-``predict_report.json`` give ``num_samples`` (evaluated or written, all ranks), ``bad_samples``
-and ``bad_tokens``.
+``RayIoU``; their defined scalars are logged (``val/mIoU``, ...; undefined ones are not logged,
+see the NaN policy of :mod:`queryocc_pl.metrics.report`), and ``test`` prints the per-class table
+and writes the metrics report ``test_metrics.json`` into the run's log directory
+(:func:`run_report_dir`). ``predict_step`` returns an :class:`OccupancyPrediction` (Occ3D labels
+per token) and writes nothing: :class:`queryocc_pl.callbacks.OccupancyPredictionWriter` writes the
+submission files. Samples that could not be read (``on_bad_sample: skip``) reach evaluation only
+as tokens in ``batch.bad_tokens`` (never as a substitute): ``test_metrics.json`` gives
+``num_samples`` (evaluated, all ranks), ``bad_samples`` and ``bad_tokens``; predict passes them on
+in ``OccupancyPrediction.bad_tokens``.
 
 Checkpoints hold only tensors, containers and the network-config dataclasses (registered as
 safe globals below), so ``fit/test --ckpt_path ... --weights_only true`` loads them.
@@ -18,24 +20,22 @@ safe globals below), so ``fit/test --ckpt_path ... --weights_only true`` loads t
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Final, Literal
 
-import numpy as np
 import torch
+from jaxtyping import UInt8
 from lightning.pytorch import LightningModule
+from lightning.pytorch.callbacks import BasePredictionWriter
+from lightning.pytorch.utilities import rank_zero_warn
 from torch import Tensor
 from torchmetrics import MeanMetric
 
-from queryocc_pl.atomic_io import atomic_path, atomic_write_text
 from queryocc_pl.classes import (
-    NUM_OCC3D_CLASSES,
-    OCC3D_CLASS_NAMES,
     OCC3D_FREE_ID,
     SELF_SUPERVISED_EVAL_IDS,
     TRAIN_TO_OCC3D,
@@ -43,7 +43,12 @@ from queryocc_pl.classes import (
 from queryocc_pl.data.batch import QueryOccBatch, SkippedBatch
 from queryocc_pl.geometry import OCC3D_GRID
 from queryocc_pl.metrics import OccupancyIoU, RayIoU
-from queryocc_pl.metrics.report import format_class_table
+from queryocc_pl.metrics.report import (
+    build_metrics_report,
+    format_report,
+    loggable_scalars,
+    write_metrics_report,
+)
 from queryocc_pl.model import config as network_config_module
 from queryocc_pl.model.config import NetworkConfig
 from queryocc_pl.model.network import QueryOccNetwork, SceneEncoding
@@ -69,6 +74,22 @@ torch.serialization.add_safe_globals(
 
 class NonFiniteLossError(RuntimeError):
     """Too many consecutive training steps had a non-finite loss."""
+
+
+@dataclass
+class OccupancyPrediction:
+    """What :meth:`QueryOccModule.predict_step` returns for one batch (it writes nothing).
+
+    Attributes:
+        tokens: the sample tokens of the readable samples, in batch order.
+        labels: ``(b, 200, 200, 16)`` uint8 Occ3D labels (17 = free) of those samples, on the
+            CPU, indexed ``[x, y, z]`` (:data:`queryocc_pl.geometry.OCC3D_GRID`).
+        bad_tokens: samples of the batch that could not be read (no labels).
+    """
+
+    tokens: list[str]
+    labels: UInt8[Tensor, "b x y z"]
+    bad_tokens: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -135,9 +156,11 @@ class QueryOccModule(LightningModule):
         eval_protocol: ``self_supervised`` (the paper's 15 classes) or ``occ3d`` (classes 0-16).
         eval_chunk_size: queries decoded at a time at evaluation (bounded memory).
         max_nonfinite_steps: abort after this many consecutive non-finite losses.
-        predict_dir: where ``predict`` writes ``<token>.npz`` (default ``<log dir>/predictions``).
-        predict_pictures: also write ``<token>_top.png`` (semantic top view) and
-            ``<token>_cam.png`` (occupancy over the first camera) beside the ``.npz`` files.
+        predict_dir: deprecated and ignored (a warning when set): the prediction folder is
+            ``OccupancyPredictionWriter(output_dir=...)``'s. Accepted so that checkpoints whose
+            hyper-parameters include it still load; not saved in new ones.
+        predict_pictures: deprecated and ignored (a warning when true), as ``predict_dir``:
+            now ``OccupancyPredictionWriter(pictures=...)``.
     """
 
     def __init__(
@@ -160,7 +183,8 @@ class QueryOccModule(LightningModule):
         predict_pictures: bool = False,
     ) -> None:
         super().__init__()
-        self.save_hyperparameters()
+        self.save_hyperparameters(ignore=list(_MOVED_TO_PREDICTION_WRITER))
+        _warn_moved_arguments(predict_dir=predict_dir, predict_pictures=predict_pictures)
         self.network_config = network if network is not None else NetworkConfig()
         self.network = QueryOccNetwork(self.network_config)
         self.loss = QueryOccLoss(lambda_occ, lambda_sem, lambda_vfm, lambda_depth, class_weights)
@@ -181,8 +205,7 @@ class QueryOccModule(LightningModule):
         )
         self._nonfinite_streak = 0
         self._skip_optimizer_step = False  # set by a non-finite training step
-        self._eval_tallies: dict[str, EvalTally] = {}  # this rank's, per stage (val/test/predict)
-        self._predict_dir: Path | None = None  # set in on_predict_start
+        self._eval_tallies: dict[str, EvalTally] = {}  # this rank's, per stage (val/test)
 
     @staticmethod
     def _voxel_queries() -> Tensor:
@@ -326,30 +349,37 @@ class QueryOccModule(LightningModule):
     def test_step(self, batch: QueryOccBatch | SkippedBatch, batch_idx: int) -> None:
         self._evaluate(batch, self.test_iou, self.test_rayiou, "test")
 
-    def _metrics(self, iou: OccupancyIoU, rayiou: RayIoU) -> dict[str, Any]:
-        voxel = iou.compute()
-        ray = rayiou.compute()
-        iou.reset()
-        rayiou.reset()
-        scalars = {k: float(v) for k, v in {**voxel, **ray}.items() if k != "per_class"}
-        return {
-            "scalars": scalars,
-            "per_class_iou": voxel["per_class"].tolist(),
-            "per_class_rayiou": ray["per_class"].tolist(),
-        }
+    def _report(
+        self, tally: EvalTally, iou: OccupancyIoU | None = None, rayiou: RayIoU | None = None
+    ) -> dict[str, Any]:
+        """The metrics report of the epoch (:func:`build_metrics_report`), the metrics reset;
+        without metrics (no sample was scored) the counts only."""
+        voxel = ray = None
+        if iou is not None and rayiou is not None:
+            voxel = iou.compute()  # collective: every rank is here
+            ray = rayiou.compute()
+            iou.reset()
+            rayiou.reset()
+        return build_metrics_report(
+            voxel,
+            ray,
+            protocol=self.hparams.eval_protocol,
+            num_samples=tally.num_samples,
+            bad_tokens=tally.bad_tokens,
+            source={"command": "test", "occ_threshold": self.hparams.occ_threshold},
+        )
 
-    def _log_metrics(self, metrics: dict[str, Any], stage: str) -> None:
-        for name, value in metrics["scalars"].items():
-            self.log(
-                f"{stage}/{name}",
-                value if math.isfinite(value) else 0.0,
-                prog_bar=name in ("mIoU", "RayIoU"),
-            )
+    def _log_metrics(self, report: dict[str, Any], stage: str) -> None:
+        """Log the report's defined scalars as ``{stage}/<key>``; undefined ones (NaN, e.g.
+        ``mIoU_dynamic`` without any dynamic object) are not logged (the NaN policy)."""
+        for name, value in loggable_scalars(report).items():
+            self.log(f"{stage}/{name}", value, prog_bar=name in ("mIoU", "RayIoU"))
 
     def _end_evaluation(
         self, stage: str, iou: OccupancyIoU, rayiou: RayIoU
     ) -> tuple[EvalTally, dict[str, Any] | None]:
-        """The stage's tally over ranks and its metrics (None when no sample was evaluated).
+        """The stage's tally over ranks and its metrics report (None when no sample was
+        evaluated).
 
         Every rank takes the same branch: the tally is gathered first, and ``compute`` is
         collective. Unreadable samples were left out, not substituted, so each evaluated
@@ -377,134 +407,60 @@ class QueryOccModule(LightningModule):
         self.log(f"{stage}/bad_samples", float(len(tally.bad_tokens)))
         if tally.num_samples == 0:
             return tally, None
-        metrics = self._metrics(iou, rayiou)
-        self._log_metrics(metrics, stage)
-        return tally, metrics
+        report = self._report(tally, iou, rayiou)
+        self._log_metrics(report, stage)
+        return tally, report
 
     def on_validation_epoch_end(self) -> None:
         self._end_evaluation("val", self.val_iou, self.val_rayiou)
 
     def on_test_epoch_end(self) -> None:
-        tally, metrics = self._end_evaluation("test", self.test_iou, self.test_rayiou)
-        if metrics is None and not tally.bad_tokens:
+        tally, report = self._end_evaluation("test", self.test_iou, self.test_rayiou)
+        if report is None and not tally.bad_tokens:
             return
         # ops/DDP: trainer.log_dir broadcasts from rank 0, so every rank must ask for it
         log_dir = Path(self.trainer.log_dir or self.trainer.default_root_dir)
         if self.trainer.is_global_zero:
-            self._write_test_report(metrics, run_report_dir(self.trainer, log_dir), tally)
+            if report is None:  # every sample unreadable: the counts only
+                report = self._report(tally)
+            self._write_test_report(report, run_report_dir(self.trainer, log_dir))
 
-    def _write_test_report(
-        self, metrics: dict[str, Any] | None, log_dir: Path, tally: EvalTally
-    ) -> None:
-        """``test_metrics.json``: the scalars, ``num_samples`` (evaluated, all ranks),
-        ``bad_samples`` / ``bad_tokens`` (left out as unreadable) and the per-class table;
-        without ``metrics`` (every sample unreadable) only the counts."""
-        log_dir.mkdir(parents=True, exist_ok=True)
-        report: dict[str, Any] = {
-            **(metrics["scalars"] if metrics is not None else {}),
-            "protocol": self.hparams.eval_protocol,
-            "occ_threshold": self.hparams.occ_threshold,
-            "num_samples": tally.num_samples,
-            "bad_samples": len(tally.bad_tokens),
-            "bad_tokens": tally.bad_tokens,
-        }
-        if metrics is not None:
-            report["per_class"] = {
-                name: {
-                    "IoU": metrics["per_class_iou"][c],
-                    "RayIoU": [row[c] for row in metrics["per_class_rayiou"]] if c < 17 else None,
-                }
-                for c, name in enumerate(OCC3D_CLASS_NAMES)
-            }
-        path = log_dir / "test_metrics.json"
-        atomic_write_text(path, json.dumps(_nan_to_none(report), indent=2))
-        if metrics is not None:
-            print(format_metric_table(metrics))
+    def _write_test_report(self, report: dict[str, Any], log_dir: Path) -> None:
+        """Write ``<log_dir>/test_metrics.json`` (:func:`write_metrics_report`) and print the
+        per-class table, the unreadable samples and the file's path."""
+        path = write_metrics_report(report, log_dir / "test_metrics.json")
+        if "per_class" in report:
+            print(format_report(report))
         else:
             print("no test sample could be read: no metrics")
-        if tally.bad_tokens:
-            print(f"{len(tally.bad_tokens)} unreadable test sample(s) left out: {tally.bad_tokens}")
+        if report["bad_tokens"]:
+            print(
+                f"{report['bad_samples']} unreadable test sample(s) left out: {report['bad_tokens']}"
+            )
         print(f"test metrics written to {path}")
 
     # ------------------------------------------------------------------------------- predict
     def on_predict_start(self) -> None:
-        # ops/DDP: trainer.log_dir is a broadcast from rank 0, so it is asked once here, where
-        # every rank runs, and not per step: with uneven shards ranks run different step counts
-        self._predict_dir = Path(
-            self.hparams.predict_dir or Path(self.trainer.log_dir or ".") / "predictions"
-        )
-        self._reset_tally("predict")
-
-    def predict_step(self, batch: QueryOccBatch | SkippedBatch, batch_idx: int) -> list[str]:
-        """Write ``<token>.npz`` per sample; returns the paths written. Unreadable samples
-        (``batch.bad_tokens``) are recorded for ``predict_report.json``."""
-        tally = self._tally("predict")
-        tally.bad_tokens.extend(batch.bad_tokens)
-        if isinstance(batch, SkippedBatch):
-            return []
-        out_dir = self._predict_output_dir()
-        scene = self.encode(batch)
-        pred = self.predict_voxels(scene).cpu().numpy()
-        out_dir.mkdir(parents=True, exist_ok=True)
-        written = []
-        for token, labels in zip(batch.token, pred, strict=True):
-            path = out_dir / f"{token}.npz"
-            with atomic_path(path, suffix=".tmp.npz") as tmp:  # savez appends .npz otherwise
-                np.savez_compressed(tmp, pred=labels.astype(np.uint8))
-            written.append(str(path))
-        tally.num_samples += batch.batch_size
-        if self.hparams.get("predict_pictures", False):
-            written += self._write_predict_pictures(batch, pred, out_dir)
-        return written
-
-    def _predict_output_dir(self) -> Path:
-        """The folder of :meth:`on_predict_start`; outside ``trainer.predict`` (a direct call),
-        ``predict_dir`` or ``./predictions``."""
-        if self._predict_dir is not None:
-            return self._predict_dir
-        return Path(self.hparams.predict_dir or "predictions")
-
-    def on_predict_end(self) -> None:
-        """Write ``<predict dir>/predict_report.json`` (rank 0): ``num_samples`` written,
-        ``bad_samples`` and ``bad_tokens`` (unreadable, no ``.npz``), summed over ranks; warn
-        when some could not be written."""
-        tally = self._take_tally("predict")
-        out_dir = self._predict_output_dir()
-        if self.trainer.is_global_zero:
-            if tally.bad_tokens:
-                log.warning(
-                    "predict: %d unreadable sample(s) have no prediction (listed in %s): %s",
-                    len(tally.bad_tokens),
-                    out_dir / "predict_report.json",
-                    tally.bad_tokens,
-                )
-            report = {
-                "num_samples": tally.num_samples,
-                "bad_samples": len(tally.bad_tokens),
-                "bad_tokens": tally.bad_tokens,
-            }
-            atomic_write_text(out_dir / "predict_report.json", json.dumps(report, indent=2))
-
-    def _write_predict_pictures(
-        self, batch: QueryOccBatch, pred: np.ndarray, out_dir: Path
-    ) -> list[str]:
-        """``<token>_top.png`` and ``<token>_cam.png`` per sample (ops: predict pictures)."""
-        from queryocc_pl.viz import camera_overlay, denormalise_image, semantic_top_view, write_png
-
-        written = []
-        for i, token in enumerate(batch.token):
-            top = out_dir / f"{token}_top.png"
-            write_png(top, semantic_top_view(pred[i]))
-            cam = out_dir / f"{token}_cam.png"
-            overlay = camera_overlay(
-                denormalise_image(batch.images[i, 0]),
-                pred[i],
-                batch.intrinsics[i, 0].cpu().numpy(),
-                batch.ego_SE3_cam[i, 0].cpu().numpy(),
+        if not any(isinstance(c, BasePredictionWriter) for c in self.trainer.callbacks):
+            rank_zero_warn(
+                "predict without a prediction writer: no file is written. Add "
+                "queryocc_pl.callbacks.OccupancyPredictionWriter to trainer.callbacks "
+                "(the shipped configs have it)."
             )
-            write_png(cam, overlay)
-            written += [str(top), str(cam)]
-        return written
+
+    def predict_step(
+        self, batch: QueryOccBatch | SkippedBatch, batch_idx: int
+    ) -> OccupancyPrediction:
+        """The Occ3D labels of the batch's readable samples, on the CPU; writes nothing (see
+        :class:`queryocc_pl.callbacks.OccupancyPredictionWriter`). Unreadable samples
+        (``batch.bad_tokens``) are passed on in ``bad_tokens``."""
+        bad_tokens = list(batch.bad_tokens)
+        if isinstance(batch, SkippedBatch):
+            empty = torch.zeros(0, *OCC3D_GRID.shape, dtype=torch.uint8)
+            return OccupancyPrediction(tokens=[], labels=empty, bad_tokens=bad_tokens)
+        scene = self.encode(batch)
+        labels = self.predict_voxels(scene).cpu()
+        return OccupancyPrediction(tokens=list(batch.token), labels=labels, bad_tokens=bad_tokens)
 
     # ------------------------------------------------------------------------------- checkpoints
     def on_before_optimizer_step(self, optimizer: torch.optim.Optimizer) -> None:
@@ -549,28 +505,24 @@ class QueryOccModule(LightningModule):
         }
 
 
-def _nan_to_none(value: Any) -> Any:
-    """Strict JSON: NaN (a class that never occurs) becomes null."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _nan_to_none(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_nan_to_none(v) for v in value]
-    return value
+#: Init arguments that moved to :class:`queryocc_pl.callbacks.OccupancyPredictionWriter`, with
+#: their old defaults: still accepted (checkpoints saved before the move list them), ignored.
+_MOVED_TO_PREDICTION_WRITER: Final[dict[str, tuple[Any, str]]] = {
+    "predict_dir": (None, "output_dir"),
+    "predict_pictures": (False, "pictures"),
+}
 
 
-def format_metric_table(metrics: dict[str, Any]) -> str:
-    """Per-class IoU / RayIoU table (percent) followed by the summary scalars."""
-    rays = metrics["per_class_rayiou"]
-    columns = {
-        "IoU": metrics["per_class_iou"][: NUM_OCC3D_CLASSES - 1],
-        "RayIoU@1": rays[0],
-        "RayIoU@2": rays[1],
-        "RayIoU@4": rays[2],
-    }
-    table = format_class_table(columns)
-    summary = "\n".join(
-        f"{name:<16}{100.0 * value:8.2f}" for name, value in metrics["scalars"].items()
-    )
-    return f"{table}\n\n{summary}"
+def _warn_moved_arguments(**given: Any) -> None:
+    """Warn about each moved init argument set to something else than its old default."""
+    for name, value in given.items():
+        default, new_name = _MOVED_TO_PREDICTION_WRITER[name]
+        if value != default:
+            warnings.warn(
+                f"QueryOccModule({name}={value!r}) is ignored: predictions are written by "
+                f"queryocc_pl.callbacks.OccupancyPredictionWriter; set its {new_name} instead "
+                f"(e.g. --trainer.callbacks.{new_name}=... with the shipped configs, whose "
+                "last callback it is)",
+                UserWarning,
+                stacklevel=3,
+            )

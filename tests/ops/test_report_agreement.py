@@ -1,0 +1,129 @@
+"""One checkpoint scored two ways through the installed console scripts: ``queryocc-cli test``
+(``test_metrics.json``) and ``queryocc-cli predict`` (the config's prediction writer, no extra
+flag) followed by ``queryocc-eval --out`` give the same report keys and the same numbers, with the
+one NaN policy: an undefined value is null in both files and not logged."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+from shipped_runs import CONFIGS, demo_overrides, run_cli, tail
+
+from queryocc_pl.metrics.report import SCALAR_KEYS
+
+
+def _csv_overrides(data_root: Path, out: Path) -> list[str]:
+    """``demo.yaml`` on the tiny simtown, logging to CSV under ``out`` (readable logged values)."""
+    return [
+        "--config",
+        str(CONFIGS / "demo.yaml"),
+        *demo_overrides(data_root, out),
+        "--trainer.logger=lightning.pytorch.loggers.CSVLogger",
+        f"--trainer.logger.init_args.save_dir={out}",
+    ]
+
+
+#: After one step nearly every voxel is free at 0.5; a low threshold gives non-trivial numbers.
+SCORING = ["--model.init_args.occ_threshold=0.02"]
+
+
+def _logged(metrics_csv: Path) -> dict[str, str]:
+    """Column -> the last non-empty value of a CSVLogger ``metrics.csv``."""
+    values: dict[str, str] = {}
+    with metrics_csv.open() as f:
+        for row in csv.DictReader(f):
+            values.update({k: v for k, v in row.items() if v not in ("", None)})
+    return values
+
+
+def test_test_and_predict_then_eval_report_the_same_metrics(
+    simtown_root: Path, tmp_path: Path
+) -> None:
+    fit = run_cli(
+        [
+            "fit",
+            *_csv_overrides(simtown_root, tmp_path / "fit"),
+            "--trainer.max_steps=1",
+            "--trainer.num_sanity_val_steps=0",
+        ]
+    )
+    assert fit.returncode == 0, tail(fit)
+    (checkpoint,) = (tmp_path / "fit").rglob("last*.ckpt")
+
+    test = run_cli(
+        [
+            "test",
+            *_csv_overrides(simtown_root, tmp_path / "test"),
+            f"--ckpt_path={checkpoint}",
+            *SCORING,
+        ]
+    )
+    assert test.returncode == 0, tail(test)
+    (test_json,) = (tmp_path / "test").rglob("test_metrics.json")
+    from_test = json.loads(test_json.read_text())
+
+    predict = run_cli(
+        [
+            "predict",
+            *_csv_overrides(simtown_root, tmp_path / "pred"),
+            f"--ckpt_path={checkpoint}",
+            *SCORING,
+        ]
+    )
+    assert predict.returncode == 0, tail(predict)
+    (predict_report,) = (tmp_path / "pred").rglob("predict_report.json")
+    pred_dir = predict_report.parent
+    assert pred_dir.name == "predictions"  # <log dir>/predictions: the writer's default
+    counts = json.loads(predict_report.read_text())
+    assert counts == {"num_samples": from_test["num_samples"], "bad_samples": 0, "bad_tokens": []}
+    assert len(list(pred_dir.glob("*.npz"))) == from_test["num_samples"] == 4
+
+    eval_json = tmp_path / "eval.json"
+    evaluation = run_cli(
+        [
+            "--pred-dir",
+            str(pred_dir),
+            "--gt-root",
+            str(simtown_root / "gts"),
+            "--nuscenes-dataroot",
+            str(simtown_root),
+            "--nuscenes-version",
+            "v1.0-simtown",
+            "--protocol",
+            from_test["protocol"],
+            "--out",
+            str(eval_json),
+        ],
+        script="queryocc-eval",
+        timeout_s=300,
+    )
+    assert evaluation.returncode == 0, tail(evaluation)
+    from_eval = json.loads(eval_json.read_text())
+
+    # the same schema ...
+    assert list(from_eval) == list(from_test)
+    assert set(SCALAR_KEYS) <= set(from_test)
+    assert from_test["source"]["command"] == "test"
+    assert from_eval["source"]["command"] == "eval"
+    assert from_eval["source"]["num_ground_truth"] == 8  # both scenes' keyframes; 4 scored
+    # ... and the same numbers, exactly (integer counts, the same float64 divisions)
+    for key in ("protocol", "num_samples", "bad_samples", "bad_tokens", *SCALAR_KEYS):
+        assert from_eval[key] == from_test[key], key
+    assert from_eval["per_class"] == from_test["per_class"]
+    assert 0.0 < from_test["mIoU"] < 1.0
+    assert 0.0 < from_test["RayIoU"] < 1.0
+
+    # the NaN policy: null in both files (compared above), and logged only where defined
+    nulls = [name for name, row in from_test["per_class"].items() if None in row.values()]
+    assert "others" in nulls  # the self-supervised protocol does not score it
+    (metrics_csv,) = (tmp_path / "test").rglob("metrics.csv")
+    logged = _logged(metrics_csv)
+    for key in SCALAR_KEYS:
+        if from_test[key] is None:
+            assert f"test/{key}" not in logged, key
+        else:
+            # logged as float32 tensors by Lightning
+            assert float(logged[f"test/{key}"]) == pytest.approx(from_test[key], rel=1e-6), key
