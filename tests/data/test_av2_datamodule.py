@@ -136,9 +136,9 @@ def test_index_picks_the_nearest_image_and_poses_at_its_own_time(av2_root: Path)
     j = int(np.searchsorted(times, image_ns))
     w = (image_ns - times[j - 1]) / (times[j] - times[j - 1])
     expected = (1 - w) * poses[j - 1, :3, 3] + w * poses[j, :3, 3]  # plain linear reference
-    np.testing.assert_allclose(front.global_SE3_ego[:3, 3], expected, atol=1e-9)
+    np.testing.assert_allclose(front.world_SE3_ego[:3, 3], expected, atol=1e-9)
     assert (
-        np.linalg.norm(front.global_SE3_ego[:3, 3] - key.city_SE3_ego[:3, 3]) > 1e-3
+        np.linalg.norm(front.world_SE3_ego[:3, 3] - key.city_SE3_ego[:3, 3]) > 1e-3
     )  # the car moved
     assert front.ego_SE3_cam[2, 3] == pytest.approx(1.397967, abs=1e-6)
     assert index.ego_SE3_lidars[LOG].shape == (2, 4, 4)

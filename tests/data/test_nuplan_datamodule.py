@@ -262,7 +262,7 @@ def test_index_reads_the_real_schema(nuplan_root: Path) -> None:
     np.testing.assert_allclose(key.cameras[0].intrinsics, [[160, 0, 160], [0, 160, 90], [0, 0, 1]])
     np.testing.assert_allclose(key.cameras[0].ego_SE3_cam[:3, :3], _camera_rotation(0), atol=1e-12)
     # each camera's pose is the ego pose of its own image (the ego moved 22.5 cm since)
-    assert key.cameras[0].global_SE3_ego[0, 3] - key.global_SE3_ego[0, 3] == pytest.approx(-0.225)
+    assert key.cameras[0].world_SE3_ego[0, 3] - key.global_SE3_ego[0, 3] == pytest.approx(-0.225)
     assert index.ego_SE3_lidar[LOG][2, 3] == pytest.approx(LIDAR_HEIGHT_M)
     # 10 Hz keeps every second lidar_pc
     assert [k.timestamp_us for k in _index(nuplan_root, keyframe_hz=10.0).keyframes] == [

@@ -50,7 +50,7 @@ def test_projected_lidar_lands_inside_the_images_with_positive_depth(index) -> N
     t0_inv = np.linalg.inv(key.global_SE3_ego)
     points_ego = se3_apply(torch.from_numpy(key.ego_SE3_lidar), points_lidar)
     for cam in key.cameras:
-        ego_SE3_cam = torch.from_numpy(t0_inv @ cam.global_SE3_ego @ cam.ego_SE3_cam)
+        ego_SE3_cam = torch.from_numpy(t0_inv @ cam.world_SE3_ego @ cam.ego_SE3_cam)
         uv, depth = project(
             se3_apply(se3_inverse(ego_SE3_cam), points_ego), torch.from_numpy(cam.intrinsics)
         )

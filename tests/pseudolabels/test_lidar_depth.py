@@ -132,7 +132,7 @@ def test_real_sample_depth_agrees_with_direct_projection(real_selection) -> None
     raw = raw[np.linalg.norm(raw[:, :2], axis=1) > 1.0]
     key = record.keyframe
     cam_SE3_lidar = (
-        np.linalg.inv(cam.global_SE3_ego @ cam.ego_SE3_cam) @ key.global_SE3_ego @ key.ego_SE3_lidar
+        np.linalg.inv(cam.world_SE3_ego @ cam.ego_SE3_cam) @ key.global_SE3_ego @ key.ego_SE3_lidar
     )
     direct = _reference_depth(transform_points(cam_SE3_lidar, raw), cam.intrinsics, (900, 1600))
     np.testing.assert_allclose(depth, direct, rtol=1e-6)
@@ -172,7 +172,7 @@ def test_prep_depth_lidar_cache_lifts_back_onto_the_lidar_points(tmp_path, capsy
     )
     lifted = cloud.points_ego.double().numpy()
     raw = read_lidar_file(SAMPLE_ROOT / key.lidar_filename)[:, :3]
-    ego_cam_SE3_lidar = np.linalg.inv(cam.global_SE3_ego) @ key.global_SE3_ego @ key.ego_SE3_lidar
+    ego_cam_SE3_lidar = np.linalg.inv(cam.world_SE3_ego) @ key.global_SE3_ego @ key.ego_SE3_lidar
     lidar_ego = transform_points(ego_cam_SE3_lidar, raw)
     # Nearest original point of every lifted point: half a pixel of ray offset plus float16.
     from scipy.spatial import cKDTree

@@ -85,7 +85,7 @@ def test_prep_semantics_lidarseg_on_the_real_sample(sample_copy, tmp_path, capsy
     raw = read_lidar_file(sample_copy / key.lidar_filename)[:, :3]
     keep = np.linalg.norm(raw[:, :2], axis=1) > 1.0
     cam_SE3_lidar = (
-        np.linalg.inv(cam.global_SE3_ego @ cam.ego_SE3_cam) @ key.global_SE3_ego @ key.ego_SE3_lidar
+        np.linalg.inv(cam.world_SE3_ego @ cam.ego_SE3_cam) @ key.global_SE3_ego @ key.ego_SE3_lidar
     )
     points_cam = transform_points(cam_SE3_lidar, raw[keep])
     all_depth = sparse_depth_map(points_cam, cam.intrinsics, (900, 1600))

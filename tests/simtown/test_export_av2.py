@@ -88,7 +88,7 @@ def test_lidar_agrees_with_the_rendered_depth_of_every_camera(av2_root: Path) ->
     for cam in key.cameras:
         depth_map = cache.read_depth(cam.filename).astype(np.float32)
         cam_SE3_sweep = (
-            se3_inverse(torch.from_numpy(cam.global_SE3_ego @ cam.ego_SE3_cam)) @ city_SE3_sweep
+            se3_inverse(torch.from_numpy(cam.world_SE3_ego @ cam.ego_SE3_cam)) @ city_SE3_sweep
         )
         uv, z = project(
             se3_apply(cam_SE3_sweep.float(), torch.from_numpy(points)),

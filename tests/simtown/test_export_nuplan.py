@@ -89,7 +89,7 @@ def test_lidar_agrees_with_the_rendered_depth_of_every_camera(nuplan_root: Path)
     global_SE3_lidar = torch.from_numpy(key.global_SE3_ego @ index.ego_SE3_lidar[LOG])
     cache = PseudoLabelCache(nuplan_root / "pseudolabels")
     for cam in key.cameras:
-        cam_SE3_lidar = se3_inverse(torch.from_numpy(cam.global_SE3_ego @ cam.ego_SE3_cam))
+        cam_SE3_lidar = se3_inverse(torch.from_numpy(cam.world_SE3_ego @ cam.ego_SE3_cam))
         uv, z = project(
             se3_apply((cam_SE3_lidar @ global_SE3_lidar).float(), points_lidar),
             torch.from_numpy(cam.intrinsics).float(),

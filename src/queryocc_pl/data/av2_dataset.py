@@ -32,16 +32,14 @@ import torch
 from torch import Tensor
 
 from queryocc_pl.data.av2_index import LASERS_PER_LIDAR, AV2Index, AV2Keyframe
+from queryocc_pl.data.camera_info import CameraInfo
 from queryocc_pl.data.image_transform import ResizeCrop, normalise
 from queryocc_pl.data.keyframe_dataset import (
     KeyframeDataset,
     SampleConfig,
-    camera_frame,
-    pseudo_maps,
     read_camera_image,
     sensor_to_ego_t0,
 )
-from queryocc_pl.data.nuscenes_index import CameraInfo
 from queryocc_pl.supervision.builder import (
     FrameObservation,
     SupervisionConfig,
@@ -132,40 +130,29 @@ class AV2SampleConfig(SampleConfig):
 class AV2Dataset(KeyframeDataset):
     """Keyframes of an :class:`AV2Index` as unified samples.
 
-    Args:
-        index: the split's keyframes.
-        config: sample options.
-        dataset_name: written to each sample's ``dataset`` key.
-        items: keyframe indices served as items (default all); the others still serve as
-            temporal neighbours.
+    Arguments as :class:`KeyframeDataset` (``index`` an :class:`AV2Index`, ``config`` an
+    :class:`AV2SampleConfig`).
     """
 
-    def __init__(
-        self,
-        index: AV2Index,
-        config: AV2SampleConfig,
-        dataset_name: str = "av2",
-        items: list[int] | None = None,
-    ) -> None:
-        super().__init__(index, config, dataset_name, items, Path(index.root))
+    default_name = "av2"
 
-    def _frame(self, info: AV2Keyframe, t0: AV2Keyframe, t0_inv: np.ndarray) -> FrameObservation:
-        sup = self.config.supervision
-        cams = info.cameras
-        time_s = (info.lidar_timestamp_ns - t0.lidar_timestamp_ns) * 1e-9
-        frame = camera_frame(cams, t0_inv, time_s, t0.lidar_timestamp_ns // 1000)
-        pseudo_maps(self.cache, self.cache_products, sup, cams, frame)
-        if sup.uses_lidar:
-            points, lidar_id = read_av2_sweep(self.root / info.lidar_filename)
-            ego_SE3_lidars = self.index.ego_SE3_lidars[info.log_id]  # (2, 4, 4) up, down
-            origins = ego_SE3_lidars[lidar_id, :3, 3]
-            keep = np.linalg.norm(points - origins, axis=1) > self.config.min_lidar_range_m
-            ego_t0_SE3_ego = sensor_to_ego_t0(t0_inv, info.city_SE3_ego, np.eye(4))
-            rotation, translation = ego_t0_SE3_ego[:3, :3], ego_t0_SE3_ego[:3, 3]
-            frame.lidar_points = torch.from_numpy(points[keep]) @ rotation.T + translation
-            frame.lidar_origin = torch.from_numpy(origins[keep]).float() @ rotation.T + translation
-            frame.lidar_time_s = frame.time_s
-        return frame
+    def _files_root(self, index: AV2Index) -> Path:
+        return Path(index.root)
+
+    def _frame_time(self, info: AV2Keyframe, t0: AV2Keyframe) -> tuple[float, int]:
+        return (
+            info.lidar_timestamp_ns - t0.lidar_timestamp_ns
+        ) * 1e-9, t0.lidar_timestamp_ns // 1000
+
+    def _add_lidar(self, frame: FrameObservation, info: AV2Keyframe, t0_inv: np.ndarray) -> None:
+        points, lidar_id = read_av2_sweep(self.root / info.lidar_filename)
+        ego_SE3_lidars = self.index.ego_SE3_lidars[info.log_id]  # (2, 4, 4) up, down
+        origins = ego_SE3_lidars[lidar_id, :3, 3]
+        keep = np.linalg.norm(points - origins, axis=1) > self.config.min_lidar_range_m
+        ego_t0_SE3_ego = sensor_to_ego_t0(t0_inv, info.city_SE3_ego, np.eye(4))
+        rotation, translation = ego_t0_SE3_ego[:3, :3], ego_t0_SE3_ego[:3, 3]
+        frame.lidar_points = torch.from_numpy(points[keep]) @ rotation.T + translation
+        frame.lidar_origin = torch.from_numpy(origins[keep]).float() @ rotation.T + translation
 
     def _input_camera(self, cam: CameraInfo) -> tuple[Tensor, Tensor]:
         """Normalised, resized/cropped image and its intrinsics."""

@@ -32,7 +32,7 @@ from av2.datasets.sensor.constants import RingCameras
 from av2.geometry.geometry import quat_to_mat
 from av2.utils.io import read_ego_SE3_sensor, read_feather
 
-from queryocc_pl.data.nuscenes_index import CameraInfo
+from queryocc_pl.data.camera_info import CameraInfo
 
 log = logging.getLogger(__name__)
 
@@ -323,17 +323,15 @@ def build_av2_index(
                 image_ns = int(image.stem)
                 k, width, height = calibration[cam]
                 cams.append(
-                    CameraInfo(
-                        channel=cam,
-                        filename=image.relative_to(root).as_posix(),
-                        timestamp_us=image_ns // 1000,
-                        intrinsics=k,
-                        width_px=width,
-                        height_px=height,
-                        ego_SE3_cam=extrinsics[cam],
-                        global_SE3_ego=interpolate_pose(
-                            pose_ts, poses, image_ns, f"AV2 log {log_id} {cam} image"
-                        ),
+                    CameraInfo.from_av2(
+                        cam,
+                        image.relative_to(root).as_posix(),
+                        image_ns,
+                        k,
+                        (width, height),
+                        extrinsics[cam],
+                        interpolate_pose(pose_ts, poses, image_ns, f"AV2 log {log_id} {cam} image"),
+                        f"AV2 log {log_id} {cam} image {image.name}",
                     )
                 )
             if len(cams) < len(cameras):

@@ -110,13 +110,13 @@ def pseudo_maps(
 def camera_frame(
     cams: Sequence[Any], t0_inv: np.ndarray, time_s: float, t0_us: int
 ) -> FrameObservation:
-    """The camera part of a frame: ``cams`` (with ``global_SE3_ego``, ``ego_SE3_cam``,
+    """The camera part of a frame: ``cams`` (:class:`CameraInfo`: ``world_SE3_ego``, ``ego_SE3_cam``,
     ``intrinsics``, sizes and ``timestamp_us``) in the ego frame at t0, times relative to
     ``t0_us``."""
     return FrameObservation(
         time_s=time_s,
         ego_SE3_cam=torch.stack(
-            [sensor_to_ego_t0(t0_inv, c.global_SE3_ego, c.ego_SE3_cam) for c in cams]
+            [sensor_to_ego_t0(t0_inv, c.world_SE3_ego, c.ego_SE3_cam) for c in cams]
         ),
         intrinsics=torch.from_numpy(np.stack([c.intrinsics for c in cams])).float(),
         image_hw=[(c.height_px, c.width_px) for c in cams],
@@ -145,30 +145,35 @@ class KeyframeDataset(Dataset[QueryOccSample]):
     Args:
         index: the split's keyframes (with ``keyframes`` and ``neighbour(i, offset)``).
         config: a :class:`SampleConfig` (or a subclass of it).
-        dataset_name: written to each sample's ``dataset`` key.
+        dataset_name: written to each sample's ``dataset`` key (default the class's
+            ``default_name``).
         items: keyframe indices served as items (default all); the rest of the index still
             provides temporal neighbours (and, for nuScenes, RayIoU origins).
-        root: the folder the index's file names are relative to.
 
-    Subclasses implement the hooks below.
+    Subclasses set ``default_name`` and ``complete_cache`` and implement the hooks below.
 
     Raises:
         ValueError: an unknown ``on_bad_sample``, or the pseudo source without a cache.
     """
 
+    #: provenance when none is given
+    default_name: str = "keyframes"
+    #: a recorded pseudo-label product must cover every image (nuScenes-format caches are
+    #: complete by construction); otherwise images without one get no semantics / VFM
+    complete_cache: bool = False
+
     def __init__(
         self,
         index: Any,
         config: SampleConfig,
-        dataset_name: str,
-        items: list[int] | None,
-        root: Path,
+        dataset_name: str | None = None,
+        items: list[int] | None = None,
     ) -> None:
         self.index = index
         self.items = list(range(len(index.keyframes))) if items is None else list(items)
         self.config = config
-        self.dataset_name = dataset_name
-        self.root = Path(root)
+        self.dataset_name = self.default_name if dataset_name is None else dataset_name
+        self.root = self._files_root(index)
         self._open_cache(config.pseudolabel_root)
         if config.on_bad_sample not in ("raise", "skip"):
             raise ValueError(
@@ -234,12 +239,20 @@ class KeyframeDataset(Dataset[QueryOccSample]):
                 )
 
     # ----------------------------------------------------------------------------- hooks
+    def _files_root(self, index: Any) -> Path:
+        """The folder the index's image (and lidar) file names are relative to."""
+        raise NotImplementedError
+
     def _reference_pose(self, info: Any) -> np.ndarray:
         """``(4, 4)`` float64 world_SE3_ego of the keyframe at t0 (global or city frame)."""
         raise NotImplementedError
 
-    def _frame(self, info: Any, t0: Any, t0_inv: np.ndarray) -> FrameObservation:
-        """Frame ``info`` of the window with its geometry in the ego frame of keyframe ``t0``."""
+    def _frame_time(self, info: Any, t0: Any) -> tuple[float, int]:
+        """Frame ``info``'s reference time minus t0's, in seconds, and t0 in microseconds."""
+        raise NotImplementedError
+
+    def _add_lidar(self, frame: FrameObservation, info: Any, t0_inv: np.ndarray) -> None:
+        """Set ``frame``'s lidar points, origin(s) and time (in ego t0) from ``info``'s sweep."""
         raise NotImplementedError
 
     def _input_camera(self, cam: Any) -> tuple[Tensor, Tensor]:
@@ -305,6 +318,18 @@ class KeyframeDataset(Dataset[QueryOccSample]):
                 f"{self.config.max_bad_samples}; last: {token}: {err}"
             ) from err
         return token
+
+    def _frame(self, info: Any, t0: Any, t0_inv: np.ndarray) -> FrameObservation:
+        """Frame ``info`` of the window with its geometry in the ego frame of keyframe ``t0``:
+        cameras, pseudo-label maps, and the lidar sweep when the supervision uses it."""
+        sup = self.config.supervision
+        time_s, t0_us = self._frame_time(info, t0)
+        frame = camera_frame(info.cameras, t0_inv, time_s, t0_us)
+        pseudo_maps(self.cache, self.cache_products, sup, info.cameras, frame, self.complete_cache)
+        if sup.uses_lidar:
+            self._add_lidar(frame, info, t0_inv)
+            frame.lidar_time_s = frame.time_s
+        return frame
 
     def _sample(self, position: int, epoch: int) -> QueryOccSample:
         i = self.items[position]

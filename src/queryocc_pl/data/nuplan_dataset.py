@@ -23,17 +23,15 @@ import torch
 from torch import Tensor
 
 from queryocc_pl.data.av2_dataset import LIDAR_SUPERVISION
+from queryocc_pl.data.camera_info import CameraInfo
 from queryocc_pl.data.image_transform import ResizeCrop, normalise
 from queryocc_pl.data.keyframe_dataset import (
     KeyframeDataset,
     SampleConfig,
-    camera_frame,
-    pseudo_maps,
     read_camera_image,
     sensor_to_ego_t0,
 )
 from queryocc_pl.data.nuplan_db import NuPlanIndex, NuPlanKeyframe
-from queryocc_pl.data.nuscenes_index import CameraInfo
 from queryocc_pl.supervision.builder import (
     FrameObservation,
     SupervisionConfig,
@@ -131,42 +129,28 @@ class NuPlanSampleConfig(SampleConfig):
 class NuPlanDataset(KeyframeDataset):
     """Keyframes of a :class:`NuPlanIndex` as unified samples.
 
-    Args:
-        index: the split's keyframes.
-        config: sample options.
-        dataset_name: written to each sample's ``dataset`` key.
-        items: keyframe indices served as items (default all).
+    Arguments as :class:`KeyframeDataset` (``index`` a :class:`NuPlanIndex`, ``config`` a
+    :class:`NuPlanSampleConfig`).
     """
 
-    def __init__(
-        self,
-        index: NuPlanIndex,
-        config: NuPlanSampleConfig,
-        dataset_name: str = "nuplan",
-        items: list[int] | None = None,
-    ) -> None:
-        super().__init__(index, config, dataset_name, items, Path(index.sensor_root))
+    default_name = "nuplan"
 
-    def _frame(
-        self, info: NuPlanKeyframe, t0: NuPlanKeyframe, t0_inv: np.ndarray
-    ) -> FrameObservation:
-        sup = self.config.supervision
-        cams = info.cameras
-        time_s = (info.timestamp_us - t0.timestamp_us) * 1e-6
-        frame = camera_frame(cams, t0_inv, time_s, t0.timestamp_us)
-        pseudo_maps(self.cache, self.cache_products, sup, cams, frame)
-        if sup.uses_lidar:
-            points = read_nuplan_lidar(self.root / info.lidar_filename)
-            points = points[np.linalg.norm(points, axis=1) > self.config.min_lidar_range_m]
-            ego_t0_SE3_lidar = sensor_to_ego_t0(
-                t0_inv, info.global_SE3_ego, self.index.ego_SE3_lidar[info.log_name]
-            )
-            frame.lidar_points = (
-                torch.from_numpy(points) @ ego_t0_SE3_lidar[:3, :3].T + ego_t0_SE3_lidar[:3, 3]
-            )
-            frame.lidar_origin = ego_t0_SE3_lidar[:3, 3].clone()
-            frame.lidar_time_s = frame.time_s
-        return frame
+    def _files_root(self, index: NuPlanIndex) -> Path:
+        return Path(index.sensor_root)
+
+    def _frame_time(self, info: NuPlanKeyframe, t0: NuPlanKeyframe) -> tuple[float, int]:
+        return (info.timestamp_us - t0.timestamp_us) * 1e-6, t0.timestamp_us
+
+    def _add_lidar(self, frame: FrameObservation, info: NuPlanKeyframe, t0_inv: np.ndarray) -> None:
+        points = read_nuplan_lidar(self.root / info.lidar_filename)
+        points = points[np.linalg.norm(points, axis=1) > self.config.min_lidar_range_m]
+        ego_t0_SE3_lidar = sensor_to_ego_t0(
+            t0_inv, info.global_SE3_ego, self.index.ego_SE3_lidar[info.log_name]
+        )
+        frame.lidar_points = (
+            torch.from_numpy(points) @ ego_t0_SE3_lidar[:3, :3].T + ego_t0_SE3_lidar[:3, 3]
+        )
+        frame.lidar_origin = ego_t0_SE3_lidar[:3, 3].clone()
 
     def _input_camera(self, cam: CameraInfo) -> tuple[Tensor, Tensor]:
         recorded = f"table 'camera' says {cam.width_px}x{cam.height_px} for {cam.channel}"

@@ -34,7 +34,7 @@ import numpy as np
 import yaml
 from pyquaternion import Quaternion
 
-from queryocc_pl.data.nuscenes_index import CameraInfo
+from queryocc_pl.data.camera_info import CameraInfo
 
 log = logging.getLogger(__name__)
 
@@ -376,15 +376,15 @@ def _index_log(db: NuPlanLogDB, index: NuPlanIndex, stride: int, channels: tuple
                 break
             _, intrinsics, width, height, ego_SE3_cam = cameras[c]
             cams.append(
-                CameraInfo(
-                    channel=c,
-                    filename=files[j],
-                    timestamp_us=int(times[j]),
-                    intrinsics=intrinsics,
-                    width_px=width,
-                    height_px=height,
-                    ego_SE3_cam=ego_SE3_cam,
-                    global_SE3_ego=poses[j],
+                CameraInfo.from_nuplan(
+                    c,
+                    files[j],
+                    int(times[j]),
+                    intrinsics,
+                    (width, height),
+                    ego_SE3_cam,
+                    poses[j],
+                    f"nuPlan log {name} {c} image {files[j]}",
                 )
             )
         if len(cams) < len(channels):

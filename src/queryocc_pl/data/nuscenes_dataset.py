@@ -17,16 +17,15 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from queryocc_pl.data.camera_info import CameraInfo
 from queryocc_pl.data.image_transform import ResizeCrop, normalise
 from queryocc_pl.data.keyframe_dataset import (
     KeyframeDataset,
     SampleConfig,
-    camera_frame,
-    pseudo_maps,
     read_camera_image,
     sensor_to_ego_t0,
 )
-from queryocc_pl.data.nuscenes_index import CameraInfo, KeyframeInfo, NuScenesIndex
+from queryocc_pl.data.nuscenes_index import KeyframeInfo, NuScenesIndex
 from queryocc_pl.occ3d import load_occ3d_labels, rayiou_origins_from_poses
 from queryocc_pl.supervision.builder import (
     FrameObservation,
@@ -73,41 +72,26 @@ class NuScenesSampleConfig(SampleConfig):
 class NuScenesDataset(KeyframeDataset):
     """Keyframes of a :class:`NuScenesIndex` as unified samples.
 
-    Args:
-        index: the split's keyframes.
-        config: sample options.
-        dataset_name: written to each sample's ``dataset`` key.
-        items: keyframe indices served as items (default all); the rest of the index still
-            provides temporal neighbours and RayIoU origins.
+    Arguments as :class:`KeyframeDataset` (``index`` a :class:`NuScenesIndex`, ``config`` a
+    :class:`NuScenesSampleConfig`).
     """
 
-    def __init__(
-        self,
-        index: NuScenesIndex,
-        config: NuScenesSampleConfig,
-        dataset_name: str = "nuscenes",
-        items: list[int] | None = None,
-    ) -> None:
-        super().__init__(index, config, dataset_name, items, Path(index.dataroot))
+    default_name = "nuscenes"
+    complete_cache = True
 
-    # ----------------------------------------------------------------------------- geometry
-    def _frame(self, info: KeyframeInfo, t0: KeyframeInfo, t0_inv: np.ndarray) -> FrameObservation:
-        sup = self.config.supervision
-        cams = info.cameras
-        time_s = (info.timestamp_us - t0.timestamp_us) * 1e-6
-        frame = camera_frame(cams, t0_inv, time_s, t0.timestamp_us)
-        # nuScenes-format caches are complete by construction: a recorded product must cover
-        # every image
-        pseudo_maps(self.cache, self.cache_products, sup, cams, frame, require_all=True)
-        if sup.uses_lidar:
-            points = read_nuscenes_lidar(self.root / info.lidar_filename)
-            points = points[np.linalg.norm(points[:, :2], axis=1) > self.config.min_lidar_range_m]
-            ego_t0_SE3_lidar = sensor_to_ego_t0(t0_inv, info.global_SE3_ego, info.ego_SE3_lidar)
-            pts = torch.from_numpy(points).float()
-            frame.lidar_points = pts @ ego_t0_SE3_lidar[:3, :3].T + ego_t0_SE3_lidar[:3, 3]
-            frame.lidar_origin = ego_t0_SE3_lidar[:3, 3].clone()
-            frame.lidar_time_s = frame.time_s
-        return frame
+    def _files_root(self, index: NuScenesIndex) -> Path:
+        return Path(index.dataroot)
+
+    def _frame_time(self, info: KeyframeInfo, t0: KeyframeInfo) -> tuple[float, int]:
+        return (info.timestamp_us - t0.timestamp_us) * 1e-6, t0.timestamp_us
+
+    def _add_lidar(self, frame: FrameObservation, info: KeyframeInfo, t0_inv: np.ndarray) -> None:
+        points = read_nuscenes_lidar(self.root / info.lidar_filename)
+        points = points[np.linalg.norm(points[:, :2], axis=1) > self.config.min_lidar_range_m]
+        ego_t0_SE3_lidar = sensor_to_ego_t0(t0_inv, info.global_SE3_ego, info.ego_SE3_lidar)
+        pts = torch.from_numpy(points).float()
+        frame.lidar_points = pts @ ego_t0_SE3_lidar[:3, :3].T + ego_t0_SE3_lidar[:3, 3]
+        frame.lidar_origin = ego_t0_SE3_lidar[:3, 3].clone()
 
     def _input_camera(self, cam: CameraInfo) -> tuple[Tensor, Tensor]:
         """Normalised, resized/cropped image and its intrinsics."""

@@ -13,7 +13,8 @@ from pathlib import Path
 from typing import Any, Final
 
 import numpy as np
-from pyquaternion import Quaternion
+
+from queryocc_pl.data.camera_info import CameraInfo, se3_from_translation_quaternion
 
 NUSCENES_CAMERAS: Final[tuple[str, ...]] = (
     "CAM_FRONT",
@@ -24,39 +25,6 @@ NUSCENES_CAMERAS: Final[tuple[str, ...]] = (
     "CAM_BACK_RIGHT",
 )
 LIDAR_CHANNEL: Final[str] = "LIDAR_TOP"
-
-
-def _se3(translation: Any, rotation_wxyz: Any, what: str) -> np.ndarray:
-    translation = np.asarray(translation, dtype=np.float64)
-    rotation = np.asarray(rotation_wxyz, dtype=np.float64)
-    if translation.shape != (3,) or rotation.shape != (4,):
-        raise ValueError(
-            f"{what}: expected translation (3,) and rotation (4,), got {translation.shape}, {rotation.shape}"
-        )
-    if not (np.isfinite(translation).all() and np.isfinite(rotation).all()):
-        raise ValueError(
-            f"{what}: non-finite pose or calibration {translation.tolist()}, {rotation.tolist()}"
-        )
-    if not 0.5 < np.linalg.norm(rotation) < 1.5:
-        raise ValueError(f"{what}: rotation quaternion is not unit-norm: {rotation.tolist()}")
-    out = np.eye(4)
-    out[:3, :3] = Quaternion(rotation).rotation_matrix
-    out[:3, 3] = translation
-    return out
-
-
-@dataclass(frozen=True)
-class CameraInfo:
-    """One camera image of a keyframe. Poses are float64 4x4."""
-
-    channel: str
-    filename: str  # relative to the dataroot; also the pseudo-label cache key
-    timestamp_us: int
-    intrinsics: np.ndarray  # (3, 3) px of the stored image
-    width_px: int
-    height_px: int
-    ego_SE3_cam: np.ndarray
-    global_SE3_ego: np.ndarray  # ego pose at this image's timestamp
 
 
 @dataclass(frozen=True)
@@ -110,19 +78,7 @@ def _camera_info(nusc: Any, sd_token: str, sample_token: str) -> CameraInfo:
     what = f"sample {sample_token} sample_data {sd_token} ({sd['channel']})"
     calib = _record(nusc, "calibrated_sensor", sd["calibrated_sensor_token"], what)
     pose = _record(nusc, "ego_pose", sd["ego_pose_token"], what)
-    intrinsics = np.asarray(calib["camera_intrinsic"], dtype=np.float64)
-    if intrinsics.shape != (3, 3) or not np.isfinite(intrinsics).all() or intrinsics[0, 0] <= 0:
-        raise ValueError(f"{what}: invalid camera_intrinsic {calib['camera_intrinsic']!r}")
-    return CameraInfo(
-        channel=sd["channel"],
-        filename=sd["filename"],
-        timestamp_us=int(sd["timestamp"]),
-        intrinsics=intrinsics,
-        width_px=int(sd["width"]),
-        height_px=int(sd["height"]),
-        ego_SE3_cam=_se3(calib["translation"], calib["rotation"], f"{what} calibration"),
-        global_SE3_ego=_se3(pose["translation"], pose["rotation"], f"{what} ego pose"),
-    )
+    return CameraInfo.from_nuscenes(sd, calib, pose, what)
 
 
 def build_nuscenes_index(
@@ -177,10 +133,12 @@ def build_nuscenes_index(
                     index_in_scene=len(indices) - 1,
                     timestamp_us=int(sample["timestamp"]),
                     lidar_filename=lidar_sd["filename"],
-                    ego_SE3_lidar=_se3(
+                    ego_SE3_lidar=se3_from_translation_quaternion(
                         calib["translation"], calib["rotation"], f"{what} calibration"
                     ),
-                    global_SE3_ego=_se3(pose["translation"], pose["rotation"], f"{what} ego pose"),
+                    global_SE3_ego=se3_from_translation_quaternion(
+                        pose["translation"], pose["rotation"], f"{what} ego pose"
+                    ),
                     cameras=tuple(_camera_info(nusc, sample["data"][c], token) for c in cameras),
                     lidarseg_filename=lidarseg.get(lidar_token),
                 )

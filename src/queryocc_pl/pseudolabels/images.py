@@ -17,9 +17,9 @@ from typing import Any
 
 import numpy as np
 
+from queryocc_pl.data.camera_info import CameraInfo
 from queryocc_pl.data.nuscenes_index import (
     NUSCENES_CAMERAS,
-    CameraInfo,
     KeyframeInfo,
     NuScenesIndex,
     build_nuscenes_index,
@@ -38,7 +38,7 @@ class ImageRecord:
     Attributes:
         keyframe: the keyframe it belongs to (lidar file, ``ego_SE3_lidar``, lidar-time pose).
         camera: the camera (``filename`` = cache key, intrinsics px, ``ego_SE3_cam``, and
-            ``global_SE3_ego`` at the image timestamp).
+            ``world_SE3_ego`` at the image timestamp).
         lidar_token: the keyframe's LIDAR_TOP ``sample_data`` token (start of the sweep chain).
     """
 

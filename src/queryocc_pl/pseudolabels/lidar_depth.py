@@ -212,7 +212,7 @@ class LidarDepthProvider:
         cam = record.camera
         image_hw = (cam.height_px, cam.width_px)
         out_hw = scaled_size(cam.height_px, cam.width_px, self.scale)
-        cam_SE3_global = np.linalg.inv(cam.global_SE3_ego @ cam.ego_SE3_cam)
+        cam_SE3_global = np.linalg.inv(cam.world_SE3_ego @ cam.ego_SE3_cam)
         points_cam = transform_points(cam_SE3_global, self.points_global(record.lidar_token))
         return sparse_depth_map(
             points_cam, scaled_intrinsics(cam.intrinsics, image_hw, out_hw), out_hw

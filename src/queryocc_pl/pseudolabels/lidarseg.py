@@ -117,7 +117,7 @@ class LidarsegSemanticsProvider:
         image_hw = (cam.height_px, cam.width_px)
         out_hw = scaled_size(cam.height_px, cam.width_px, self.scale)
         points_global, train_ids = self.labelled_points(record)
-        cam_SE3_global = np.linalg.inv(cam.global_SE3_ego @ cam.ego_SE3_cam)
+        cam_SE3_global = np.linalg.inv(cam.world_SE3_ego @ cam.ego_SE3_cam)
         points_cam = transform_points(cam_SE3_global, points_global)
         intrinsics = scaled_intrinsics(cam.intrinsics, image_hw, out_hw)
         rows, cols, z_m, index = project_to_pixels(points_cam, intrinsics, out_hw)

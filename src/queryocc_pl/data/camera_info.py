@@ -1,0 +1,173 @@
+"""One camera image of a keyframe, as every dataset adapter hands it on: file, time, calibration,
+and the ego pose at its capture.
+
+The three adapters build it through their constructor (:meth:`CameraInfo.from_nuscenes`,
+:meth:`CameraInfo.from_av2`, :meth:`CameraInfo.from_nuplan`), which validates what the dataset's
+metadata gave and names the record in its error, so bad calibration fails at set-up rather than as
+NaNs inside a training step. Poses are float64 ``(4, 4)``; ``world_SE3_ego`` is in the dataset's
+world frame: nuScenes' and nuPlan's global frame, AV2's city frame (``city_SE3_ego``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from pyquaternion import Quaternion
+
+
+def se3_from_translation_quaternion(translation: Any, rotation_wxyz: Any, what: str) -> np.ndarray:
+    """``(4, 4)`` float64 from a translation ``(3,)`` and a unit quaternion ``(w, x, y, z)``, as
+    nuScenes' ``calibrated_sensor`` and ``ego_pose`` records store them.
+
+    Raises:
+        ValueError: naming ``what``: wrong shapes, non-finite values, or a quaternion that is not
+            unit-norm.
+    """
+    translation = np.asarray(translation, dtype=np.float64)
+    rotation = np.asarray(rotation_wxyz, dtype=np.float64)
+    if translation.shape != (3,) or rotation.shape != (4,):
+        raise ValueError(
+            f"{what}: expected translation (3,) and rotation (4,), got {translation.shape}, {rotation.shape}"
+        )
+    if not (np.isfinite(translation).all() and np.isfinite(rotation).all()):
+        raise ValueError(
+            f"{what}: non-finite pose or calibration {translation.tolist()}, {rotation.tolist()}"
+        )
+    if not 0.5 < np.linalg.norm(rotation) < 1.5:
+        raise ValueError(f"{what}: rotation quaternion is not unit-norm: {rotation.tolist()}")
+    out = np.eye(4)
+    out[:3, :3] = Quaternion(rotation).rotation_matrix
+    out[:3, 3] = translation
+    return out
+
+
+@dataclass(frozen=True)
+class CameraInfo:
+    """One camera image of a keyframe.
+
+    Attributes:
+        channel: the camera's name (``CAM_FRONT``, ``ring_front_center``, ``CAM_F0`` ...).
+        filename: the image path relative to the dataset root; also the pseudo-label cache key.
+        timestamp_us: capture time, microseconds.
+        intrinsics: ``(3, 3)`` pinhole intrinsics of the stored image, px.
+        width_px, height_px: the stored image's size (0 = not recorded).
+        ego_SE3_cam: ``(4, 4)`` camera -> ego.
+        world_SE3_ego: ``(4, 4)`` ego -> world at the capture time (global; AV2: city).
+    """
+
+    channel: str
+    filename: str
+    timestamp_us: int
+    intrinsics: np.ndarray
+    width_px: int
+    height_px: int
+    ego_SE3_cam: np.ndarray
+    world_SE3_ego: np.ndarray
+
+    def validated(self, what: str) -> CameraInfo:
+        """This camera after checking every field; errors name ``what``.
+
+        Raises:
+            ValueError: an empty file name, a negative size, intrinsics that are not a finite
+                ``(3, 3)`` with positive focal lengths, or a pose that is not a finite rigid
+                ``(4, 4)`` (last row ``0 0 0 1``).
+        """
+        if not self.filename:
+            raise ValueError(f"{what}: empty image file name")
+        if self.width_px < 0 or self.height_px < 0:
+            raise ValueError(f"{what}: invalid image size {self.width_px}x{self.height_px}")
+        k = self.intrinsics
+        if k.shape != (3, 3) or not np.isfinite(k).all() or k[0, 0] <= 0 or k[1, 1] <= 0:
+            raise ValueError(f"{what}: invalid intrinsics {k.tolist()}")
+        for name in ("ego_SE3_cam", "world_SE3_ego"):
+            pose = getattr(self, name)
+            if (
+                pose.shape != (4, 4)
+                or not np.isfinite(pose).all()
+                or not np.array_equal(pose[3], [0.0, 0.0, 0.0, 1.0])
+            ):
+                raise ValueError(f"{what}: {name} is not a finite rigid (4, 4) transform")
+        return self
+
+    @classmethod
+    def from_nuscenes(
+        cls,
+        sample_data: dict[str, Any],
+        calibrated_sensor: dict[str, Any],
+        ego_pose: dict[str, Any],
+        what: str,
+    ) -> CameraInfo:
+        """From the image's ``sample_data`` record and the ``calibrated_sensor`` and ``ego_pose``
+        records it points to."""
+        intrinsics = np.asarray(calibrated_sensor["camera_intrinsic"], dtype=np.float64)
+        if intrinsics.shape != (3, 3) or not np.isfinite(intrinsics).all() or intrinsics[0, 0] <= 0:
+            raise ValueError(
+                f"{what}: invalid camera_intrinsic {calibrated_sensor['camera_intrinsic']!r}"
+            )
+        return cls(
+            channel=sample_data["channel"],
+            filename=sample_data["filename"],
+            timestamp_us=int(sample_data["timestamp"]),
+            intrinsics=intrinsics,
+            width_px=int(sample_data["width"]),
+            height_px=int(sample_data["height"]),
+            ego_SE3_cam=se3_from_translation_quaternion(
+                calibrated_sensor["translation"],
+                calibrated_sensor["rotation"],
+                f"{what} calibration",
+            ),
+            world_SE3_ego=se3_from_translation_quaternion(
+                ego_pose["translation"], ego_pose["rotation"], f"{what} ego pose"
+            ),
+        ).validated(what)
+
+    @classmethod
+    def from_av2(
+        cls,
+        channel: str,
+        filename: str,
+        image_ns: int,
+        intrinsics: np.ndarray,
+        size_px: tuple[int, int],
+        ego_SE3_cam: np.ndarray,
+        city_SE3_ego: np.ndarray,
+        what: str,
+    ) -> CameraInfo:
+        """From an AV2 image (its nanosecond file stem), the log's ``intrinsics.feather`` and
+        ``egovehicle_SE3_sensor.feather`` rows, and the city pose at the image time."""
+        return cls(
+            channel=channel,
+            filename=filename,
+            timestamp_us=int(image_ns) // 1000,
+            intrinsics=intrinsics,
+            width_px=int(size_px[0]),
+            height_px=int(size_px[1]),
+            ego_SE3_cam=ego_SE3_cam,
+            world_SE3_ego=city_SE3_ego,
+        ).validated(what)
+
+    @classmethod
+    def from_nuplan(
+        cls,
+        channel: str,
+        filename: str,
+        timestamp_us: int,
+        intrinsics: np.ndarray,
+        size_px: tuple[int, int],
+        ego_SE3_cam: np.ndarray,
+        global_SE3_ego: np.ndarray,
+        what: str,
+    ) -> CameraInfo:
+        """From a nuPlan ``image`` row, its ``camera`` row and the ``ego_pose`` of the image."""
+        return cls(
+            channel=channel,
+            filename=filename,
+            timestamp_us=int(timestamp_us),
+            intrinsics=intrinsics,
+            width_px=int(size_px[0]),
+            height_px=int(size_px[1]),
+            ego_SE3_cam=ego_SE3_cam,
+            world_SE3_ego=global_SE3_ego,
+        ).validated(what)
