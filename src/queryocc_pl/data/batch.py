@@ -18,7 +18,7 @@ pixels, ``q`` queries, ``d`` VFM feature width, ``k`` RayIoU origins, ``x y z`` 
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
@@ -43,6 +43,18 @@ _SAMPLE_SPEC: dict[str, tuple[torch.dtype, tuple[str, ...]]] = {
 }
 _OPTIONAL_KEYS = ("vfm", "vfm_mask", "occ3d_semantics", "mask_camera", "ray_origins")
 _EVAL_KEYS = ("occ3d_semantics", "mask_camera", "ray_origins")
+
+
+def _present_keys(record: Any) -> Iterator[tuple[str, Any]]:
+    """The contract keys ``record`` (a sample or a batch) holds, in contract order; a missing
+    required key raises."""
+    for key in _SAMPLE_SPEC:
+        value = getattr(record, key)
+        if value is None:
+            if key not in _OPTIONAL_KEYS:
+                raise ValueError(f"batch key {key!r} is required but missing")
+            continue
+        yield key, value
 
 
 def _check(key: str, value: Tensor, sizes: dict[str, int], leading: tuple[str, ...] = ()) -> None:
@@ -120,12 +132,7 @@ class QueryOccSample:
 
     def __post_init__(self) -> None:
         sizes: dict[str, int] = {}
-        for key in _SAMPLE_SPEC:
-            value = getattr(self, key)
-            if value is None:
-                if key not in _OPTIONAL_KEYS:
-                    raise ValueError(f"batch key {key!r} is required but missing")
-                continue
+        for key, value in _present_keys(self):
             _check(key, value, sizes)
         if (self.vfm is None) != (self.vfm_mask is None):
             raise ValueError("batch keys 'vfm' and 'vfm_mask' must be given together")
@@ -174,12 +181,7 @@ class QueryOccBatch:
 
     def __post_init__(self) -> None:
         sizes: dict[str, int] = {}
-        for key in _SAMPLE_SPEC:
-            value = getattr(self, key)
-            if value is None:
-                if key not in _OPTIONAL_KEYS:
-                    raise ValueError(f"batch key {key!r} is required but missing")
-                continue
+        for key, value in _present_keys(self):
             if key == "ray_origins":
                 if not isinstance(value, list) or len(value) != sizes["b"]:
                     raise ValueError(

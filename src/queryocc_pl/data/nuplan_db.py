@@ -326,33 +326,35 @@ class NuPlanLogDB:
 
     def lidar_pcs(self, lidar_token: bytes) -> tuple[list[tuple[Any, ...]], np.ndarray]:
         """Time-ordered ``(token, filename, timestamp)`` rows and their ``(n, 4, 4)`` ego poses."""
-        rows = self.connection.execute(
-            "SELECT lp.token, lp.filename, lp.timestamp, e.token, e.x, e.y, e.z, e.qw, e.qx, e.qy, e.qz "
-            "FROM lidar_pc AS lp JOIN ego_pose AS e ON lp.ego_pose_token = e.token "
-            "WHERE lp.lidar_token = ? ORDER BY lp.timestamp",
-            (lidar_token,),
-        ).fetchall()
-        poses = (
-            _pose_rows(rows, f"nuPlan {self.path.name} table 'lidar_pc'")
-            if rows
-            else np.zeros((0, 4, 4))
+        rows, poses = self._rows_with_poses(
+            "lidar_pc", "lp.filename", "lp.lidar_token", lidar_token
         )
         return [r[:3] for r in rows], poses
 
     def images(self, camera_token: bytes) -> tuple[np.ndarray, list[str], np.ndarray]:
         """One camera's images in time order: timestamps ``(m,)``, filenames, ego poses ``(m, 4, 4)``."""
-        rows = self.connection.execute(
-            "SELECT i.token, i.filename_jpg, i.timestamp, e.token, e.x, e.y, e.z, e.qw, e.qx, e.qy, e.qz "
-            "FROM image AS i JOIN ego_pose AS e ON i.ego_pose_token = e.token "
-            "WHERE i.camera_token = ? ORDER BY i.timestamp",
-            (camera_token,),
-        ).fetchall()
-        poses = (
-            _pose_rows(rows, f"nuPlan {self.path.name} table 'image'")
-            if rows
-            else np.zeros((0, 4, 4))
+        rows, poses = self._rows_with_poses(
+            "image", "i.filename_jpg", "i.camera_token", camera_token
         )
         return np.array([int(r[2]) for r in rows], dtype=np.int64), [str(r[1]) for r in rows], poses
+
+    def _rows_with_poses(
+        self, table: str, filename: str, key: str, value: bytes
+    ) -> tuple[list[tuple[Any, ...]], np.ndarray]:
+        """Rows ``(token, filename, timestamp, ego pose columns...)`` of ``table`` (``lidar_pc``
+        as ``lp``, ``image`` as ``i``) whose ``key`` is ``value``, in time order, and their
+        ``(n, 4, 4)`` ego poses."""
+        alias = filename.split(".")[0]
+        rows = self.connection.execute(
+            f"SELECT {alias}.token, {filename}, {alias}.timestamp, "
+            "e.token, e.x, e.y, e.z, e.qw, e.qx, e.qy, e.qz "
+            f"FROM {table} AS {alias} JOIN ego_pose AS e ON {alias}.ego_pose_token = e.token "
+            f"WHERE {key} = ? ORDER BY {alias}.timestamp",
+            (value,),
+        ).fetchall()
+        if not rows:
+            return rows, np.zeros((0, 4, 4))
+        return rows, _pose_rows(rows, f"nuPlan {self.path.name} table '{table}'")
 
 
 def _index_log(db: NuPlanLogDB, index: NuPlanIndex, stride: int, channels: tuple[str, ...]) -> None:
