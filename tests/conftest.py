@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +20,21 @@ import yaml  # noqa: E402
 
 MIXED_CONFIG = Path(__file__).parents[1] / "configs" / "demo-mixed.yaml"
 MIXED_CONFIG_ROOT = "data/simtown-mixed"
+
+
+@pytest.fixture
+def hand_checks() -> Iterator[None]:
+    """Turns the suite's jaxtyping/beartype checks off for one test, so that it exercises the
+    hand-written checks production relies on (the import hook runs only under pytest, see
+    pyproject's ``addopts``); a test with this fixture asserts the hand check's ``ValueError``."""
+    import jaxtyping
+
+    was = jaxtyping.config.jaxtyping_disable
+    jaxtyping.config.update("jaxtyping_disable", True)
+    try:
+        yield
+    finally:
+        jaxtyping.config.update("jaxtyping_disable", was)
 
 
 @pytest.fixture(scope="session")

@@ -86,6 +86,7 @@ def test_eval_targets_collate_and_origins_stay_a_list() -> None:
         ("depth", [1.0], "'depth': expected a torch.Tensor"),
     ],
 )
+@pytest.mark.usefixtures("hand_checks")
 def test_validation_names_the_key(key: str, bad: object, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         _make_sample(6, **{key: bad})

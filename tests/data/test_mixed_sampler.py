@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections import Counter
 
 import pytest
-from torch.utils.data import DistributedSampler
+from torch.utils.data import Dataset, DistributedSampler
 
 from queryocc_pl.data.mixed_sampler import MixedDataset, WeightedMixSampler
 
@@ -29,7 +29,7 @@ def _dataset_of(index: int, sizes: tuple[int, ...] = SIZES) -> int:
     raise AssertionError(index)
 
 
-class _Items:
+class _Items(Dataset):
     """A dataset that returns what it was asked for, tagged with its name."""
 
     def __init__(self, name: str, n: int) -> None:

@@ -98,6 +98,7 @@ def test_merged_halves_equal_one_pass():
     assert float(merged["mIoU"]) == float(full["mIoU"])
 
 
+@pytest.mark.usefixtures("hand_checks")
 def test_bad_inputs_raise_clear_errors():
     pred, gt, mask = (torch.from_numpy(a) for a in _make_batch(2, batch=1))
     with pytest.raises(ValueError, match="protocol"):

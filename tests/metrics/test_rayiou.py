@@ -209,6 +209,7 @@ def test_merged_halves_equal_one_pass():
     )
 
 
+@pytest.mark.usefixtures("hand_checks")
 def test_bad_inputs_raise_clear_errors():
     gt = _make_street()[None]
     with pytest.raises(ValueError, match="pred: expected shape"):

@@ -182,6 +182,7 @@ def test_walks_of_several_grids_equal_separate_walks():
         assert torch.equal(single_distance[0], distance[g])
 
 
+@pytest.mark.usefixtures("hand_checks")
 def test_bad_inputs_raise_clear_errors():
     with pytest.raises(ValueError, match="labels: expected shape"):
         cast_rays(torch.zeros(1, 10, 10, 10, dtype=torch.uint8), torch.zeros(1, 3))

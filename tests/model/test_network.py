@@ -112,6 +112,7 @@ def test_image_size_divisible_by_16_not_32(make_tiny_config: Callable, make_rig:
         network.encode_scene(**make_rig(cameras=2, height=72, width=128))
 
 
+@pytest.mark.usefixtures("hand_checks")
 def test_bad_inputs_name_the_argument(make_tiny_config: Callable, make_rig: Callable) -> None:
     network = QueryOccNetwork(make_tiny_config())
     rig = make_rig(cameras=2)

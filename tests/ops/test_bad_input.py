@@ -111,6 +111,7 @@ def test_missing_pseudo_label_entry_names_it_and_skip_substitutes(
     _assert_skip_takes_the_next_item(root, train, 1)
 
 
+@pytest.mark.usefixtures("hand_checks")
 def test_on_bad_sample_must_be_raise_or_skip(simtown_root: Path) -> None:
     with pytest.raises(ValueError, match="on_bad_sample must be 'raise' or 'skip', got 'ignore'"):
         _make_datamodule(simtown_root, on_bad_sample="ignore")

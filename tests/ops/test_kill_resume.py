@@ -1,7 +1,7 @@
 """A demo run killed with SIGKILL after a checkpoint and resumed with ``--ckpt_path last`` ends with
 exactly the weights of an uninterrupted run (every tensor: parameters, buffers, optimiser state),
 in the same run folder and the same wandb run, through the installed ``queryocc-cli`` and the
-shipped ``configs/demo.yaml`` (its LastCheckpoint every 2 steps instead of 100, its sizes shrunk).
+shipped ``configs/demo.yaml`` (a second LastCheckpoint, every 2 steps, its sizes shrunk).
 And ``AtomicCheckpointIO``: a process killed while writing leaves the previous checkpoint."""
 
 from __future__ import annotations
@@ -30,8 +30,10 @@ def _args(data_root: Path, out: Path) -> list[str]:
         f"--trainer.max_steps={MAX_STEPS}",
         "--trainer.val_check_interval=4",
         "--trainer.limit_val_batches=1",
-        # the config's last callback is its LastCheckpoint: every 2 steps here
-        "--trainer.callbacks.init_args.every_n_train_steps=2",
+        # beside the config's LastCheckpoint (every 100 steps), one every 2 steps here (the
+        # config's last callback is the prediction writer, so it is appended, not overridden)
+        "--trainer.callbacks+=queryocc_pl.callbacks.LastCheckpoint",
+        "--trainer.callbacks.every_n_train_steps=2",
     ]
 
 

@@ -53,8 +53,13 @@ def test_highest_score_wins_and_uncovered_pixels_are_unknown() -> None:
         gsam.resolve_labels(np.zeros((0, 2, 2), bool), np.zeros(0), np.zeros(0)).tolist()
         == [[255, 255]] * 2
     )
+
+
+@pytest.mark.usefixtures("hand_checks")
+def test_detection_counts_that_disagree_are_an_error() -> None:
+    masks = np.zeros((5, 6, 7), dtype=bool)
     with pytest.raises(ValueError, match="disagree"):
-        gsam.resolve_labels(masks, scores[:2], ids)
+        gsam.resolve_labels(masks, np.zeros(2), np.zeros(5, dtype=np.int64))
 
 
 def test_missing_packages_and_files_are_clear_errors(tmp_path, monkeypatch, capsys) -> None:

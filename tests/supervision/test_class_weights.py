@@ -42,8 +42,12 @@ def test_rare_classes_weigh_more(source: str) -> None:
     assert weights.argmax().item() == freq.argmin().item()
 
 
-def test_none_and_bad_input() -> None:
+def test_none_weights_are_ones() -> None:
     assert torch.equal(class_weights("none"), torch.ones(15))
+
+
+@pytest.mark.usefixtures("hand_checks")
+def test_bad_input_is_a_clear_error() -> None:
     with pytest.raises(ValueError, match="source must be"):
         class_weights("union")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="c must be > 1"):

@@ -62,8 +62,12 @@ def test_pool_depth_map_min_and_median() -> None:
     assert pool_depth_map(depth, (2, 3), "median").tolist() == [[[3.0, 0.0, 0.0], [0.0, 0.0, 4.0]]]
     with pytest.raises(ValueError, match="not a multiple"):
         pool_depth_map(depth, (3, 3))
+
+
+@pytest.mark.usefixtures("hand_checks")
+def test_pool_depth_map_unknown_reduction_is_an_error() -> None:
     with pytest.raises(ValueError, match="reduction must be"):
-        pool_depth_map(depth, (2, 3), "mean")  # type: ignore[arg-type]
+        pool_depth_map(torch.zeros(1, 4, 6), (2, 3), "mean")  # type: ignore[arg-type]
 
 
 def test_pooling_a_dense_ground_plane_agrees_with_projection() -> None:

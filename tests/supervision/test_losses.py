@@ -164,6 +164,7 @@ def test_non_finite_terms_do_not_propagate() -> None:
         assert grad.abs().sum().item() == 0.0
 
 
+@pytest.mark.usefixtures("hand_checks")
 def test_bad_inputs_raise_clear_errors() -> None:
     loss = QueryOccLoss()
     outputs, t = _make_outputs(with_vfm=False), _make_targets()

@@ -34,6 +34,7 @@ def test_vfm_mask_defaults_to_all_true() -> None:
         ("vfm_mask", torch.ones(5, dtype=torch.bool), "given without PointCloud.vfm"),
     ],
 )
+@pytest.mark.usefixtures("hand_checks")
 def test_validation_names_the_field(field: str, value: torch.Tensor, message: str) -> None:
     cloud = _make_cloud(5)
     kwargs = {
@@ -78,8 +79,12 @@ def test_transform_moves_points_and_origins_not_times() -> None:
     # Rigid: ray lengths are preserved.
     lengths = (cloud.points_ego - cloud.origins_ego).norm(dim=1)
     assert torch.allclose((moved.points_ego - moved.origins_ego).norm(dim=1), lengths, atol=1e-4)
+
+
+@pytest.mark.usefixtures("hand_checks")
+def test_transform_by_a_non_se3_is_an_error() -> None:
     with pytest.raises(ValueError, match=r"expected dst_SE3_src \(4, 4\)"):
-        cloud.transform(torch.eye(3))
+        _make_cloud(5).transform(torch.eye(3))
 
 
 def test_select_by_mask_and_index() -> None:

@@ -24,7 +24,9 @@ def _make_camera(position: tuple[float, float, float], pitch_down_deg: float = 0
     pitch = torch.tensor(
         [[math.cos(a), 0.0, math.sin(a)], [0.0, 1.0, 0.0], [-math.sin(a), 0.0, math.cos(a)]]
     )
-    return se3_from_rotation_translation(pitch @ ego_R_cam_front, torch.tensor(position))
+    return se3_from_rotation_translation(
+        pitch @ ego_R_cam_front, torch.tensor(position, dtype=torch.float32)
+    )
 
 
 def _make_ground_depth(ego_SE3_cam: torch.Tensor, intrinsics: torch.Tensor) -> torch.Tensor:
@@ -132,8 +134,13 @@ def test_stride_max_points_and_invalid_depth() -> None:
     assert torch.equal(a.points_ego, b.points_ego)
     with pytest.raises(ValueError, match="pixel_stride must be >= 1"):
         lift_depth_map(depth, intrinsics, camera, pixel_stride=0)
+
+
+@pytest.mark.usefixtures("hand_checks")
+def test_intrinsics_that_are_not_3x3_are_an_error() -> None:
+    depth = torch.full((H, W), 5.0)
     with pytest.raises(ValueError, match=r"intrinsics: expected a \(3, 3\) tensor"):
-        lift_depth_map(depth, torch.eye(4), camera)
+        lift_depth_map(depth, torch.eye(4), _make_camera((0, 0, 1)))
 
 
 def test_two_cameras_concatenate_with_partial_vfm() -> None:

@@ -198,5 +198,11 @@ def test_volume_negative_sampling_is_uniform_in_the_swept_cone() -> None:
     assert abs((volume < 0.5).float().mean().item() - 0.125) < 0.003
     assert (volume > 0).all()
     assert (volume < 1).all()
+
+
+@pytest.mark.usefixtures("hand_checks")
+def test_unknown_negative_sampling_is_an_error() -> None:
+    from queryocc_pl.supervision.queries import negative_fraction
+
     with pytest.raises(ValueError, match="negative_sampling"):
-        negative_fraction(u, "sphere")
+        negative_fraction(torch.rand(8), "sphere")  # type: ignore[arg-type]

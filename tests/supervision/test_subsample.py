@@ -105,6 +105,7 @@ def test_voxel_uniform_ignores_point_density() -> None:
     assert (uniform < 5000).sum().item() >= 45
 
 
+@pytest.mark.usefixtures("hand_checks")
 def test_bad_arguments() -> None:
     cloud = _make_labelled_cloud(100, 0.1)
     with pytest.raises(ValueError, match="strategy must be one of"):

@@ -82,7 +82,7 @@ class OccupancyPredictionWriter(BasePredictionWriter):
         trainer: Trainer,
         pl_module: LightningModule,
         prediction: OccupancyPrediction,
-        batch_indices: Sequence[int] | None,
+        batch_indices: Sequence[Any] | None,  # (index, epoch) pairs from our samplers
         batch: Any,
         batch_idx: int,
         dataloader_idx: int,

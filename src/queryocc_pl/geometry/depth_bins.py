@@ -35,7 +35,7 @@ def log_linear_depth_bins(
     d_far_m: float = 100.0,
     alpha: float = 0.3,
     infinity_m: float = 180.0,
-) -> Float[Tensor, " n_bins"]:
+) -> Float[Tensor, " d"]:
     """Bin centres in metres: uniform in [d_min, d_near), eq. 1 on [d_near, d_far], then infinity.
 
     Args:
@@ -78,7 +78,7 @@ def log_linear_depth_bins(
     return torch.cat([near, far, inf]).to(torch.float32)
 
 
-def uniform_depth_bins(n_bins: int, d_min_m: float, d_max_m: float) -> Float[Tensor, " n_bins"]:
+def uniform_depth_bins(n_bins: int, d_min_m: float, d_max_m: float) -> Float[Tensor, " d"]:
     """Uniform bin centres from ``d_min_m`` to ``d_max_m`` (the original LSS layout)."""
     if n_bins < 2:
         raise ValueError(f"n_bins must be >= 2, got {n_bins}")
@@ -88,7 +88,7 @@ def uniform_depth_bins(n_bins: int, d_min_m: float, d_max_m: float) -> Float[Ten
 
 
 def depth_to_bin(
-    depth_m: Float[Tensor, "*batch"], centres_m: Float[Tensor, " n_bins"]
+    depth_m: Float[Tensor, "*batch"], centres_m: Float[Tensor, " d"]
 ) -> Int[Tensor, "*batch"]:
     """Index of the nearest bin centre for each depth (ties go to the farther bin).
 

@@ -13,10 +13,10 @@ from torch import Tensor
 
 
 def project(
-    points_cam: Float[Tensor, "*batch n 3"],
+    points_cam: Float[Tensor, "*batch p 3"],
     intrinsics: Float[Tensor, "*batch 3 3"],
     eps_m: float = 1e-6,
-) -> tuple[Float[Tensor, "*batch n 2"], Float[Tensor, "*batch n"]]:
+) -> tuple[Float[Tensor, "*batch p 2"], Float[Tensor, "*batch p"]]:
     """Project camera-frame points to pixels.
 
     Returns:
@@ -30,10 +30,10 @@ def project(
 
 
 def unproject(
-    uv_px: Float[Tensor, "*batch n 2"],
-    depth_m: Float[Tensor, "*batch n"],
+    uv_px: Float[Tensor, "*batch p 2"],
+    depth_m: Float[Tensor, "*batch p"],
     intrinsics: Float[Tensor, "*batch 3 3"],
-) -> Float[Tensor, "*batch n 3"]:
+) -> Float[Tensor, "*batch p 3"]:
     """Lift pixels with metric z-depth to camera-frame points (inverse of :func:`project`)."""
     fx = intrinsics[..., 0, 0].unsqueeze(-1)
     fy = intrinsics[..., 1, 1].unsqueeze(-1)
@@ -45,7 +45,7 @@ def unproject(
     return torch.stack([x_cam * depth_m, y_cam * depth_m, depth_m], dim=-1)
 
 
-def in_image(uv_px: Float[Tensor, "*batch n 2"], width_px: int, height_px: int) -> Tensor:
+def in_image(uv_px: Float[Tensor, "*batch p 2"], width_px: int, height_px: int) -> Tensor:
     """Boolean mask of pixels inside a ``width_px`` x ``height_px`` image."""
     u, v = uv_px[..., 0], uv_px[..., 1]
     return (u >= 0) & (u < width_px) & (v >= 0) & (v < height_px)

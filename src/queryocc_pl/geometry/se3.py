@@ -13,8 +13,8 @@ from torch import Tensor
 
 
 def se3_from_rotation_translation(
-    rotation: Float[Tensor, "*batch 3 3"], translation_m: Float[Tensor, "*batch 3"]
-) -> Float[Tensor, "*batch 4 4"]:
+    rotation: Float[Tensor, "*#batch 3 3"], translation_m: Float[Tensor, "*#batch 3"]
+) -> Float[Tensor, "*#batch 4 4"]:
     """Build ``dst_SE3_src`` from a rotation matrix and a translation (metres)."""
     batch = rotation.shape[:-2]
     out = torch.zeros(*batch, 4, 4, dtype=rotation.dtype, device=rotation.device)
@@ -52,15 +52,15 @@ def se3_inverse(dst_SE3_src: Float[Tensor, "*batch 4 4"]) -> Float[Tensor, "*bat
 
 
 def se3_compose(
-    a_SE3_b: Float[Tensor, "*batch 4 4"], b_SE3_c: Float[Tensor, "*batch 4 4"]
-) -> Float[Tensor, "*batch 4 4"]:
+    a_SE3_b: Float[Tensor, "*#batch 4 4"], b_SE3_c: Float[Tensor, "*#batch 4 4"]
+) -> Float[Tensor, "*#batch 4 4"]:
     """``a_SE3_c = a_SE3_b @ b_SE3_c``."""
     return a_SE3_b @ b_SE3_c
 
 
 def se3_apply(
-    dst_SE3_src: Float[Tensor, "*batch 4 4"], points_src: Float[Tensor, "*batch n 3"]
-) -> Float[Tensor, "*batch n 3"]:
+    dst_SE3_src: Float[Tensor, "*#batch 4 4"], points_src: Float[Tensor, "*#batch p 3"]
+) -> Float[Tensor, "*#batch p 3"]:
     """Map points (metres) from ``src`` to ``dst``."""
     rotation = dst_SE3_src[..., :3, :3]
     translation = dst_SE3_src[..., :3, 3]

@@ -18,7 +18,7 @@ from __future__ import annotations
 from typing import Any, Final, Literal, get_args
 
 import torch
-from jaxtyping import Bool, Int
+from jaxtyping import Bool, Int, Integer
 from torch import Tensor
 from torchmetrics import Metric
 
@@ -54,8 +54,8 @@ def _check_protocol(protocol: str) -> str:
 
 
 def _occupancy_update(
-    pred: Int[Tensor, "b x y z"],
-    gt: Int[Tensor, "b x y z"],
+    pred: Integer[Tensor, "b x y z"],
+    gt: Integer[Tensor, "b x y z"],
     mask_camera: Bool[Tensor, "b x y z"],
     protocol: Protocol = "occ3d",
 ) -> Int[Tensor, "18 18"]:
@@ -108,8 +108,8 @@ def _occupancy_compute(confusion: Tensor, protocol: Protocol = "occ3d") -> dict[
 
 
 def occupancy_iou(
-    pred: Int[Tensor, "b x y z"],
-    gt: Int[Tensor, "b x y z"],
+    pred: Integer[Tensor, "b x y z"],
+    gt: Integer[Tensor, "b x y z"],
     mask_camera: Bool[Tensor, "b x y z"],
     protocol: Protocol = "occ3d",
 ) -> dict[str, Tensor]:

@@ -14,7 +14,7 @@ from collections.abc import Sequence
 from typing import Any, Final
 
 import torch
-from jaxtyping import Float, Int
+from jaxtyping import Float, Int, Integer
 from torch import Tensor
 from torchmetrics import Metric
 
@@ -72,9 +72,9 @@ def _check_eval_classes(eval_classes: Sequence[int] | None) -> tuple[int, ...]:
 
 
 def _rayiou_update(
-    pred: Int[Tensor, "b x y z"],
-    gt: Int[Tensor, "b x y z"],
-    origins: Sequence[Float[Tensor, "k 3"]],
+    pred: Integer[Tensor, "b x y z"],
+    gt: Integer[Tensor, "b x y z"],
+    origins: Sequence[Float[Tensor, "_k 3"]],  # k differs between samples: not bound
     directions: Float[Tensor, "r 3"] | None = None,
     grid: VoxelGrid = OCC3D_GRID,
 ) -> tuple[Int[Tensor, " 18"], Int[Tensor, " 18"], Int[Tensor, "3 18"], Int[Tensor, " 3"]]:
@@ -165,9 +165,9 @@ def _rayiou_compute(
 
 
 def rayiou(
-    pred: Int[Tensor, "b x y z"],
-    gt: Int[Tensor, "b x y z"],
-    origins: Sequence[Float[Tensor, "k 3"]],
+    pred: Integer[Tensor, "b x y z"],
+    gt: Integer[Tensor, "b x y z"],
+    origins: Sequence[Float[Tensor, "_k 3"]],  # k differs between samples: not bound
     eval_classes: Sequence[int] | None = None,
     directions: Float[Tensor, "r 3"] | None = None,
 ) -> dict[str, Tensor]:

@@ -33,7 +33,7 @@ from typing import Final
 
 import numpy as np
 import torch
-from jaxtyping import Bool, Float, Int
+from jaxtyping import Bool, Float, Int, Integer
 from torch import Tensor
 
 from queryocc_pl.geometry.voxel_grid import OCC3D_GRID, VoxelGrid
@@ -116,7 +116,7 @@ def rays_to_voxel_units(
     return origin_v, end_v
 
 
-def _ieee_sqrt(x: Float[Tensor, " m"]) -> Float[Tensor, " m"]:
+def _ieee_sqrt(x: Float[Tensor, " rays"]) -> Float[Tensor, " rays"]:
     """Correctly rounded float64 square root, as C's ``sqrt`` in the reference.
 
     torch's CPU ``sqrt`` for float64 (a vector-math library path) can be one ulp off, which
@@ -143,9 +143,9 @@ def _cell_codes(occupied: Bool[Tensor, "g x y z"]) -> Tensor:
 
 def traverse_first_hits(
     occupied: Bool[Tensor, "g x y z"],
-    origin_v: Float[Tensor, "m 3"],
-    end_v: Float[Tensor, "m 3"],
-) -> tuple[Float[Tensor, "g m"], Int[Tensor, "g m 3"]]:
+    origin_v: Float[Tensor, "rays 3"],
+    end_v: Float[Tensor, "rays 3"],
+) -> tuple[Float[Tensor, "g rays"], Int[Tensor, "g rays 3"]]:
     """Walk m rays through g grids at once and return what each ray hits first in each grid.
 
     The voxel sequence of a ray depends only on its origin and direction, so the g grids (e.g.
@@ -286,11 +286,11 @@ def traverse_first_hits(
 
 
 def _enter_from_outside(
-    ids: Int[Tensor, " n"],
-    voxel0: Int[Tensor, "m 3"],
-    step: Int[Tensor, "m 3"],
-    t_max: Float[Tensor, "m 3"],
-    t_delta: Float[Tensor, "m 3"],
+    ids: Int[Tensor, " sel"],
+    voxel0: Int[Tensor, "rays 3"],
+    step: Int[Tensor, "rays 3"],
+    t_max: Float[Tensor, "rays 3"],
+    t_delta: Float[Tensor, "rays 3"],
     shape: Int[Tensor, " 3"],
 ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """Advance rays that start outside the grid until they enter it.
@@ -349,7 +349,7 @@ def _enter_from_outside(
 
 
 def cast_rays(
-    labels: Int[Tensor, "g x y z"],
+    labels: Integer[Tensor, "g x y z"],
     origins_m: Float[Tensor, "k 3"],
     directions: Float[Tensor, "r 3"] | None = None,
     grid: VoxelGrid = OCC3D_GRID,

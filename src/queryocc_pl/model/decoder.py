@@ -33,8 +33,8 @@ _CODE_BETA: Final = 0.8
 
 
 def sample_bev(
-    bev: Float[Tensor, "b c x y"], u: Float[Tensor, "b q k 2"]
-) -> Float[Tensor, "b q k c"]:
+    bev: Float[Tensor, "b c x y"], u: Float[Tensor, "b q s 2"]
+) -> Float[Tensor, "b q s c"]:
     """Bilinear BEV features at unit coordinates ``u = (u_x, u_y)``; the border cells extend
     beyond [-1, 1] (``padding_mode="border"``), as the splat clamps far points into them."""
     grid = u.flip(-1).to(bev.dtype)  # grid_sample wants (horizontal = ego y, vertical = ego x)

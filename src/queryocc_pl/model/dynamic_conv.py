@@ -48,7 +48,7 @@ class DynamicConv(nn.Module):
             )
         self.pointwise = nn.Conv2d(channels, channels, 1)
 
-    def mixing_weights(self) -> Float[Tensor, "k x y"]:
+    def mixing_weights(self) -> Float[Tensor, "kernels x y"]:
         """Softmax weights over the ``K`` kernels for every cell."""
         if self.mixer is None:
             return self.condition.new_ones((1, *self.condition.shape[1:]))

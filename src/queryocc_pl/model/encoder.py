@@ -112,10 +112,10 @@ class CalibrationFiLM(nn.Module):
 
     @staticmethod
     def calibration_vector(
-        intrinsics: Float[Tensor, "b n 3 3"],
-        ego_SE3_cam: Float[Tensor, "b n 4 4"],
+        intrinsics: Float[Tensor, "b n_cams 3 3"],
+        ego_SE3_cam: Float[Tensor, "b n_cams 4 4"],
         image_hw_px: tuple[int, int],
-    ) -> Float[Tensor, "b n 16"]:
+    ) -> Float[Tensor, "b n_cams 16"]:
         """fx/W, fy/H, cx/W, cy/H and the 3x4 top of ``ego_SE3_cam`` (metres) per camera."""
         height_px, width_px = image_hw_px
         k = torch.stack(
@@ -130,8 +130,8 @@ class CalibrationFiLM(nn.Module):
         return torch.cat([k, ego_SE3_cam[..., :3, :].flatten(-2)], dim=-1)
 
     def forward(
-        self, features: Float[Tensor, "b n c h w"], calibration: Float[Tensor, "b n 16"]
-    ) -> Float[Tensor, "b n c h w"]:
+        self, features: Float[Tensor, "b n_cams c h w"], calibration: Float[Tensor, "b n_cams 16"]
+    ) -> Float[Tensor, "b n_cams c h w"]:
         scale, shift = self.mlp(calibration).chunk(2, dim=-1)
         return features * (1.0 + scale[..., None, None]) + shift[..., None, None]
 
@@ -154,7 +154,9 @@ class ImageEncoder(nn.Module):
         self.calibration = CalibrationFiLM(channels, config.calib_hidden_dim)
         self.feature_stride = config.feature_stride
 
-    def _backbone_features(self, images: Float[Tensor, "m 3 H W"]) -> Float[Tensor, "m c h w"]:
+    def _backbone_features(
+        self, images: Float[Tensor, "imgs 3 H W"]
+    ) -> Float[Tensor, "imgs c h w"]:
         height, width = images.shape[-2:]
         size = (height // self.feature_stride, width // self.feature_stride)
         fused = None
@@ -173,11 +175,11 @@ class ImageEncoder(nn.Module):
 
     def forward(
         self,
-        images: Float[Tensor, "b n 3 H W"],
-        camera_mask: Bool[Tensor, "b n"],
-        intrinsics: Float[Tensor, "b n 3 3"],
-        ego_SE3_cam: Float[Tensor, "b n 4 4"],
-    ) -> Float[Tensor, "b n c h w"]:
+        images: Float[Tensor, "b n_cams 3 H W"],
+        camera_mask: Bool[Tensor, "b n_cams"],
+        intrinsics: Float[Tensor, "b n_cams 3 3"],
+        ego_SE3_cam: Float[Tensor, "b n_cams 4 4"],
+    ) -> Float[Tensor, "b n_cams c h w"]:
         """Encode every camera; padded cameras (``camera_mask`` False) get zero features.
 
         Raises:

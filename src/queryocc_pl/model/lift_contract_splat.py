@@ -33,7 +33,7 @@ from queryocc_pl.model.point_encoding import FourierFeatures, PointEncoding
 from queryocc_pl.model.splat import BEVGridSpec, splat_ranks, splat_to_grid
 
 
-def make_depth_bins(config: LCSConfig) -> Float[Tensor, " n_bins"]:
+def make_depth_bins(config: LCSConfig) -> Float[Tensor, " d"]:
     """Depth bin centres (metres) of the config's layout."""
     if config.depth_bins == "log_linear":
         return log_linear_depth_bins(
@@ -107,9 +107,9 @@ class LiftContractSplat(nn.Module):
     def frustum_points(
         self,
         feature_hw: tuple[int, int],
-        intrinsics: Float[Tensor, "b n 3 3"],
-        ego_SE3_cam: Float[Tensor, "b n 4 4"],
-    ) -> Float[Tensor, "b n h w d 3"]:
+        intrinsics: Float[Tensor, "b n_cams 3 3"],
+        ego_SE3_cam: Float[Tensor, "b n_cams 4 4"],
+    ) -> Float[Tensor, "b n_cams h w d 3"]:
         """Ego(t0) position of every (pixel centre, depth bin) point, metres."""
         h, w = feature_hw
         device = intrinsics.device
@@ -127,11 +127,11 @@ class LiftContractSplat(nn.Module):
 
     def forward(
         self,
-        features: Float[Tensor, "b n c h w"],
-        camera_mask: Bool[Tensor, "b n"],
-        intrinsics: Float[Tensor, "b n 3 3"],
-        ego_SE3_cam: Float[Tensor, "b n 4 4"],
-        cam_time_s: Float[Tensor, "b n"],
+        features: Float[Tensor, "b n_cams c h w"],
+        camera_mask: Bool[Tensor, "b n_cams"],
+        intrinsics: Float[Tensor, "b n_cams 3 3"],
+        ego_SE3_cam: Float[Tensor, "b n_cams 4 4"],
+        cam_time_s: Float[Tensor, "b n_cams"],
     ) -> LiftedFrustum:
         """Lift, encode, contract and splat all cameras of the batch.
 

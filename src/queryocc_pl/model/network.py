@@ -54,28 +54,28 @@ class QueryOccNetwork(nn.Module):
         return self.config.encoder.feature_stride
 
     @property
-    def depth_bins_m(self) -> Float[Tensor, " n_bins"]:
+    def depth_bins_m(self) -> Float[Tensor, " d"]:
         """Depth bin centres in metres (a buffer of the LCS module)."""
         return self.lcs.depth_bins_m
 
     def encode_images(
         self,
-        images: Float[Tensor, "b n 3 H W"],
-        camera_mask: Bool[Tensor, "b n"],
-        intrinsics: Float[Tensor, "b n 3 3"],
-        ego_SE3_cam: Float[Tensor, "b n 4 4"],
-    ) -> Float[Tensor, "b n c h w"]:
+        images: Float[Tensor, "b n_cams 3 H W"],
+        camera_mask: Bool[Tensor, "b n_cams"],
+        intrinsics: Float[Tensor, "b n_cams 3 3"],
+        ego_SE3_cam: Float[Tensor, "b n_cams 4 4"],
+    ) -> Float[Tensor, "b n_cams c h w"]:
         """Stage E."""
         return self.encoder(images, camera_mask, intrinsics, ego_SE3_cam)
 
     def lift(
         self,
-        features: Float[Tensor, "b n c h w"],
-        camera_mask: Bool[Tensor, "b n"],
-        intrinsics: Float[Tensor, "b n 3 3"],
-        ego_SE3_cam: Float[Tensor, "b n 4 4"],
-        cam_time_s: Float[Tensor, "b n"],
-    ) -> tuple[Float[Tensor, "b c x y"], Float[Tensor, "b n d h w"]]:
+        features: Float[Tensor, "b n_cams c h w"],
+        camera_mask: Bool[Tensor, "b n_cams"],
+        intrinsics: Float[Tensor, "b n_cams 3 3"],
+        ego_SE3_cam: Float[Tensor, "b n_cams 4 4"],
+        cam_time_s: Float[Tensor, "b n_cams"],
+    ) -> tuple[Float[Tensor, "b c x y"], Float[Tensor, "b n_cams d h w"]]:
         """Stage G: (lifted BEV, depth logits)."""
         lifted = self.lcs(features, camera_mask, intrinsics, ego_SE3_cam, cam_time_s)
         return lifted.bev, lifted.depth_logits
@@ -86,11 +86,11 @@ class QueryOccNetwork(nn.Module):
 
     def encode_scene(
         self,
-        images: Float[Tensor, "b n 3 H W"],
-        camera_mask: Bool[Tensor, "b n"],
-        intrinsics: Float[Tensor, "b n 3 3"],
-        ego_SE3_cam: Float[Tensor, "b n 4 4"],
-        cam_time_s: Float[Tensor, "b n"],
+        images: Float[Tensor, "b n_cams 3 H W"],
+        camera_mask: Bool[Tensor, "b n_cams"],
+        intrinsics: Float[Tensor, "b n_cams 3 3"],
+        ego_SE3_cam: Float[Tensor, "b n_cams 4 4"],
+        cam_time_s: Float[Tensor, "b n_cams"],
     ) -> SceneEncoding:
         """Stages E, G, H for a batch of camera rigs."""
         _check_inputs(images, camera_mask, intrinsics, ego_SE3_cam, cam_time_s)
@@ -126,11 +126,11 @@ class QueryOccNetwork(nn.Module):
 
     def forward(
         self,
-        images: Float[Tensor, "b n 3 H W"],
-        camera_mask: Bool[Tensor, "b n"],
-        intrinsics: Float[Tensor, "b n 3 3"],
-        ego_SE3_cam: Float[Tensor, "b n 4 4"],
-        cam_time_s: Float[Tensor, "b n"],
+        images: Float[Tensor, "b n_cams 3 H W"],
+        camera_mask: Bool[Tensor, "b n_cams"],
+        intrinsics: Float[Tensor, "b n_cams 3 3"],
+        ego_SE3_cam: Float[Tensor, "b n_cams 4 4"],
+        cam_time_s: Float[Tensor, "b n_cams"],
         queries: Float[Tensor, "b q 4"],
     ) -> tuple[SceneEncoding, dict[str, Tensor]]:
         """Encode the scene and decode the queries."""

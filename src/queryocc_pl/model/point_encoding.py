@@ -47,7 +47,7 @@ class FourierFeatures(nn.Module):
         """Width of the encoding of ``n_inputs`` scalars."""
         return n_inputs * (2 * self.n_bands + 1)
 
-    def forward(self, scalars: Float[Tensor, "*batch k"]) -> Float[Tensor, "*batch m"]:
+    def forward(self, scalars: Float[Tensor, "*batch scalars"]) -> Float[Tensor, "*batch enc"]:
         """Encode ``k`` scalars into ``k * (2 * n_bands + 1)`` features."""
         angles = math.pi * scalars.unsqueeze(-1) * self.frequencies.to(scalars.dtype)
         encoded = torch.cat([scalars.unsqueeze(-1), angles.sin(), angles.cos()], dim=-1)
@@ -71,12 +71,12 @@ class PointEncoding(nn.Module):
 
     def forward(
         self,
-        context: Float[Tensor, "p c"],
-        probs: Float[Tensor, "p d"],
-        cum_probs: Float[Tensor, "p d"],
-        time_s: Float[Tensor, " p"],
-        z_unit: Float[Tensor, "p d"],
-    ) -> Float[Tensor, "p d c"]:
+        context: Float[Tensor, "pix c"],
+        probs: Float[Tensor, "pix d"],
+        cum_probs: Float[Tensor, "pix d"],
+        time_s: Float[Tensor, " pix"],
+        z_unit: Float[Tensor, "pix d"],
+    ) -> Float[Tensor, "pix d c"]:
         """Encode the ``d`` frustum points of each of ``p`` pixels.
 
         Args:
@@ -104,12 +104,12 @@ class PointEncoding(nn.Module):
 
 def point_encoding_reference(
     module: PointEncoding,
-    context: Float[Tensor, "p c"],
-    probs: Float[Tensor, "p d"],
-    cum_probs: Float[Tensor, "p d"],
-    time_s: Float[Tensor, " p"],
-    z_unit: Float[Tensor, "p d"],
-) -> Float[Tensor, "p d c"]:
+    context: Float[Tensor, "pix c"],
+    probs: Float[Tensor, "pix d"],
+    cum_probs: Float[Tensor, "pix d"],
+    time_s: Float[Tensor, " pix"],
+    z_unit: Float[Tensor, "pix d"],
+) -> Float[Tensor, "pix d c"]:
     """Plain per-point evaluation of ``module`` (concatenate, then one Linear): for tests."""
     p = probs.unsqueeze(-1)
     mixed = p * context.unsqueeze(1) + (1.0 - p) * module.empty_embedding

@@ -63,12 +63,12 @@ class BEVGridSpec:
         index = torch.floor((u + 1.0) * (0.5 * self.grid_size)).long()
         return index.clamp(0, self.grid_size - 1)
 
-    def cell_centres_unit(self, device: torch.device | None = None) -> Float[Tensor, " n"]:
+    def cell_centres_unit(self, device: torch.device | None = None) -> Float[Tensor, " side"]:
         """Unit coordinate of each cell centre along one axis."""
         i = torch.arange(self.grid_size, device=device, dtype=torch.float32)
         return -1.0 + (2.0 * i + 1.0) / self.grid_size
 
-    def log_cell_size_m(self, device: torch.device | None = None) -> Float[Tensor, " n"]:
+    def log_cell_size_m(self, device: torch.device | None = None) -> Float[Tensor, " side"]:
         """Natural log of the metric side length of each cell along one axis.
 
         Constant inside the high-resolution region; growing outside it when contracted.
@@ -98,8 +98,8 @@ class BEVGridSpec:
 
 
 def splat_ranks(
-    xy_m: Float[Tensor, "b m 2"], valid: Bool[Tensor, "b m"], grid: BEVGridSpec
-) -> Int[Tensor, "b m"]:
+    xy_m: Float[Tensor, "b p 2"], valid: Bool[Tensor, "b p"], grid: BEVGridSpec
+) -> Int[Tensor, "b p"]:
     """Quantise, mask and rank: flat cell id ``batch * X * Y + ix * Y + iy`` of each point.
 
     Invalid points get the trash rank ``b * X * Y``, one past the last cell.
@@ -114,7 +114,7 @@ def splat_ranks(
 
 
 def splat_fast(
-    features: Float[Tensor, "n c"], ranks: Int[Tensor, " n"], n_cells: int
+    features: Float[Tensor, "p c"], ranks: Int[Tensor, " p"], n_cells: int
 ) -> Float[Tensor, "cells c"]:
     """Sum ``features`` into ``n_cells`` rows by rank; ranks equal to ``n_cells`` are dropped.
 
@@ -132,7 +132,7 @@ def splat_fast(
 
 
 def splat_reference(
-    features: Float[Tensor, "n c"], ranks: Int[Tensor, " n"], n_cells: int
+    features: Float[Tensor, "p c"], ranks: Int[Tensor, " p"], n_cells: int
 ) -> Float[Tensor, "cells c"]:
     """Plain dense splat: a one-hot (cells x points) matrix times the features. Tiny inputs only."""
     one_hot = (ranks.unsqueeze(0) == torch.arange(n_cells, device=ranks.device).unsqueeze(1)).to(
@@ -142,8 +142,8 @@ def splat_reference(
 
 
 def splat_to_grid(
-    features: Float[Tensor, "b m c"],
-    ranks: Int[Tensor, "b m"],
+    features: Float[Tensor, "b p c"],
+    ranks: Int[Tensor, "b p"],
     grid_size: int,
     reference: bool = False,
 ) -> Float[Tensor, "b c x y"]:

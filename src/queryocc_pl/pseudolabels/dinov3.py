@@ -119,7 +119,7 @@ class PcaBasis:
     def dim(self) -> int:
         return int(self.components.shape[0])
 
-    def project(self, features: Float[np.ndarray, "*b c"]) -> Float[np.ndarray, "*b d"]:
+    def project(self, features: Float[np.ndarray, "*batch c"]) -> Float[np.ndarray, "*batch f"]:
         return (np.asarray(features, dtype=np.float64) - self.mean) @ self.components.T
 
     def to_bytes(self) -> bytes:
@@ -154,7 +154,7 @@ class PcaBasis:
 
 
 def fit_pca(
-    features: Float[np.ndarray, "n c"], dim: int, meta: dict[str, Any] | None = None
+    features: Float[np.ndarray, "pix c"], dim: int, meta: dict[str, Any] | None = None
 ) -> PcaBasis:
     """PCA of ``(n, C)`` features to ``dim`` components (float64 SVD, signs fixed)."""
     x = np.asarray(features, dtype=np.float64)

@@ -29,7 +29,7 @@ from typing import Any, Final
 import cv2
 import numpy as np
 import torch
-from jaxtyping import Bool, Float, Int, UInt8
+from jaxtyping import Bool, Float, Real, UInt8
 
 from queryocc_pl.classes import GROUNDED_SAM_PROMPTS, TRAIN_CLASS_NAMES
 from queryocc_pl.pseudolabels.cache import UNKNOWN_SEMANTIC
@@ -65,9 +65,9 @@ def phrase_to_train_id(phrase: str) -> int | None:
 
 
 def resolve_labels(
-    masks: Bool[np.ndarray, "k h w"],
-    scores: Float[np.ndarray, " k"],
-    train_ids: Int[np.ndarray, " k"],
+    masks: Bool[np.ndarray, "det h w"],
+    scores: Float[np.ndarray, " det"],
+    train_ids: Real[np.ndarray, " det"],  # no detections: np.array([]) is float64
 ) -> UInt8[np.ndarray, "h w"]:
     """Per-pixel trained id: the highest-scoring mask covering the pixel wins, else 255.
 

@@ -71,7 +71,10 @@ def project_to_pixels(
     image_hw: tuple[int, int],
     min_depth_m: float = MIN_CAMERA_DEPTH_M,
 ) -> tuple[
-    Int[np.ndarray, " k"], Int[np.ndarray, " k"], Float[np.ndarray, " k"], Int[np.ndarray, " k"]
+    Int[np.ndarray, " sel"],
+    Int[np.ndarray, " sel"],
+    Float[np.ndarray, " sel"],
+    Int[np.ndarray, " sel"],
 ]:
     """Pixels hit by camera-frame points: ``(rows, cols, depth_m, point_index)`` of the visible ones.
 
@@ -93,11 +96,11 @@ def project_to_pixels(
 
 
 def nearest_per_pixel(
-    rows: Int[np.ndarray, " k"],
-    cols: Int[np.ndarray, " k"],
-    depth_m: Float[np.ndarray, " k"],
+    rows: Int[np.ndarray, " sel"],
+    cols: Int[np.ndarray, " sel"],
+    depth_m: Float[np.ndarray, " sel"],
     width_px: int,
-) -> Int[np.ndarray, " m"]:
+) -> Int[np.ndarray, " hit"]:
     """Positions (into the inputs) of the nearest point of each hit pixel, one per pixel.
 
     Sorted by pixel then depth (a stable sort: equal depths keep the lower input position), the

@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any, Final
 
 import numpy as np
-from jaxtyping import Int, UInt8
+from jaxtyping import UInt8
 
 from queryocc_pl.classes import LIDARSEG_TO_OCC3D, OCC3D_TO_TRAIN
 from queryocc_pl.pseudolabels.cache import UNKNOWN_SEMANTIC
@@ -45,7 +45,7 @@ def lidarseg_lookup(idx2name: dict[int, str]) -> UInt8[np.ndarray, " 256"]:
     return table
 
 
-def read_lidarseg_labels(path: Path, num_points: int) -> Int[np.ndarray, " p"]:
+def read_lidarseg_labels(path: Path, num_points: int) -> UInt8[np.ndarray, " p"]:
     """``(p,)`` uint8 labels of one sweep; the count must match the sweep's points."""
     if not path.is_file():
         raise PrepError(

@@ -110,7 +110,7 @@ def preprocess(image_rgb: UInt8[np.ndarray, "h w 3"], box: Letterbox) -> Float[T
 
 
 def postprocess(
-    canonical_depth: Float[Tensor, "hi wi"],
+    canonical_depth: Float[Tensor, "*batch hi wi"],
     box: Letterbox,
     fx_px: float,
     out_hw: tuple[int, int],
@@ -118,7 +118,8 @@ def postprocess(
     """Canonical-camera depth of the padded input -> metric z-depth at ``out_hw`` (float32, m).
 
     Args:
-        canonical_depth: the model's ``(H_in, W_in)`` depth for the canonical focal of 1000 px.
+        canonical_depth: the model's ``(H_in, W_in)`` depth for the canonical focal of 1000 px,
+            with or without singleton leading dims (squeezed).
         box: the letterbox used by :func:`preprocess`.
         fx_px: focal length of the *original* image; the resized image's is ``fx * scale``.
         out_hw: stored resolution.

@@ -32,7 +32,7 @@ ENET_C: Final[float] = 1.02
 
 def log_frequency_weights(
     frequencies: tuple[float, ...] | list[float], c: float = ENET_C, normalise: bool = True
-) -> Float[Tensor, " c"]:
+) -> Float[Tensor, " n_classes"]:
     """ENet weights ``1 / ln(c + f)`` of class frequencies (any scale; renormalised to shares).
 
     Raises:

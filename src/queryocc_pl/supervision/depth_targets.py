@@ -42,12 +42,12 @@ def feature_hw(image_hw: tuple[int, int], stride: int) -> tuple[int, int]:
 
 def depth_targets(
     points_ego: Float[Tensor, "p 3"],
-    ego_SE3_cam: Float[Tensor, "n 4 4"],
-    intrinsics: Float[Tensor, "n 3 3"],
+    ego_SE3_cam: Float[Tensor, "n_cams 4 4"],
+    intrinsics: Float[Tensor, "n_cams 3 3"],
     image_hw: tuple[int, int],
     stride: int = DEFAULT_FEATURE_STRIDE,
     min_depth_m: float = MIN_TARGET_DEPTH_M,
-) -> Float[Tensor, "n hf wf"]:
+) -> Float[Tensor, "n_cams h w"]:
     """Nearest projected depth per feature cell and camera, 0 where no point projects.
 
     Args:
@@ -87,10 +87,10 @@ def depth_targets(
 
 
 def pool_depth_map(
-    depth_m: Float[Tensor, "n h w"],
+    depth_m: Float[Tensor, "n_cams H W"],
     out_hw: tuple[int, int],
     reduction: Literal["min", "median"] = "min",
-) -> Float[Tensor, "n hf wf"]:
+) -> Float[Tensor, "n_cams h w"]:
     """Pool dense depth maps (0 or non-finite = no depth) to ``out_hw`` cells of valid pixels.
 
     Args:

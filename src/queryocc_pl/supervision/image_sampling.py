@@ -76,11 +76,11 @@ def sample_nearest(image: Tensor, uv_px: Float[Tensor, "p 2"], ref_hw: tuple[int
 
 
 def sample_features(
-    features: Float[Tensor, "h w d"],
+    features: Float[Tensor, "h w f"],
     uv_px: Float[Tensor, "p 2"],
     ref_hw: tuple[int, int],
     mode: Literal["bilinear", "nearest"] = "bilinear",
-) -> Float[Tensor, "p d"]:
+) -> Float[Tensor, "p f"]:
     """VFM features at sub-pixel positions: bilinear between feature-pixel centres, or nearest.
 
     Positions are normalised by the reference size, so the result does not depend on the map's

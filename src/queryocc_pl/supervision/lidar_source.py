@@ -83,8 +83,8 @@ def min_depth_visibility(
 
 def label_lidar_points(
     points: Float[Tensor, "p 3"],
-    intrinsics: Float[Tensor, "n 3 3"],
-    ego_SE3_cam: Float[Tensor, "n 4 4"],
+    intrinsics: Float[Tensor, "n_cams 3 3"],
+    ego_SE3_cam: Float[Tensor, "n_cams 4 4"],
     image_hw: Sequence[tuple[int, int]] | tuple[int, int],
     origin_ego: Float[Tensor, "3"] | Float[Tensor, "p 3"] | None = None,
     ego_SE3_lidar: Float[Tensor, "4 4"] | None = None,

@@ -105,12 +105,12 @@ class QueryOccLoss(nn.Module):
         outputs: dict[str, Tensor],
         occ: Float[Tensor, "b q"],
         sem: Int[Tensor, "b q"],
-        vfm: Float[Tensor, "b q d"] | None = None,
+        vfm: Float[Tensor, "b q f"] | None = None,
         vfm_mask: Bool[Tensor, "b q"] | None = None,
-        depth_logits: Float[Tensor, "b n k h w"] | None = None,
-        depth_target_m: Float[Tensor, "b n h w"] | None = None,
-        depth_bins_m: Float[Tensor, " k"] | None = None,
-        camera_mask: Bool[Tensor, "b n"] | None = None,
+        depth_logits: Float[Tensor, "b n_cams d h w"] | None = None,
+        depth_target_m: Float[Tensor, "b n_cams h w"] | None = None,
+        depth_bins_m: Float[Tensor, " d"] | None = None,
+        camera_mask: Bool[Tensor, "b n_cams"] | None = None,
     ) -> LossOutput:
         """Compute the loss.
 

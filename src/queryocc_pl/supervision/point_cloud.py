@@ -85,7 +85,7 @@ class PointCloud:
     origins_ego: Float[Tensor, "p 3"]
     time_s: Float[Tensor, " p"]
     sem: Int[Tensor, " p"]
-    vfm: Float[Tensor, "p d"] | None = None
+    vfm: Float[Tensor, "p f"] | None = None
     vfm_mask: Bool[Tensor, " p"] | None = None
 
     def __post_init__(self) -> None:

@@ -61,7 +61,7 @@ class QueryTargets:
     queries: Float[Tensor, "q 4"]
     occ: Float[Tensor, " q"]
     sem: Int[Tensor, " q"]
-    vfm: Float[Tensor, "q d"] | None
+    vfm: Float[Tensor, "q f"] | None
     vfm_mask: Bool[Tensor, " q"] | None
     point_index: Int[Tensor, " q"]
     ray_r: Float[Tensor, " q"]
@@ -84,7 +84,7 @@ class QueryTargets:
 NegativeSampling = Literal["ray", "volume"]
 
 
-def negative_fraction(u: Float[Tensor, " n"], sampling: NegativeSampling) -> Float[Tensor, " n"]:
+def negative_fraction(u: Float[Tensor, " q"], sampling: NegativeSampling) -> Float[Tensor, " q"]:
     """Ray fractions ``r`` in (0, 1) of negatives from uniform draws ``u`` in (0, 1).
 
     ``ray``: ``r = u``, uniform along each ray (the paper's eq. 3). ``volume``: ``r = u^(1/3)``,
@@ -101,7 +101,7 @@ def negative_fraction(u: Float[Tensor, " n"], sampling: NegativeSampling) -> Flo
 
 def _draw(
     n: int, n_points: int, generator: torch.Generator | None
-) -> tuple[Int[Tensor, " n"], Float[Tensor, " n"]]:
+) -> tuple[Int[Tensor, " q"], Float[Tensor, " q"]]:
     """``n`` uniform point indices in ``[0, n_points)`` and ``n`` uniform ``r`` in (0, 1)."""
     bits = torch.randint(0, 2**_RANDOM_BITS, (n,), generator=generator, dtype=torch.int64)
     r = (bits >> (_RANDOM_BITS - _UNIFORM_BITS)).float().add_(0.5).mul_(1.0 / 2**_UNIFORM_BITS)
@@ -210,7 +210,7 @@ def free_space_queries(
     n_queries: int,
     generator: torch.Generator | None = None,
     negative_sampling: NegativeSampling = "ray",
-) -> Float[Tensor, "n 4"]:
+) -> Float[Tensor, "q 4"]:
     """Negative (free) queries ``o + r (p - o)``, r in (0, 1), along rays that hit nothing.
 
     A pixel whose pseudo depth lies beyond the supervised range (the sky, where a metric-depth

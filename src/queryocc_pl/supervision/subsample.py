@@ -42,7 +42,7 @@ def subsample_indices(
     dynamic_factor: float = 2.0,
     voxel_size_m: float = DEFAULT_VOXEL_SIZE_M,
     generator: torch.Generator | None = None,
-) -> Int[Tensor, " k"]:
+) -> Int[Tensor, " sel"]:
     """Indices of the points to keep, ``k = min(n_points, len(cloud))``, in increasing order.
 
     Raises:
