@@ -50,6 +50,15 @@ def test_collate_pads_a_6_and_a_7_camera_sample() -> None:
     assert not batch.has_eval_targets
 
 
+def test_the_batch_cameras_are_one_rig_of_its_tensors() -> None:
+    batch = collate_samples([_make_sample(6), _make_sample(7)])
+    rig = batch.cameras
+    assert (rig.batch_size, rig.num_cameras, rig.image_hw) == (2, 7, tuple(batch.images.shape[3:]))
+    for name in ("images", "camera_mask", "intrinsics", "ego_SE3_cam", "cam_time_s"):
+        assert getattr(rig, name) is getattr(batch, name)  # carried, not copied
+    assert rig.camera_mask.tolist()[0] == [True] * 6 + [False]
+
+
 def test_vfm_missing_in_one_sample_is_masked_not_faked() -> None:
     q = 64
     with_vfm = _make_sample(6, vfm=torch.ones(q, 16), vfm_mask=torch.ones(q, dtype=torch.bool))

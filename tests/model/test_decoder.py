@@ -6,6 +6,7 @@ from collections.abc import Callable
 
 import torch
 
+from queryocc_pl.data.camera_rig import CameraRig
 from queryocc_pl.model.config import DecoderConfig
 from queryocc_pl.model.decoder import QueryDecoder, sample_bev
 from queryocc_pl.model.network import QueryOccNetwork, SceneEncoding
@@ -66,7 +67,7 @@ def test_chunked_decode_equals_unchunked(
     rig = make_rig(batch=2, cameras=2)
     queries = make_queries(batch=2, n=103)
     with torch.no_grad():
-        scene = network.encode_scene(**rig)
+        scene = network.encode_scene(CameraRig(**rig))
         full = network.decode(scene, queries)
         chunked = network.decode(scene, queries, chunk_size=10)
     assert set(full) == {"occ_logit", "sem_logits", "vfm"}

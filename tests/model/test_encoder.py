@@ -8,6 +8,7 @@ import pytest
 import timm
 import torch
 
+from queryocc_pl.data.camera_rig import CameraRig
 from queryocc_pl.model.config import EncoderConfig
 from queryocc_pl.model.encoder import (
     CalibrationFiLM,
@@ -73,6 +74,10 @@ def test_from_scratch_backbone_has_no_zero_norm_scales() -> None:
     assert kept.layer1[0].bn2.weight.abs().max().item() == 0.0
 
 
+def _rig(images: torch.Tensor, mask: torch.Tensor, intrinsics, ego_SE3_cam) -> CameraRig:
+    return CameraRig(images, mask, intrinsics, ego_SE3_cam, torch.zeros(mask.shape))
+
+
 def test_calibration_changes_features_and_masks_padding() -> None:
     torch.manual_seed(0)
     encoder = ImageEncoder(EncoderConfig(backbone="regnetx_002"), channels=8).eval()
@@ -81,8 +86,8 @@ def test_calibration_changes_features_and_masks_padding() -> None:
     ego_SE3_cam[0, 1, :3, 3] = torch.tensor([1.0, 0.0, 1.6])
     mask = torch.tensor([[True, True]])
     with torch.no_grad():
-        features = encoder(images, mask, intrinsics, ego_SE3_cam)
-        masked = encoder(images, torch.tensor([[True, False]]), intrinsics, ego_SE3_cam)
+        features = encoder(_rig(images, mask, intrinsics, ego_SE3_cam))
+        masked = encoder(_rig(images, torch.tensor([[True, False]]), intrinsics, ego_SE3_cam))
     assert features.shape == (1, 2, 8, 2, 4)
     assert (features[0, 0] - features[0, 1]).abs().max().item() > 1e-4  # same image, other pose
     assert masked[0, 1].abs().max().item() == 0.0
@@ -101,9 +106,9 @@ def test_skipping_padded_cameras_matters_in_training() -> None:
     skip = ImageEncoder(config, channels=8).train()
     keep = ImageEncoder(replace(config, skip_padded_cameras=False), channels=8).train()
     keep.load_state_dict(skip.state_dict())
-    a = skip(images, mask, intrinsics, ego_SE3_cam)
-    b = skip(images[:, :2], mask[:, :2], intrinsics[:, :2], ego_SE3_cam[:, :2])
-    c = keep(images, mask, intrinsics, ego_SE3_cam)
+    a = skip(_rig(images, mask, intrinsics, ego_SE3_cam))
+    b = skip(_rig(images[:, :2], mask[:, :2], intrinsics[:, :2], ego_SE3_cam[:, :2]))
+    c = keep(_rig(images, mask, intrinsics, ego_SE3_cam))
     assert torch.allclose(a[:, :2], b, atol=1e-5)
     # Without skipping, the padded image enters the BatchNorm batch statistics.
     assert (c[:, :2] - b).abs().max().item() > 1e-3

@@ -7,6 +7,7 @@ from dataclasses import replace
 import pytest
 import torch
 
+from queryocc_pl.data.camera_rig import CameraRig
 from queryocc_pl.model.config import LCSConfig
 from queryocc_pl.model.lift_contract_splat import LiftContractSplat, make_depth_bins
 from queryocc_pl.model.splat import BEVGridSpec
@@ -64,12 +65,20 @@ def test_stride_8_frustum_lifts_stride_8_pixel_centres() -> None:
     assert torch.allclose(points[0, 0, 5, 8, :, 2], 1.6 - 0.16 * lcs.depth_bins_m, atol=1e-4)
 
 
+def _lift(lcs: LiftContractSplat, features, mask, intrinsics, ego_SE3_cam, cam_time_s):
+    """``lcs`` on a rig of these cameras (its images, which the LCS does not read, zeros)."""
+    b, n, _, h, w = features.shape
+    s = lcs.feature_stride
+    images = torch.zeros(b, n, 3, h * s, w * s)
+    return lcs(features, CameraRig(images, mask, intrinsics, ego_SE3_cam, cam_time_s))
+
+
 def test_raw_lss_splat_equals_per_point_python_loop() -> None:
     lcs = _make_lcs(point_encoding=False, z_range_m=(-1.0, 3.0))
     intrinsics, ego_SE3_cam = _make_forward_camera()
     features = torch.randn(1, 1, 4, 4, 8)
     mask = torch.ones(1, 1, dtype=torch.bool)
-    out = lcs(features, mask, intrinsics, ego_SE3_cam, torch.zeros(1, 1))
+    out = _lift(lcs, features, mask, intrinsics, ego_SE3_cam, torch.zeros(1, 1))
     assert out.bev.shape == (1, 4, 32, 32)
     assert out.depth_logits.shape == (1, 1, 8, 4, 8)
     net_out = lcs.depth_net(features[0])  # (1, 8 + 4, 4, 8)
@@ -98,7 +107,8 @@ def test_masked_camera_and_height_range_contribute_nothing() -> None:
     features = torch.randn(1, 1, 4, 4, 8)
     for point_encoding in (False, True):
         lcs = _make_lcs(point_encoding=point_encoding)
-        padded = lcs(
+        padded = _lift(
+            lcs,
             features,
             torch.zeros(1, 1, dtype=torch.bool),
             intrinsics,
@@ -107,8 +117,13 @@ def test_masked_camera_and_height_range_contribute_nothing() -> None:
         )
         assert padded.bev.abs().max().item() == 0.0
         high = _make_lcs(point_encoding=point_encoding, z_range_m=(10.0, 20.0))
-        out = high(
-            features, torch.ones(1, 1, dtype=torch.bool), intrinsics, ego_SE3_cam, torch.zeros(1, 1)
+        out = _lift(
+            high,
+            features,
+            torch.ones(1, 1, dtype=torch.bool),
+            intrinsics,
+            ego_SE3_cam,
+            torch.zeros(1, 1),
         )
         # Only far points of the rows above the horizon reach 10..20 m height: exactly their cells.
         points = high.frustum_points((4, 8), intrinsics, ego_SE3_cam).reshape(-1, 3)
@@ -126,6 +141,6 @@ def test_point_encoding_sees_capture_time() -> None:
     intrinsics, ego_SE3_cam = _make_forward_camera()
     features = torch.randn(1, 1, 4, 4, 8)
     mask = torch.ones(1, 1, dtype=torch.bool)
-    early = lcs(features, mask, intrinsics, ego_SE3_cam, torch.full((1, 1), -0.5)).bev
-    late = lcs(features, mask, intrinsics, ego_SE3_cam, torch.full((1, 1), 0.5)).bev
+    early = _lift(lcs, features, mask, intrinsics, ego_SE3_cam, torch.full((1, 1), -0.5)).bev
+    late = _lift(lcs, features, mask, intrinsics, ego_SE3_cam, torch.full((1, 1), 0.5)).bev
     assert (early - late).abs().max().item() > 1e-4

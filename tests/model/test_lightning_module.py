@@ -15,6 +15,7 @@ from ops_synthetic import SyntheticDataModule, _make_network_config, _make_sampl
 
 from queryocc_pl.callbacks import OccupancyPredictionWriter
 from queryocc_pl.classes import OCC3D_CLASS_NAMES, TRAIN_TO_OCC3D
+from queryocc_pl.data.camera_rig import CameraRig
 from queryocc_pl.metrics.report import SCALAR_KEYS
 from queryocc_pl.model.lightning_module import NonFiniteLossError, QueryOccModule
 from queryocc_pl.supervision.losses import LossOutput
@@ -76,12 +77,15 @@ def test_predict_voxels_thresholds_occupancy_and_maps_classes(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     module = QueryOccModule(network=_make_network_config(), occ_threshold=0.5)
+    sample = _make_sample(0)
     scene = module.network.encode_scene(
-        *[getattr(_make_sample(0), k).unsqueeze(0) for k in ("images",)],
-        torch.ones(1, 2, dtype=torch.bool),
-        _make_sample(0).intrinsics.unsqueeze(0),
-        _make_sample(0).ego_SE3_cam.unsqueeze(0),
-        torch.zeros(1, 2),
+        CameraRig(
+            sample.images.unsqueeze(0),
+            torch.ones(1, 2, dtype=torch.bool),
+            sample.intrinsics.unsqueeze(0),
+            sample.ego_SE3_cam.unsqueeze(0),
+            torch.zeros(1, 2),
+        )
     )
 
     def fake_decode(scene, queries, chunk_size=None):

@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from queryocc_pl.data.camera_rig import CameraRig
 from queryocc_pl.model.config import load_network_config
 from queryocc_pl.model.network import QueryOccNetwork
 from queryocc_pl.model.pretrained import skip_pretrained_weights
@@ -40,8 +41,8 @@ def test_padded_camera_changes_nothing(
     rig6 = make_rig(cameras=6)
     rig7 = _pad_with_garbage_camera(rig6)
     queries = make_queries(n=50)
-    scene6, out6 = network(**rig6, queries=queries)
-    scene7, out7 = network(**rig7, queries=queries)
+    scene6, out6 = network(CameraRig(**rig6), queries)
+    scene7, out7 = network(CameraRig(**rig7), queries)
     assert scene6.bev.shape == scene7.bev.shape == (1, 16, 32, 32)
     assert scene6.depth_logits.shape == (1, 6, 8, 4, 8)
     assert scene7.depth_logits.shape == (1, 7, 8, 4, 8)
@@ -62,8 +63,8 @@ def test_batch_mixes_six_and_seven_camera_rigs(
     batch = {key: torch.cat([rig6[key], rig7[key]]) for key in rig6}
     queries = make_queries(batch=2, n=20)
     with torch.no_grad():
-        scene, out = network(**batch, queries=queries)
-        alone, out_alone = network(**rig7, queries=queries[1:])
+        scene, out = network(CameraRig(**batch), queries)
+        alone, out_alone = network(CameraRig(**rig7), queries[1:])
     assert out["occ_logit"].shape == (2, 20)
     assert out["sem_logits"].shape == (2, 20, 15)
     assert out["vfm"].shape == (2, 20, 4)
@@ -78,7 +79,7 @@ def test_every_parameter_of_tiny_config_gets_a_gradient(
     network = QueryOccNetwork(load_network_config(CONFIGS / "tiny.yaml")).train()
     rig = make_rig(cameras=6, height=64, width=128)
     queries = make_queries(n=2000, extent_m=120.0)
-    scene, out = network(**rig, queries=queries)
+    scene, out = network(CameraRig(**rig), queries)
     occ = torch.randint(0, 2, (1, 2000), generator=torch.Generator().manual_seed(0)).float()
     sem = torch.randint(0, 15, (1, 2000), generator=torch.Generator().manual_seed(1))
     hf, wf = 64 // network.feature_stride, 128 // network.feature_stride
@@ -106,10 +107,10 @@ def test_image_size_divisible_by_16_not_32(make_tiny_config: Callable, make_rig:
     network = QueryOccNetwork(make_tiny_config()).eval()
     rig = make_rig(cameras=2, height=80, width=208)  # 5 x 13 feature cells
     with torch.no_grad():
-        scene = network.encode_scene(**rig)
+        scene = network.encode_scene(CameraRig(**rig))
     assert scene.depth_logits.shape == (1, 2, 8, 5, 13)
     with pytest.raises(ValueError, match="divisible by 16"):
-        network.encode_scene(**make_rig(cameras=2, height=72, width=128))
+        network.encode_scene(CameraRig(**make_rig(cameras=2, height=72, width=128)))
 
 
 @pytest.mark.usefixtures("hand_checks")
@@ -118,11 +119,11 @@ def test_bad_inputs_name_the_argument(make_tiny_config: Callable, make_rig: Call
     rig = make_rig(cameras=2)
     rig["intrinsics"] = rig["intrinsics"][:, :1]
     with pytest.raises(ValueError, match="intrinsics: expected shape"):
-        network.encode_scene(**rig)
+        network.encode_scene(CameraRig(**rig))
     rig = make_rig(cameras=2)
     rig["camera_mask"] = rig["camera_mask"].float()
     with pytest.raises(ValueError, match="camera_mask: expected dtype"):
-        network.encode_scene(**rig)
+        network.encode_scene(CameraRig(**rig))
 
 
 def test_bf16_autocast_forward_is_finite(
@@ -130,7 +131,7 @@ def test_bf16_autocast_forward_is_finite(
 ) -> None:
     network = QueryOccNetwork(make_tiny_config()).eval()
     with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
-        scene, out = network(**make_rig(cameras=2), queries=make_queries(n=30))
+        scene, out = network(CameraRig(**make_rig(cameras=2)), make_queries(n=30))
     assert scene.lifted_bev.dtype == torch.float32  # the splat accumulates in float32
     assert all(bool(v.float().isfinite().all()) for v in out.values())
 
@@ -160,7 +161,7 @@ def test_config_forward_with_far_queries_is_finite(
     queries = make_queries(n=6)
     queries[0, :3, :3] = torch.tensor([[1e4, 1e4, 1e4], [-1e4, 1e4, -1e4], [1e4, -1e4, 0.0]])
     with torch.no_grad():
-        scene, out = network(**make_rig(cameras=2, height=32, width=64), queries=queries)
+        scene, out = network(CameraRig(**make_rig(cameras=2, height=32, width=64)), queries)
     assert scene.bev.shape == (1, 32, 96, 96)
     assert all(bool(v.isfinite().all()) for v in out.values())
     assert bool(scene.lifted_bev.isfinite().all())
@@ -174,14 +175,14 @@ def test_feature_stride_8_lifts_four_times_the_cells(
     config.encoder.feature_stride = 8
     network = QueryOccNetwork(config).eval()
     assert network.feature_stride == 8
-    scene, out = network(**make_rig(cameras=6), queries=make_queries(n=50))
+    scene, out = network(CameraRig(**make_rig(cameras=6)), make_queries(n=50))
     assert scene.depth_logits.shape == (1, 6, 8, 8, 16)  # 64 x 128 input at stride 8
     assert scene.bev.shape == (1, 16, 32, 32)
     assert out["occ_logit"].shape == (1, 50)
     # denser lifting: strictly more BEV cells receive frustum points than at stride 16
     torch.manual_seed(0)
     network16 = QueryOccNetwork(make_tiny_config()).eval()
-    scene16, _ = network16(**make_rig(cameras=6), queries=make_queries(n=50))
+    scene16, _ = network16(CameraRig(**make_rig(cameras=6)), make_queries(n=50))
     filled8 = int((scene.lifted_bev.abs().sum(1) > 0).sum())
     filled16 = int((scene16.lifted_bev.abs().sum(1) > 0).sum())
     assert filled8 > filled16

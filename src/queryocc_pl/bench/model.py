@@ -27,6 +27,7 @@ from typing import Any
 
 import torch
 
+from queryocc_pl.data.camera_rig import CameraRig
 from queryocc_pl.model.config import NetworkConfig, load_network_config
 from queryocc_pl.model.network import QueryOccNetwork, SceneEncoding
 from queryocc_pl.model.pretrained import skip_pretrained_weights
@@ -151,6 +152,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     inputs = make_inputs(
         args.batch, args.cameras, tuple(args.image_size), args.queries, device, generator
     )
+    rig = CameraRig(**{k: v for k, v in inputs.items() if k != "queries"})
     sync: Callable[[], None] = torch.cuda.synchronize if device.type == "cuda" else lambda: None
     autocast = (
         torch.autocast(device_type=device.type, dtype=torch.bfloat16)
@@ -170,18 +172,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         start = time.perf_counter()
         marks = [start]
         with grad_mode, autocast:
-            features = network.encode_images(
-                inputs["images"], inputs["camera_mask"], inputs["intrinsics"], inputs["ego_SE3_cam"]
-            )
+            features = network.encode_images(rig)
             sync()
             marks.append(time.perf_counter())
-            lifted, depth_logits = network.lift(
-                features,
-                inputs["camera_mask"],
-                inputs["intrinsics"],
-                inputs["ego_SE3_cam"],
-                inputs["cam_time_s"],
-            )
+            lifted, depth_logits = network.lift(features, rig)
             sync()
             marks.append(time.perf_counter())
             bev = network.process_bev(lifted)

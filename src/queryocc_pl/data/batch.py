@@ -25,6 +25,8 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from queryocc_pl.data.camera_rig import CameraRig
+
 # key -> (dtype, symbolic shape) of one sample; ``None`` entries of the shape are free.
 _SAMPLE_SPEC: dict[str, tuple[torch.dtype, tuple[str, ...]]] = {
     "images": (torch.float32, ("n", "3", "h", "w")),
@@ -206,6 +208,13 @@ class QueryOccBatch:
     @property
     def batch_size(self) -> int:
         return self.images.shape[0]
+
+    @property
+    def cameras(self) -> CameraRig:
+        """The network's camera input: images, mask, intrinsics, poses and capture times."""
+        return CameraRig(
+            self.images, self.camera_mask, self.intrinsics, self.ego_SE3_cam, self.cam_time_s
+        )
 
     @property
     def has_eval_targets(self) -> bool:

@@ -20,9 +20,10 @@ from typing import Final
 import timm
 import torch
 import torch.nn.functional as F
-from jaxtyping import Bool, Float
+from jaxtyping import Float
 from torch import Tensor, nn
 
+from queryocc_pl.data.camera_rig import CameraRig
 from queryocc_pl.geometry.strides import DEFAULT_FEATURE_STRIDE
 from queryocc_pl.model.config import EncoderConfig
 from queryocc_pl.model.pretrained import (
@@ -173,18 +174,14 @@ class ImageEncoder(nn.Module):
         assert fused is not None
         return self.fuse(fused)
 
-    def forward(
-        self,
-        images: Float[Tensor, "b n_cams 3 H W"],
-        camera_mask: Bool[Tensor, "b n_cams"],
-        intrinsics: Float[Tensor, "b n_cams 3 3"],
-        ego_SE3_cam: Float[Tensor, "b n_cams 4 4"],
-    ) -> Float[Tensor, "b n_cams c h w"]:
-        """Encode every camera; padded cameras (``camera_mask`` False) get zero features.
+    def forward(self, rig: CameraRig) -> Float[Tensor, "b n_cams c h w"]:
+        """Encode every camera of ``rig``; padded cameras (``camera_mask`` False) get zero
+        features.
 
         Raises:
             ValueError: if H or W is not divisible by 16.
         """
+        images, camera_mask = rig.images, rig.camera_mask
         b, n, _, height, width = images.shape
         if height % DEFAULT_FEATURE_STRIDE or width % DEFAULT_FEATURE_STRIDE:
             raise ValueError(
@@ -200,6 +197,8 @@ class ImageEncoder(nn.Module):
         else:
             features = self._backbone_features(flat_images)
         features = features.view(b, n, *features.shape[1:])
-        calibration = CalibrationFiLM.calibration_vector(intrinsics, ego_SE3_cam, (height, width))
+        calibration = CalibrationFiLM.calibration_vector(
+            rig.intrinsics, rig.ego_SE3_cam, (height, width)
+        )
         features = self.calibration(features, calibration)
         return features * camera_mask[..., None, None, None].to(features.dtype)

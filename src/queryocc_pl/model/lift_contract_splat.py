@@ -17,9 +17,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-from jaxtyping import Bool, Float
+from jaxtyping import Float
 from torch import Tensor, nn
 
+from queryocc_pl.data.camera_rig import CameraRig
 from queryocc_pl.geometry import (
     log_linear_depth_bins,
     se3_apply,
@@ -125,22 +126,14 @@ class LiftContractSplat(nn.Module):
         points_ego = se3_apply(ego_SE3_cam.float(), points_cam)  # (b, n, h*w*d, 3)
         return points_ego.view(b, n, h, w, d, 3)
 
-    def forward(
-        self,
-        features: Float[Tensor, "b n_cams c h w"],
-        camera_mask: Bool[Tensor, "b n_cams"],
-        intrinsics: Float[Tensor, "b n_cams 3 3"],
-        ego_SE3_cam: Float[Tensor, "b n_cams 4 4"],
-        cam_time_s: Float[Tensor, "b n_cams"],
-    ) -> LiftedFrustum:
+    def forward(self, features: Float[Tensor, "b n_cams c h w"], rig: CameraRig) -> LiftedFrustum:
         """Lift, encode, contract and splat all cameras of the batch.
 
         Args:
             features: image features at ``feature_stride`` (padded cameras are masked here anyway).
-            camera_mask: real cameras.
-            intrinsics: px, of the full-resolution input image.
-            ego_SE3_cam: camera -> ego(t0).
-            cam_time_s: capture time minus t0.
+            rig: the cameras: ``camera_mask`` (real cameras), ``intrinsics`` (px, of the
+                full-resolution input image), ``ego_SE3_cam`` (camera -> ego(t0)) and
+                ``cam_time_s`` (capture time minus t0); its images are not read here.
         """
         b, n, c, h, w = features.shape
         out = self.depth_net(features.flatten(0, 1))  # (b*n, d + c, h, w)
@@ -150,17 +143,19 @@ class LiftContractSplat(nn.Module):
         probs = depth_logits.float().softmax(dim=2).permute(0, 1, 3, 4, 2).reshape(-1, d)
 
         with torch.no_grad():
-            points_ego = self.frustum_points((h, w), intrinsics, ego_SE3_cam)  # (b,n,h,w,d,3)
+            points_ego = self.frustum_points(
+                (h, w), rig.intrinsics, rig.ego_SE3_cam
+            )  # (b,n,h,w,d,3)
             z_lo, z_hi = self.config.z_range_m
             z_m = points_ego[..., 2]
-            valid = (z_m >= z_lo) & (z_m < z_hi) & camera_mask[:, :, None, None, None]
+            valid = (z_m >= z_lo) & (z_m < z_hi) & rig.camera_mask[:, :, None, None, None]
             ranks = splat_ranks(
                 points_ego[..., :2].reshape(b, -1, 2), valid.reshape(b, -1), self.grid
             )
 
         if self.point_encoding is not None:
             cum_probs = probs.cumsum(dim=-1)
-            time_s = cam_time_s[:, :, None, None].expand(b, n, h, w).reshape(-1).to(probs)
+            time_s = rig.cam_time_s[:, :, None, None].expand(b, n, h, w).reshape(-1).to(probs)
             z_unit = (2.0 * (z_m - z_lo) / (z_hi - z_lo) - 1.0).clamp(-1.0, 1.0)
             # Masked points (e.g. garbage calibration of a padded camera) must not feed NaN/inf
             # into P: their features are dropped, but 0 * NaN would still poison the gradients.

@@ -215,9 +215,7 @@ class QueryOccModule(LightningModule):
 
     # ------------------------------------------------------------------------------- forward
     def encode(self, batch: QueryOccBatch) -> SceneEncoding:
-        return self.network.encode_scene(
-            batch.images, batch.camera_mask, batch.intrinsics, batch.ego_SE3_cam, batch.cam_time_s
-        )
+        return self.network.encode_scene(batch.cameras)
 
     def forward(self, batch: QueryOccBatch) -> tuple[SceneEncoding, dict[str, Tensor]]:
         scene = self.encode(batch)

@@ -1,8 +1,8 @@
 """``QueryOccNetwork``: E (image encoder) -> G (lift-contract-splat) -> H (BEV) -> D (decoder).
 
-The plain ``nn.Module`` the Lightning module wraps. Inputs are the unified batch's tensors
-(:class:`queryocc_pl.data.batch.QueryOccBatch`); padded cameras (``camera_mask`` False) contribute
-nothing. The stages are exposed separately (:meth:`encode_images`, :meth:`lift`,
+The plain ``nn.Module`` the Lightning module wraps. Its input is the batch's cameras, one
+:class:`~queryocc_pl.data.camera_rig.CameraRig` (``QueryOccBatch.cameras``, shapes checked
+there), and the queries; padded cameras (``camera_mask`` False) contribute nothing. The stages are exposed separately (:meth:`encode_images`, :meth:`lift`,
 :meth:`process_bev`, :meth:`decode`) for the benchmark and for visualisation.
 """
 
@@ -11,9 +11,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-from jaxtyping import Bool, Float
+from jaxtyping import Float
 from torch import Tensor, nn
 
+from queryocc_pl.data.camera_rig import CameraRig
 from queryocc_pl.model.bev import BEVProcessor
 from queryocc_pl.model.config import NetworkConfig
 from queryocc_pl.model.decoder import QueryDecoder
@@ -58,46 +59,25 @@ class QueryOccNetwork(nn.Module):
         """Depth bin centres in metres (a buffer of the LCS module)."""
         return self.lcs.depth_bins_m
 
-    def encode_images(
-        self,
-        images: Float[Tensor, "b n_cams 3 H W"],
-        camera_mask: Bool[Tensor, "b n_cams"],
-        intrinsics: Float[Tensor, "b n_cams 3 3"],
-        ego_SE3_cam: Float[Tensor, "b n_cams 4 4"],
-    ) -> Float[Tensor, "b n_cams c h w"]:
+    def encode_images(self, rig: CameraRig) -> Float[Tensor, "b n_cams c h w"]:
         """Stage E."""
-        return self.encoder(images, camera_mask, intrinsics, ego_SE3_cam)
+        return self.encoder(rig)
 
     def lift(
-        self,
-        features: Float[Tensor, "b n_cams c h w"],
-        camera_mask: Bool[Tensor, "b n_cams"],
-        intrinsics: Float[Tensor, "b n_cams 3 3"],
-        ego_SE3_cam: Float[Tensor, "b n_cams 4 4"],
-        cam_time_s: Float[Tensor, "b n_cams"],
+        self, features: Float[Tensor, "b n_cams c h w"], rig: CameraRig
     ) -> tuple[Float[Tensor, "b c x y"], Float[Tensor, "b n_cams d h w"]]:
         """Stage G: (lifted BEV, depth logits)."""
-        lifted = self.lcs(features, camera_mask, intrinsics, ego_SE3_cam, cam_time_s)
+        lifted = self.lcs(features, rig)
         return lifted.bev, lifted.depth_logits
 
     def process_bev(self, lifted_bev: Float[Tensor, "b c x y"]) -> Float[Tensor, "b c x y"]:
         """Stage H (the splat output is already channels-last in memory; kept that way)."""
         return self.bev(lifted_bev.contiguous(memory_format=torch.channels_last))
 
-    def encode_scene(
-        self,
-        images: Float[Tensor, "b n_cams 3 H W"],
-        camera_mask: Bool[Tensor, "b n_cams"],
-        intrinsics: Float[Tensor, "b n_cams 3 3"],
-        ego_SE3_cam: Float[Tensor, "b n_cams 4 4"],
-        cam_time_s: Float[Tensor, "b n_cams"],
-    ) -> SceneEncoding:
+    def encode_scene(self, rig: CameraRig) -> SceneEncoding:
         """Stages E, G, H for a batch of camera rigs."""
-        _check_inputs(images, camera_mask, intrinsics, ego_SE3_cam, cam_time_s)
-        features = self.encode_images(images, camera_mask, intrinsics, ego_SE3_cam)
-        lifted_bev, depth_logits = self.lift(
-            features, camera_mask, intrinsics, ego_SE3_cam, cam_time_s
-        )
+        features = self.encode_images(rig)
+        lifted_bev, depth_logits = self.lift(features, rig)
         return SceneEncoding(
             bev=self.process_bev(lifted_bev), lifted_bev=lifted_bev, depth_logits=depth_logits
         )
@@ -125,38 +105,8 @@ class QueryOccNetwork(nn.Module):
         return {key: torch.cat([part[key] for part in parts], dim=1) for key in parts[0]}
 
     def forward(
-        self,
-        images: Float[Tensor, "b n_cams 3 H W"],
-        camera_mask: Bool[Tensor, "b n_cams"],
-        intrinsics: Float[Tensor, "b n_cams 3 3"],
-        ego_SE3_cam: Float[Tensor, "b n_cams 4 4"],
-        cam_time_s: Float[Tensor, "b n_cams"],
-        queries: Float[Tensor, "b q 4"],
+        self, rig: CameraRig, queries: Float[Tensor, "b q 4"]
     ) -> tuple[SceneEncoding, dict[str, Tensor]]:
         """Encode the scene and decode the queries."""
-        scene = self.encode_scene(images, camera_mask, intrinsics, ego_SE3_cam, cam_time_s)
+        scene = self.encode_scene(rig)
         return scene, self.decode(scene, queries)
-
-
-def _check_inputs(
-    images: Tensor,
-    camera_mask: Tensor,
-    intrinsics: Tensor,
-    ego_SE3_cam: Tensor,
-    cam_time_s: Tensor,
-) -> None:
-    """Shape checks with messages that name the offending argument."""
-    if images.ndim != 5 or images.shape[2] != 3:
-        raise ValueError(f"images: expected (b, n, 3, H, W), got {tuple(images.shape)}")
-    b, n = images.shape[:2]
-    expected = {
-        "camera_mask": (camera_mask, (b, n)),
-        "intrinsics": (intrinsics, (b, n, 3, 3)),
-        "ego_SE3_cam": (ego_SE3_cam, (b, n, 4, 4)),
-        "cam_time_s": (cam_time_s, (b, n)),
-    }
-    for name, (tensor, shape) in expected.items():
-        if tuple(tensor.shape) != shape:
-            raise ValueError(f"{name}: expected shape {shape}, got {tuple(tensor.shape)}")
-    if camera_mask.dtype != torch.bool:
-        raise ValueError(f"camera_mask: expected dtype torch.bool, got {camera_mask.dtype}")
