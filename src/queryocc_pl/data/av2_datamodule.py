@@ -14,9 +14,6 @@ from typing import Any
 
 from queryocc_pl.data.av2_dataset import LIDAR_SUPERVISION, AV2Dataset, AV2SampleConfig
 from queryocc_pl.data.av2_index import AV2_RING_CAMERAS, AV2Index, build_av2_index
-from queryocc_pl.data.base_datamodule import (
-    spread_items,
-)
 from queryocc_pl.data.keyframe_datamodule import KeyframeDataModule, stage_table
 from queryocc_pl.data.nuplan_db import read_log_list
 from queryocc_pl.supervision.builder import SupervisionConfig
@@ -59,6 +56,8 @@ class AV2DataModule(KeyframeDataModule):
         self.keyframe_hz = keyframe_hz
         self.horizon_fraction = horizon_fraction
 
+    dataset_class = AV2Dataset
+
     def _index(self, stage: str) -> AV2Index:
         logs = self.logs[stage]
         index = build_av2_index(
@@ -74,10 +73,6 @@ class AV2DataModule(KeyframeDataModule):
             )
         return index
 
-    def _dataset(self, role: str, limit: int | None) -> AV2Dataset:
-        config = AV2SampleConfig(
-            **self._sample_options(self.root, role), horizon_fraction=self.horizon_fraction
-        )
-        index = self._index("test" if role == "predict" else role)
-        items = spread_items(len(index.keyframes), limit)
-        return AV2Dataset(index, config, dataset_name=self.dataset_name, items=items)
+    def _sample_config(self, role: str) -> AV2SampleConfig:
+        options = self._sample_options(self.root, role)
+        return AV2SampleConfig(**options, horizon_fraction=self.horizon_fraction)

@@ -31,7 +31,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from queryocc_pl.data.av2_index import LASERS_PER_LIDAR, AV2Index, AV2Keyframe
+from queryocc_pl.data.av2_index import LASERS_PER_LIDAR, AV2Keyframe
 from queryocc_pl.data.camera_info import CameraInfo
 from queryocc_pl.data.image_transform import ResizeCrop, normalise
 from queryocc_pl.data.keyframe_dataset import (
@@ -135,9 +135,6 @@ class AV2Dataset(KeyframeDataset):
     """
 
     default_name = "av2"
-
-    def _files_root(self, index: AV2Index) -> Path:
-        return Path(index.root)
 
     def _frame_time(self, info: AV2Keyframe, t0: AV2Keyframe) -> tuple[float, int]:
         return (

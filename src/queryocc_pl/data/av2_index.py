@@ -322,18 +322,12 @@ def build_av2_index(
                     break
                 image_ns = int(image.stem)
                 k, width, height = calibration[cam]
-                cams.append(
-                    CameraInfo.from_av2(
-                        cam,
-                        image.relative_to(root).as_posix(),
-                        image_ns,
-                        k,
-                        (width, height),
-                        extrinsics[cam],
-                        interpolate_pose(pose_ts, poses, image_ns, f"AV2 log {log_id} {cam} image"),
-                        f"AV2 log {log_id} {cam} image {image.name}",
-                    )
+                what = f"AV2 log {log_id} {cam} image {image.name}"
+                city_SE3_ego = interpolate_pose(
+                    pose_ts, poses, image_ns, f"AV2 log {log_id} {cam} image"
                 )
+                camera = (cam, image.relative_to(root).as_posix(), image_ns, k, (width, height))
+                cams.append(CameraInfo.from_av2(*camera, extrinsics[cam], city_SE3_ego, what))
             if len(cams) < len(cameras):
                 dropped += 1
                 continue

@@ -137,16 +137,10 @@ class CameraInfo:
     ) -> CameraInfo:
         """From an AV2 image (its nanosecond file stem), the log's ``intrinsics.feather`` and
         ``egovehicle_SE3_sensor.feather`` rows, and the city pose at the image time."""
-        return cls(
-            channel=channel,
-            filename=filename,
-            timestamp_us=int(image_ns) // 1000,
-            intrinsics=intrinsics,
-            width_px=int(size_px[0]),
-            height_px=int(size_px[1]),
-            ego_SE3_cam=ego_SE3_cam,
-            world_SE3_ego=city_SE3_ego,
-        ).validated(what)
+        timestamp_us = int(image_ns) // 1000
+        return cls._from_arrays(
+            channel, filename, timestamp_us, intrinsics, size_px, ego_SE3_cam, city_SE3_ego, what
+        )
 
     @classmethod
     def from_nuplan(
@@ -161,13 +155,31 @@ class CameraInfo:
         what: str,
     ) -> CameraInfo:
         """From a nuPlan ``image`` row, its ``camera`` row and the ``ego_pose`` of the image."""
-        return cls(
-            channel=channel,
-            filename=filename,
-            timestamp_us=int(timestamp_us),
-            intrinsics=intrinsics,
-            width_px=int(size_px[0]),
-            height_px=int(size_px[1]),
-            ego_SE3_cam=ego_SE3_cam,
-            world_SE3_ego=global_SE3_ego,
-        ).validated(what)
+        return cls._from_arrays(
+            channel, filename, timestamp_us, intrinsics, size_px, ego_SE3_cam, global_SE3_ego, what
+        )
+
+    @classmethod
+    def _from_arrays(
+        cls,
+        channel: str,
+        filename: str,
+        timestamp_us: int,
+        intrinsics: np.ndarray,
+        size_px: tuple[int, int],
+        ego_SE3_cam: np.ndarray,
+        world_SE3_ego: np.ndarray,
+        what: str,
+    ) -> CameraInfo:
+        width_px, height_px = (int(v) for v in size_px)
+        camera = cls(
+            channel,
+            filename,
+            int(timestamp_us),
+            intrinsics,
+            width_px,
+            height_px,
+            ego_SE3_cam,
+            world_SE3_ego,
+        )
+        return camera.validated(what)

@@ -12,8 +12,12 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Literal
 
-from queryocc_pl.data.base_datamodule import QueryOccDataModule, pseudolabel_cache_root
-from queryocc_pl.data.keyframe_dataset import KeyframeDataset
+from queryocc_pl.data.base_datamodule import (
+    QueryOccDataModule,
+    pseudolabel_cache_root,
+    spread_items,
+)
+from queryocc_pl.data.keyframe_dataset import KeyframeDataset, SampleConfig
 from queryocc_pl.supervision.builder import SupervisionConfig
 
 
@@ -59,13 +63,25 @@ class KeyframeDataModule(QueryOccDataModule):
         self.on_bad_sample = on_bad_sample
         self.max_bad_samples = max_bad_samples
 
-    def _split_dataset(self, role: str) -> KeyframeDataset:
-        limit = self.max_train_samples if role == "train" else self.max_val_samples
-        return self._dataset(role, limit)
+    #: the dataset class the subclass serves
+    dataset_class: type[KeyframeDataset] = KeyframeDataset
 
-    def _dataset(self, role: str, limit: int | None) -> KeyframeDataset:
-        """The dataset of ``role`` (``train``, ``val``, ``test``, ``predict``) with at most
-        ``limit`` items."""
+    def _split_dataset(self, role: str) -> KeyframeDataset:
+        """The dataset of ``role`` (``train``, ``val``, ``test``; ``predict`` reads the test
+        stage): the stage's whole index (temporal neighbours and RayIoU origins come from every
+        scene), its items limited by ``max_*_samples``."""
+        limit = self.max_train_samples if role == "train" else self.max_val_samples
+        index = self._index("test" if role == "predict" else role)
+        items = spread_items(len(index.keyframes), limit)
+        config = self._sample_config(role)
+        return self.dataset_class(index, config, dataset_name=self.dataset_name, items=items)
+
+    def _index(self, stage: str) -> Any:
+        """The keyframe index of ``stage`` (``train``, ``val``, ``test``)."""
+        raise NotImplementedError
+
+    def _sample_config(self, role: str) -> SampleConfig:
+        """The dataset's sample options for ``role`` (from :meth:`_sample_options`)."""
         raise NotImplementedError
 
     def _sample_options(self, dataset_root: Path, role: str) -> dict[str, Any]:

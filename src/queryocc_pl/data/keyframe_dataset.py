@@ -158,6 +158,8 @@ class KeyframeDataset(Dataset[QueryOccSample]):
 
     #: provenance when none is given
     default_name: str = "keyframes"
+    #: the index's attribute naming the folder its image and lidar file names are relative to
+    root_field: str = "root"
     #: a recorded pseudo-label product must cover every image (nuScenes-format caches are
     #: complete by construction); otherwise images without one get no semantics / VFM
     complete_cache: bool = False
@@ -173,7 +175,7 @@ class KeyframeDataset(Dataset[QueryOccSample]):
         self.items = list(range(len(index.keyframes))) if items is None else list(items)
         self.config = config
         self.dataset_name = self.default_name if dataset_name is None else dataset_name
-        self.root = self._files_root(index)
+        self.root = Path(getattr(index, self.root_field))
         self._open_cache(config.pseudolabel_root)
         if config.on_bad_sample not in ("raise", "skip"):
             raise ValueError(
@@ -239,17 +241,14 @@ class KeyframeDataset(Dataset[QueryOccSample]):
                 )
 
     # ----------------------------------------------------------------------------- hooks
-    def _files_root(self, index: Any) -> Path:
-        """The folder the index's image (and lidar) file names are relative to."""
-        raise NotImplementedError
-
     def _reference_pose(self, info: Any) -> np.ndarray:
         """``(4, 4)`` float64 world_SE3_ego of the keyframe at t0 (global or city frame)."""
         raise NotImplementedError
 
     def _frame_time(self, info: Any, t0: Any) -> tuple[float, int]:
-        """Frame ``info``'s reference time minus t0's, in seconds, and t0 in microseconds."""
-        raise NotImplementedError
+        """Frame ``info``'s reference time minus t0's, in seconds, and t0 in microseconds (from
+        the keyframes' ``timestamp_us``; AV2 times its keyframes by the lidar's nanoseconds)."""
+        return (info.timestamp_us - t0.timestamp_us) * 1e-6, t0.timestamp_us
 
     def _add_lidar(self, frame: FrameObservation, info: Any, t0_inv: np.ndarray) -> None:
         """Set ``frame``'s lidar points, origin(s) and time (in ego t0) from ``info``'s sweep."""

@@ -18,9 +18,6 @@ from pathlib import Path
 from typing import Any
 
 from queryocc_pl.data.av2_dataset import LIDAR_SUPERVISION
-from queryocc_pl.data.base_datamodule import (
-    spread_items,
-)
 from queryocc_pl.data.keyframe_datamodule import KeyframeDataModule, stage_table
 from queryocc_pl.data.nuplan_dataset import NuPlanDataset, NuPlanSampleConfig
 from queryocc_pl.data.nuplan_db import (
@@ -70,6 +67,8 @@ class NuPlanDataModule(KeyframeDataModule):
         self.sensor_dir = sensor_dir
         self.keyframe_hz = keyframe_hz
 
+    dataset_class = NuPlanDataset
+
     def _index(self, stage: str) -> NuPlanIndex:
         if not self.root.is_dir():
             raise FileNotFoundError(f"nuPlan root does not exist: {self.root}")
@@ -88,8 +87,5 @@ class NuPlanDataModule(KeyframeDataModule):
             )
         return index
 
-    def _dataset(self, role: str, limit: int | None) -> NuPlanDataset:
-        config = NuPlanSampleConfig(**self._sample_options(self.root, role))
-        index = self._index("test" if role == "predict" else role)
-        items = spread_items(len(index.keyframes), limit)
-        return NuPlanDataset(index, config, dataset_name=self.dataset_name, items=items)
+    def _sample_config(self, role: str) -> NuPlanSampleConfig:
+        return NuPlanSampleConfig(**self._sample_options(self.root, role))

@@ -31,7 +31,7 @@ from queryocc_pl.data.keyframe_dataset import (
     read_camera_image,
     sensor_to_ego_t0,
 )
-from queryocc_pl.data.nuplan_db import NuPlanIndex, NuPlanKeyframe
+from queryocc_pl.data.nuplan_db import NuPlanKeyframe
 from queryocc_pl.supervision.builder import (
     FrameObservation,
     SupervisionConfig,
@@ -134,12 +134,7 @@ class NuPlanDataset(KeyframeDataset):
     """
 
     default_name = "nuplan"
-
-    def _files_root(self, index: NuPlanIndex) -> Path:
-        return Path(index.sensor_root)
-
-    def _frame_time(self, info: NuPlanKeyframe, t0: NuPlanKeyframe) -> tuple[float, int]:
-        return (info.timestamp_us - t0.timestamp_us) * 1e-6, t0.timestamp_us
+    root_field = "sensor_root"  # sensor_blobs
 
     def _add_lidar(self, frame: FrameObservation, info: NuPlanKeyframe, t0_inv: np.ndarray) -> None:
         points = read_nuplan_lidar(self.root / info.lidar_filename)

@@ -377,18 +377,9 @@ def _index_log(db: NuPlanLogDB, index: NuPlanIndex, stride: int, channels: tuple
             if abs(int(times[j]) - int(timestamp_us)) > MAX_IMAGE_GAP_US:
                 break
             _, intrinsics, width, height, ego_SE3_cam = cameras[c]
-            cams.append(
-                CameraInfo.from_nuplan(
-                    c,
-                    files[j],
-                    int(times[j]),
-                    intrinsics,
-                    (width, height),
-                    ego_SE3_cam,
-                    poses[j],
-                    f"nuPlan log {name} {c} image {files[j]}",
-                )
-            )
+            what = f"nuPlan log {name} {c} image {files[j]}"
+            camera = (c, files[j], int(times[j]), intrinsics, (width, height), ego_SE3_cam)
+            cams.append(CameraInfo.from_nuplan(*camera, poses[j], what))
         if len(cams) < len(channels):
             dropped += 1
             continue

@@ -12,7 +12,6 @@ import logging
 from pathlib import Path
 from typing import Any
 
-from queryocc_pl.data.base_datamodule import spread_items
 from queryocc_pl.data.keyframe_datamodule import KeyframeDataModule, stage_table
 from queryocc_pl.data.nuscenes_dataset import NuScenesDataset, NuScenesSampleConfig
 from queryocc_pl.data.nuscenes_index import NuScenesIndex, build_nuscenes_index, load_nuscenes
@@ -70,9 +69,12 @@ class NuScenesDataModule(KeyframeDataModule):
         self.occ3d_root = occ3d_root
         self._nusc = None
 
-    def _index(self, split: str) -> NuScenesIndex:
+    dataset_class = NuScenesDataset
+
+    def _index(self, stage: str) -> NuScenesIndex:
         if self._nusc is None:
             self._nusc = load_nuscenes(self.dataroot, self.version)
+        split = self.splits[stage]
         index = build_nuscenes_index(self._nusc, split_scenes(self.dataroot, split))
         if not index.keyframes:
             raise ValueError(
@@ -80,17 +82,12 @@ class NuScenesDataModule(KeyframeDataModule):
             )
         return index
 
-    def _dataset(self, role: str, limit: int | None) -> NuScenesDataset:
-        config = NuScenesSampleConfig(
+    def _sample_config(self, role: str) -> NuScenesSampleConfig:
+        return NuScenesSampleConfig(
             **self._sample_options(self.dataroot, role),
             with_eval_targets=role in ("val", "test"),
             occ3d_root=self.occ3d_root,
         )
-        index = self._index(self.splits["test" if role == "predict" else role])
-        # a limit keeps the whole scenes indexed (temporal neighbours, RayIoU origins) and only
-        # restricts which keyframes are items
-        items = spread_items(len(index.keyframes), limit)
-        return NuScenesDataset(index, config, dataset_name=self.dataset_name, items=items)
 
     def setup(self, stage: str | None = None) -> None:
         super().setup(stage)

@@ -25,7 +25,7 @@ from queryocc_pl.data.keyframe_dataset import (
     read_camera_image,
     sensor_to_ego_t0,
 )
-from queryocc_pl.data.nuscenes_index import KeyframeInfo, NuScenesIndex
+from queryocc_pl.data.nuscenes_index import KeyframeInfo
 from queryocc_pl.occ3d import load_occ3d_labels, rayiou_origins_from_poses
 from queryocc_pl.supervision.builder import (
     FrameObservation,
@@ -77,13 +77,8 @@ class NuScenesDataset(KeyframeDataset):
     """
 
     default_name = "nuscenes"
+    root_field = "dataroot"
     complete_cache = True
-
-    def _files_root(self, index: NuScenesIndex) -> Path:
-        return Path(index.dataroot)
-
-    def _frame_time(self, info: KeyframeInfo, t0: KeyframeInfo) -> tuple[float, int]:
-        return (info.timestamp_us - t0.timestamp_us) * 1e-6, t0.timestamp_us
 
     def _add_lidar(self, frame: FrameObservation, info: KeyframeInfo, t0_inv: np.ndarray) -> None:
         points = read_nuscenes_lidar(self.root / info.lidar_filename)
