@@ -9,29 +9,25 @@ cache has them); the model's loss masks the terms whose targets are absent.
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any
 
-from queryocc_pl.data.av2_dataset import LIDAR_SUPERVISION, AV2Dataset, AV2SampleConfig
+from queryocc_pl.data.av2_dataset import AV2Dataset, AV2SampleConfig
 from queryocc_pl.data.av2_index import AV2_RING_CAMERAS, AV2Index, build_av2_index
-from queryocc_pl.data.keyframe_datamodule import KeyframeDataModule, stage_table
-from queryocc_pl.data.nuplan_db import read_log_list
-from queryocc_pl.supervision.builder import SupervisionConfig
+from queryocc_pl.data.keyframe_datamodule import stage_table
+from queryocc_pl.data.log_datamodule import LogDataModule
 
 
-class AV2DataModule(KeyframeDataModule):
+class AV2DataModule(LogDataModule):
     """Argoverse 2 Sensor keyframes with their temporal window, lidar and/or pseudo-labels.
 
     Args:
         root: folder holding the split folders ``train/``, ``val/``, ``test/``.
         train_split, val_split, test_split: split folder names (test defaults to val).
-        train_logs, val_logs, test_logs: optional log allow-lists (ids or a list file).
-        keyframe_hz: keyframe rate (10 Hz sweeps subsampled; 2 Hz matches nuScenes).
         horizon_fraction: where the principal-point row lands in the crop (see ``av2_dataset``).
-        supervision: how queries are made (default lidar).
         dataset_name: provenance written into each sample.
-        **kwargs: the shared arguments (image size, pseudo-label cache, limits, bad samples,
-            loader): see :class:`KeyframeDataModule`.
+        **kwargs: log allow-lists (``train_logs`` ...), ``keyframe_hz`` (10 Hz sweeps
+            subsampled), supervision (default lidar): see :class:`LogDataModule`; image size,
+            pseudo-label cache, limits, bad samples, loader: see :class:`KeyframeDataModule`.
     """
 
     def __init__(
@@ -40,33 +36,20 @@ class AV2DataModule(KeyframeDataModule):
         train_split: str = "train",
         val_split: str = "val",
         test_split: str | None = None,
-        train_logs: str | list[str] | None = None,
-        val_logs: str | list[str] | None = None,
-        test_logs: str | list[str] | None = None,
-        keyframe_hz: float = 2.0,
         horizon_fraction: float = 0.3,
-        supervision: SupervisionConfig = LIDAR_SUPERVISION,
         dataset_name: str = "av2",
         **kwargs: Any,
     ) -> None:
-        super().__init__(supervision=supervision, dataset_name=dataset_name, **kwargs)
-        self.root = Path(root)
-        self.splits = stage_table(train_split, val_split, test_split, test_split is not None)
-        self.logs = stage_table(train_logs, val_logs, test_logs, test_split is not None)
-        self.keyframe_hz = keyframe_hz
+        given = test_split is not None
+        super().__init__(root, test_split_given=given, dataset_name=dataset_name, **kwargs)
+        self.splits = stage_table(train_split, val_split, test_split, given)
         self.horizon_fraction = horizon_fraction
 
     dataset_class = AV2Dataset
 
     def _index(self, stage: str) -> AV2Index:
-        logs = self.logs[stage]
-        index = build_av2_index(
-            self.root,
-            self.splits[stage],
-            log_ids=read_log_list(logs) if logs is not None else None,
-            keyframe_hz=self.keyframe_hz,
-            cameras=AV2_RING_CAMERAS,
-        )
+        split, logs = self.splits[stage], self._allowed_logs(stage)
+        index = build_av2_index(self.root, split, logs, self.keyframe_hz, AV2_RING_CAMERAS)
         if not index.keyframes:
             raise ValueError(
                 f"AV2 split {self.splits[stage]!r} of {self.root} has no keyframe with all ring cameras"

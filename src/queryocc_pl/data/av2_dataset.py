@@ -34,16 +34,8 @@ from torch import Tensor
 from queryocc_pl.data.av2_index import LASERS_PER_LIDAR, AV2Keyframe
 from queryocc_pl.data.camera_info import CameraInfo
 from queryocc_pl.data.image_transform import ResizeCrop, normalise
-from queryocc_pl.data.keyframe_dataset import (
-    KeyframeDataset,
-    SampleConfig,
-    read_camera_image,
-    sensor_to_ego_t0,
-)
-from queryocc_pl.supervision.builder import (
-    FrameObservation,
-    SupervisionConfig,
-)
+from queryocc_pl.data.keyframe_dataset import KeyframeDataset, SampleConfig, sensor_to_ego_t0
+from queryocc_pl.supervision.builder import FrameObservation, SupervisionConfig
 
 log = logging.getLogger(__name__)
 
@@ -154,7 +146,7 @@ class AV2Dataset(KeyframeDataset):
     def _input_camera(self, cam: CameraInfo) -> tuple[Tensor, Tensor]:
         """Normalised, resized/cropped image and its intrinsics."""
         recorded = f"intrinsics.feather says {cam.width_px}x{cam.height_px} for {cam.channel}"
-        image = read_camera_image(self.root / cam.filename, cam, recorded)
+        image = self._read_image(cam, recorded)
         h_out, w_out = self.config.image_hw
         transform = horizon_resize_crop(
             cam.width_px,

@@ -33,6 +33,7 @@ from av2.geometry.geometry import quat_to_mat
 from av2.utils.io import read_ego_SE3_sensor, read_feather
 
 from queryocc_pl.data.camera_info import CameraInfo
+from queryocc_pl.data.sequences import step_in_sequence
 
 log = logging.getLogger(__name__)
 
@@ -88,18 +89,15 @@ class AV2Index:
 
     root: str
     split: str
+    #: log id -> (2, 4, 4) extrinsics of the up and the down lidar
+    ego_SE3_lidars: dict[str, np.ndarray] = field(default_factory=dict)
     keyframes: list[AV2Keyframe] = field(default_factory=list)
     logs: dict[str, list[int]] = field(default_factory=dict)  # log id -> keyframe indices
-    ego_SE3_lidars: dict[str, np.ndarray] = field(
-        default_factory=dict
-    )  # log id -> (2, 4, 4) up, down
 
     def neighbour(self, index: int, offset: int) -> int | None:
         """Index of the keyframe ``offset`` keyframes away in the same log, or None."""
         info = self.keyframes[index]
-        sequence = self.logs[info.log_id]
-        j = info.index_in_log + offset
-        return sequence[j] if 0 <= j < len(sequence) else None
+        return step_in_sequence(self.logs[info.log_id], info.index_in_log, offset)
 
 
 def _se3_matrices(quat_wxyz: np.ndarray, translation_m: np.ndarray) -> np.ndarray:
@@ -320,23 +318,24 @@ def build_av2_index(
                 image = loader.get_closest_img_fpath(log_id, cam, lidar_ns)
                 if image is None:
                     break
-                image_ns = int(image.stem)
-                k, width, height = calibration[cam]
-                what = f"AV2 log {log_id} {cam} image {image.name}"
-                city_SE3_ego = interpolate_pose(
-                    pose_ts, poses, image_ns, f"AV2 log {log_id} {cam} image"
+                pose_what = f"AV2 log {log_id} {cam} image"
+                city_SE3_ego = interpolate_pose(pose_ts, poses, int(image.stem), pose_what)
+                what = f"{pose_what} {image.name}"
+                filename = image.relative_to(root).as_posix()
+                cams.append(
+                    CameraInfo.from_av2(
+                        filename, calibration[cam], extrinsics[cam], city_SE3_ego, what
+                    )
                 )
-                camera = (cam, image.relative_to(root).as_posix(), image_ns, k, (width, height))
-                cams.append(CameraInfo.from_av2(*camera, extrinsics[cam], city_SE3_ego, what))
-            if len(cams) < len(cameras):
+            if len(cams) < len(cameras):  # a camera without an image near this sweep
                 dropped += 1
                 continue
-            indices.append(len(index.keyframes))
+            keyframe = len(index.keyframes)
             index.keyframes.append(
                 AV2Keyframe(
                     token=f"{log_id}/{lidar_ns}",
                     log_id=log_id,
-                    index_in_log=len(indices) - 1,
+                    index_in_log=len(indices),
                     lidar_timestamp_ns=int(lidar_ns),
                     lidar_filename=(
                         Path(split) / log_id / "sensors" / "lidar" / f"{lidar_ns}.feather"
@@ -347,6 +346,7 @@ def build_av2_index(
                     cameras=tuple(cams),
                 )
             )
+            indices.append(keyframe)
         if dropped:
             log.warning(
                 "AV2 log %s: %d keyframe(s) dropped for lack of a synchronised ring image",

@@ -89,8 +89,7 @@ class QueryOccDataModule(LightningDataModule):
         super().__init__()
         if batch_size < 1 or eval_batch_size < 1 or num_workers < 0:
             raise ValueError("batch_size and eval_batch_size must be >= 1 and num_workers >= 0")
-        self.batch_size = batch_size
-        self.eval_batch_size = eval_batch_size
+        self.batch_size, self.eval_batch_size = batch_size, eval_batch_size
         self.num_workers = num_workers
         self.persistent_workers = persistent_workers
         self.pin_memory = pin_memory

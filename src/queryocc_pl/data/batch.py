@@ -163,15 +163,19 @@ class QueryOccBatch:
     (evaluation with ``on_bad_sample: skip``; they are not among the ``b`` samples).
     """
 
+    # per camera, padded to the batch's largest rig: the network input (QueryOccBatch.cameras)
+    # and the depth targets
     images: Tensor
     camera_mask: Tensor
     intrinsics: Tensor
     ego_SE3_cam: Tensor
     cam_time_s: Tensor
+    depth: Tensor
+    # per query, stacked (every sample has the same query count)
     queries: Tensor
     occ: Tensor
     sem: Tensor
-    depth: Tensor
+    # provenance, one entry per sample
     dataset: list[str]
     token: list[str]
     vfm: Tensor | None = None

@@ -11,6 +11,7 @@ world frame: nuScenes' and nuPlan's global frame, AV2's city frame (``city_SE3_e
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import PurePosixPath
 from typing import Any
 
 import numpy as np
@@ -126,21 +127,25 @@ class CameraInfo:
     @classmethod
     def from_av2(
         cls,
-        channel: str,
         filename: str,
-        image_ns: int,
-        intrinsics: np.ndarray,
-        size_px: tuple[int, int],
+        calibration: tuple[np.ndarray, int, int],
         ego_SE3_cam: np.ndarray,
         city_SE3_ego: np.ndarray,
         what: str,
     ) -> CameraInfo:
-        """From an AV2 image (its nanosecond file stem), the log's ``intrinsics.feather`` and
-        ``egovehicle_SE3_sensor.feather`` rows, and the city pose at the image time."""
-        timestamp_us = int(image_ns) // 1000
-        return cls._from_arrays(
-            channel, filename, timestamp_us, intrinsics, size_px, ego_SE3_cam, city_SE3_ego, what
-        )
+        """From an AV2 image ``<split>/<log>/sensors/cameras/<camera>/<ns>.jpg`` (relative to the
+        dataset root: the camera is its folder, the capture time in nanoseconds its stem), the
+        camera's ``intrinsics.feather`` row as ``(K, width, height)``, its
+        ``egovehicle_SE3_sensor.feather`` row and the city pose at the image time."""
+        path = PurePosixPath(filename)
+        if not path.stem.isdigit():
+            raise ValueError(f"{what}: {filename} is not named by its nanosecond timestamp")
+        intrinsics, width_px, height_px = calibration
+        camera = cls(
+            path.parent.name, filename, int(path.stem) // 1000, intrinsics, int(width_px),
+            int(height_px), ego_SE3_cam, city_SE3_ego,
+        )  # fmt: skip
+        return camera.validated(what)
 
     @classmethod
     def from_nuplan(
@@ -155,31 +160,9 @@ class CameraInfo:
         what: str,
     ) -> CameraInfo:
         """From a nuPlan ``image`` row, its ``camera`` row and the ``ego_pose`` of the image."""
-        return cls._from_arrays(
-            channel, filename, timestamp_us, intrinsics, size_px, ego_SE3_cam, global_SE3_ego, what
-        )
-
-    @classmethod
-    def _from_arrays(
-        cls,
-        channel: str,
-        filename: str,
-        timestamp_us: int,
-        intrinsics: np.ndarray,
-        size_px: tuple[int, int],
-        ego_SE3_cam: np.ndarray,
-        world_SE3_ego: np.ndarray,
-        what: str,
-    ) -> CameraInfo:
         width_px, height_px = (int(v) for v in size_px)
         camera = cls(
-            channel,
-            filename,
-            int(timestamp_us),
-            intrinsics,
-            width_px,
-            height_px,
-            ego_SE3_cam,
-            world_SE3_ego,
-        )
+            channel, filename, int(timestamp_us), intrinsics, width_px, height_px, ego_SE3_cam,
+            global_SE3_ego,
+        )  # fmt: skip
         return camera.validated(what)

@@ -57,11 +57,9 @@ class KeyframeDataModule(QueryOccDataModule):
         self.image_size = (int(image_size[0]), int(image_size[1]))
         self.supervision = supervision if supervision is not None else SupervisionConfig()
         self.pseudolabel_root = pseudolabel_root
-        self.max_train_samples = max_train_samples
-        self.max_val_samples = max_val_samples
+        self.max_train_samples, self.max_val_samples = max_train_samples, max_val_samples
         self.dataset_name = dataset_name
-        self.on_bad_sample = on_bad_sample
-        self.max_bad_samples = max_bad_samples
+        self.on_bad_sample, self.max_bad_samples = on_bad_sample, max_bad_samples
 
     #: the dataset class the subclass serves
     dataset_class: type[KeyframeDataset] = KeyframeDataset

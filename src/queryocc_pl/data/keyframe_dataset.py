@@ -254,6 +254,11 @@ class KeyframeDataset(Dataset[QueryOccSample]):
         """Set ``frame``'s lidar points, origin(s) and time (in ego t0) from ``info``'s sweep."""
         raise NotImplementedError
 
+    def _read_image(self, cam: Any, recorded: str) -> np.ndarray:
+        """``cam``'s image under the dataset root, checked against the size ``recorded`` names
+        (:func:`read_camera_image`)."""
+        return read_camera_image(self.root / cam.filename, cam, recorded)
+
     def _input_camera(self, cam: Any) -> tuple[Tensor, Tensor]:
         """Normalised, resized/cropped image ``(3, H, W)`` and its intrinsics ``(3, 3)``."""
         raise NotImplementedError

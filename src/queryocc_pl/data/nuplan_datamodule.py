@@ -14,35 +14,31 @@ training-style samples (lidar supervision by default).
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any
 
-from queryocc_pl.data.av2_dataset import LIDAR_SUPERVISION
-from queryocc_pl.data.keyframe_datamodule import KeyframeDataModule, stage_table
+from queryocc_pl.data.keyframe_datamodule import stage_table
+from queryocc_pl.data.log_datamodule import LogDataModule
 from queryocc_pl.data.nuplan_dataset import NuPlanDataset, NuPlanSampleConfig
 from queryocc_pl.data.nuplan_db import (
     NUPLAN_CAMERAS,
     NuPlanIndex,
     build_nuplan_index,
-    read_log_list,
 )
-from queryocc_pl.supervision.builder import SupervisionConfig
 
 
-class NuPlanDataModule(KeyframeDataModule):
+class NuPlanDataModule(LogDataModule):
     """nuPlan keyframes with their temporal window, lidar and/or pseudo-labels.
 
     Args:
         root: the nuPlan root.
         train_db_dir, val_db_dir, test_db_dir: database folders (relative to ``root`` or
             absolute; test defaults to val).
-        train_logs, val_logs, test_logs: log-name allow-lists (None = every DB of the folder).
         sensor_dir: the ``sensor_blobs`` folder (relative to ``root`` or absolute).
-        keyframe_hz: keyframe rate (20 Hz lidar subsampled; 2 Hz matches nuScenes).
-        supervision: how queries are made (default lidar).
         dataset_name: provenance written into each sample.
-        **kwargs: the shared arguments (image size, pseudo-label cache, limits, bad samples,
-            loader): see :class:`KeyframeDataModule`.
+        **kwargs: log-name allow-lists (``train_logs`` ..., None = every DB of the folder),
+            ``keyframe_hz`` (20 Hz lidar subsampled), supervision (default lidar): see
+            :class:`LogDataModule`; image size, pseudo-label cache, limits, bad samples, loader:
+            see :class:`KeyframeDataModule`.
     """
 
     def __init__(
@@ -51,33 +47,25 @@ class NuPlanDataModule(KeyframeDataModule):
         train_db_dir: str = "splits/trainval",
         val_db_dir: str = "splits/trainval",
         test_db_dir: str | None = None,
-        train_logs: str | list[str] | None = None,
-        val_logs: str | list[str] | None = None,
-        test_logs: str | list[str] | None = None,
         sensor_dir: str = "sensor_blobs",
-        keyframe_hz: float = 2.0,
-        supervision: SupervisionConfig = LIDAR_SUPERVISION,
         dataset_name: str = "nuplan",
         **kwargs: Any,
     ) -> None:
-        super().__init__(supervision=supervision, dataset_name=dataset_name, **kwargs)
-        self.root = Path(root)
-        self.db_dirs = stage_table(train_db_dir, val_db_dir, test_db_dir, test_db_dir is not None)
-        self.logs = stage_table(train_logs, val_logs, test_logs, test_db_dir is not None)
+        given = test_db_dir is not None
+        super().__init__(root, test_split_given=given, dataset_name=dataset_name, **kwargs)
+        self.db_dirs = stage_table(train_db_dir, val_db_dir, test_db_dir, given)
         self.sensor_dir = sensor_dir
-        self.keyframe_hz = keyframe_hz
 
     dataset_class = NuPlanDataset
 
     def _index(self, stage: str) -> NuPlanIndex:
         if not self.root.is_dir():
             raise FileNotFoundError(f"nuPlan root does not exist: {self.root}")
-        logs = self.logs[stage]
         db_dir = self.root / self.db_dirs[stage]  # an absolute db_dir replaces root
         index = build_nuplan_index(
             db_dir,
             self.root / self.sensor_dir,
-            log_names=read_log_list(logs) if logs is not None else None,
+            log_names=self._allowed_logs(stage),
             keyframe_hz=self.keyframe_hz,
             channels=NUPLAN_CAMERAS,
         )

@@ -25,17 +25,9 @@ from torch import Tensor
 from queryocc_pl.data.av2_dataset import LIDAR_SUPERVISION
 from queryocc_pl.data.camera_info import CameraInfo
 from queryocc_pl.data.image_transform import ResizeCrop, normalise
-from queryocc_pl.data.keyframe_dataset import (
-    KeyframeDataset,
-    SampleConfig,
-    read_camera_image,
-    sensor_to_ego_t0,
-)
+from queryocc_pl.data.keyframe_dataset import KeyframeDataset, SampleConfig, sensor_to_ego_t0
 from queryocc_pl.data.nuplan_db import NuPlanKeyframe
-from queryocc_pl.supervision.builder import (
-    FrameObservation,
-    SupervisionConfig,
-)
+from queryocc_pl.supervision.builder import FrameObservation, SupervisionConfig
 
 #: PCD ``TYPE`` letter -> numpy kind.
 _PCD_KINDS: Final[dict[str, str]] = {"F": "f", "I": "i", "U": "u"}
@@ -149,7 +141,7 @@ class NuPlanDataset(KeyframeDataset):
 
     def _input_camera(self, cam: CameraInfo) -> tuple[Tensor, Tensor]:
         recorded = f"table 'camera' says {cam.width_px}x{cam.height_px} for {cam.channel}"
-        image = read_camera_image(self.root / cam.filename, cam, recorded)
+        image = self._read_image(cam, recorded)
         h_out, w_out = self.config.image_hw
         transform = ResizeCrop.fit(cam.width_px, cam.height_px, w_out, h_out)
         intrinsics = transform.intrinsics(torch.from_numpy(cam.intrinsics).float())

@@ -35,6 +35,7 @@ import yaml
 from pyquaternion import Quaternion
 
 from queryocc_pl.data.camera_info import CameraInfo
+from queryocc_pl.data.sequences import step_in_sequence
 
 log = logging.getLogger(__name__)
 
@@ -206,9 +207,7 @@ class NuPlanIndex:
     def neighbour(self, index: int, offset: int) -> int | None:
         """Index of the keyframe ``offset`` keyframes away in the same log, or None."""
         info = self.keyframes[index]
-        sequence = self.logs[info.log_name]
-        j = info.index_in_log + offset
-        return sequence[j] if 0 <= j < len(sequence) else None
+        return step_in_sequence(self.logs[info.log_name], info.index_in_log, offset)
 
 
 def _pose_rows(rows: list[tuple[Any, ...]], where: str) -> np.ndarray:

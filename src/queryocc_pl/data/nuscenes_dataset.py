@@ -19,17 +19,10 @@ from torch import Tensor
 
 from queryocc_pl.data.camera_info import CameraInfo
 from queryocc_pl.data.image_transform import ResizeCrop, normalise
-from queryocc_pl.data.keyframe_dataset import (
-    KeyframeDataset,
-    SampleConfig,
-    read_camera_image,
-    sensor_to_ego_t0,
-)
+from queryocc_pl.data.keyframe_dataset import KeyframeDataset, SampleConfig, sensor_to_ego_t0
 from queryocc_pl.data.nuscenes_index import KeyframeInfo
 from queryocc_pl.occ3d import load_occ3d_labels, rayiou_origins_from_poses
-from queryocc_pl.supervision.builder import (
-    FrameObservation,
-)
+from queryocc_pl.supervision.builder import FrameObservation
 
 log = logging.getLogger(__name__)
 
@@ -91,7 +84,7 @@ class NuScenesDataset(KeyframeDataset):
     def _input_camera(self, cam: CameraInfo) -> tuple[Tensor, Tensor]:
         """Normalised, resized/cropped image and its intrinsics."""
         recorded = f"the tables say {cam.width_px}x{cam.height_px}"
-        image = read_camera_image(self.root / cam.filename, cam, recorded)
+        image = self._read_image(cam, recorded)
         h_out, w_out = self.config.image_hw
         transform = ResizeCrop.fit(image.shape[1], image.shape[0], w_out, h_out)
         intrinsics = transform.intrinsics(torch.from_numpy(cam.intrinsics).float())

@@ -15,6 +15,7 @@ from typing import Any, Final
 import numpy as np
 
 from queryocc_pl.data.camera_info import CameraInfo, se3_from_translation_quaternion
+from queryocc_pl.data.sequences import step_in_sequence
 
 NUSCENES_CAMERAS: Final[tuple[str, ...]] = (
     "CAM_FRONT",
@@ -54,9 +55,7 @@ class NuScenesIndex:
     def neighbour(self, index: int, offset: int) -> int | None:
         """Index of the keyframe ``offset`` steps away in the same scene, or None."""
         info = self.keyframes[index]
-        scene = self.scenes[info.scene_name]
-        j = info.index_in_scene + offset
-        return scene[j] if 0 <= j < len(scene) else None
+        return step_in_sequence(self.scenes[info.scene_name], info.index_in_scene, offset)
 
     def scene_keyframes(self, index: int) -> list[int]:
         return self.scenes[self.keyframes[index].scene_name]

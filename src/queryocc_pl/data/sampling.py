@@ -102,8 +102,7 @@ class EpochIndexSampler(ResumableSampler, DistributedSampler):
         self.dataset_size = num_samples
         self.shuffle = shuffle
         self.seed = seed
-        self.rank = rank
-        self.num_replicas = world_size
+        self.rank, self.num_replicas = rank, world_size
         self.pad = pad
         self.drop_last = False
         self.epoch = 0
