@@ -41,7 +41,6 @@ from queryocc_pl.classes import OCC3D_FREE_ID, SELF_SUPERVISED_EVAL_IDS
 from queryocc_pl.console import add_common_arguments, configure_console_logging
 from queryocc_pl.geometry.voxel_grid import OCC3D_GRID
 from queryocc_pl.metrics.occupancy_iou import PROTOCOLS, OccupancyIoU
-from queryocc_pl.metrics.ray_origins import load_occ3d_labels
 from queryocc_pl.metrics.rayiou import RayIoU
 from queryocc_pl.metrics.report import (
     PREDICT_REPORT_NAME,
@@ -49,6 +48,7 @@ from queryocc_pl.metrics.report import (
     format_report,
     write_metrics_report,
 )
+from queryocc_pl.occ3d import load_occ3d_labels
 
 PRED_KEYS: tuple[str, ...] = ("pred", "arr_0", "semantics")
 _EXAMPLES = 5

@@ -12,12 +12,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from queryocc_pl.occ3d import (  # noqa: F401 (the reader's old home re-exports it)
-    OCC3D_LABEL_KEYS,
-    load_occ3d_labels,
-    rayiou_origins_from_poses,
-    select_ray_origins,
-)
+from queryocc_pl.occ3d import rayiou_origins_from_poses
 
 if TYPE_CHECKING:
     from nuscenes.nuscenes import NuScenes
