@@ -22,8 +22,8 @@ class AV2DataModule(LogDataModule):
 
     Args:
         root: folder holding the split folders ``train/``, ``val/``, ``test/``.
-        train_split, val_split, test_split: split folder names (test defaults to val).
         horizon_fraction: where the principal-point row lands in the crop (see ``av2_dataset``).
+        train_split, val_split, test_split: split folder names (test defaults to val).
         dataset_name: provenance written into each sample.
         **kwargs: log allow-lists (``train_logs`` ...), ``keyframe_hz`` (10 Hz sweeps
             subsampled), supervision (default lidar): see :class:`LogDataModule`; image size,
@@ -33,10 +33,10 @@ class AV2DataModule(LogDataModule):
     def __init__(
         self,
         root: str,
+        horizon_fraction: float = 0.3,
         train_split: str = "train",
         val_split: str = "val",
         test_split: str | None = None,
-        horizon_fraction: float = 0.3,
         dataset_name: str = "av2",
         **kwargs: Any,
     ) -> None:

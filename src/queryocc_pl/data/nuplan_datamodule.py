@@ -51,9 +51,10 @@ class NuPlanDataModule(LogDataModule):
         dataset_name: str = "nuplan",
         **kwargs: Any,
     ) -> None:
-        given = test_db_dir is not None
-        super().__init__(root, test_split_given=given, dataset_name=dataset_name, **kwargs)
-        self.db_dirs = stage_table(train_db_dir, val_db_dir, test_db_dir, given)
+        super().__init__(
+            root, test_split_given=test_db_dir is not None, dataset_name=dataset_name, **kwargs
+        )
+        self.db_dirs = stage_table(train_db_dir, val_db_dir, test_db_dir, test_db_dir is not None)
         self.sensor_dir = sensor_dir
 
     dataset_class = NuPlanDataset
