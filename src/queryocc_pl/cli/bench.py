@@ -1,6 +1,6 @@
 """``queryocc-bench``: speed and memory benchmarks that print one JSON object each.
 
-Subcommands are modules of :mod:`queryocc_pl.bench` (``model``, ``queries``, ``rayiou``), imported
+Subcommands are modules of :mod:`queryocc_pl.bench` (``data``, ``model``, ``queries``, ``rayiou``), imported
 only when chosen so ``--help`` stays fast.
 """
 
@@ -15,6 +15,7 @@ from queryocc_pl.console import add_common_arguments, configure_console_logging
 
 #: subcommand -> (module, one-line help)
 BENCHMARKS: dict[str, tuple[str, str]] = {
+    "data": ("queryocc_pl.bench.data", "one training sample's cost through the config's dataset"),
     "model": ("queryocc_pl.bench.model", "per-stage forward latency and memory of the network"),
     "queries": ("queryocc_pl.bench.queries", "4D query generation throughput per sample"),
     "rayiou": ("queryocc_pl.bench.rayiou", "RayIoU evaluation time per sample"),
@@ -35,7 +36,11 @@ def main(argv: list[str] | None = None) -> int:
             importlib.import_module(module_name).add_arguments(sub_parser)
     args = parser.parse_args(argv)
     configure_console_logging(args, given)
-    result = importlib.import_module(args._module).run(args)
+    try:
+        result = importlib.import_module(args._module).run(args)
+    except (ValueError, FileNotFoundError) as err:  # bad input: the message names it
+        print(f"queryocc-bench {args.benchmark}: {err}", file=sys.stderr)
+        return 2
     print(json.dumps(result, indent=2, sort_keys=True))
     return 0
 

@@ -109,6 +109,11 @@ class QueryOccDataModule(LightningDataModule):
         for role in STAGE_SETS[stage]:
             setattr(self, f"{role}_set", self._split_dataset(role))
 
+    def build_dataset(self, role: str) -> Dataset[Any]:
+        """The dataset of one role alone (``train``, ``val``, ``test``, ``predict``), without
+        setting up the others (``queryocc-bench data`` times the training set this way)."""
+        return self._split_dataset(role)
+
     def _split_dataset(self, role: str) -> Dataset[Any]:
         """The dataset of ``role`` (``train``, ``val``, ``test`` or ``predict``)."""
         raise NotImplementedError(
