@@ -89,7 +89,9 @@ def test_run_resumable_counts_and_records(tmp_path) -> None:
     stats = run_resumable(
         cache, [spec], _make_items(4), lambda r: cache.has("depth", r), process, progress=False
     )
-    assert stats.as_dict() == {
+    report = stats.as_dict()
+    assert report.pop("images_per_s") > 0
+    assert report == {
         "products": ["depth"],
         "total": 4,
         "processed": 3,

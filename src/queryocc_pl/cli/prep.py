@@ -3,6 +3,9 @@
 Every subcommand takes ``--dataroot --version [--split | --scenes] --out CACHE_DIR [--limit N]``,
 shows a progress bar, skips entries that exist (a rerun after a kill redoes nothing), writes
 atomically, records itself in ``CACHE_DIR/manifest.json`` and prints a JSON summary.
+``depth`` and ``semantics`` split over processes with ``--shard K/N`` (N concurrent commands on one
+``--out``, e.g. a SLURM array with ``--shard auto``; the finished cache equals one unsharded run's,
+see :mod:`queryocc_pl.pseudolabels.runner`).
 
     queryocc-prep depth --provider lidar|metric3d ...
     queryocc-prep semantics --provider lidarseg|grounded_sam ...
@@ -30,7 +33,7 @@ from queryocc_pl.atomic_io import atomic_write_text, folder_write_problem
 from queryocc_pl.console import add_common_arguments, configure_console_logging
 from queryocc_pl.pseudolabels.cache import PseudoLabelCache
 from queryocc_pl.pseudolabels.images import ImageRecord, PrepError, select_images
-from queryocc_pl.pseudolabels.runner import ProductSpec, run_resumable
+from queryocc_pl.pseudolabels.runner import ProductSpec, Shard, run_resumable
 
 DATASET_NAME = "nuscenes"
 
@@ -50,6 +53,12 @@ def _add_dataset_arguments(parser: argparse.ArgumentParser, scale: bool = True) 
         )
     group.add_argument("--overwrite", action="store_true", help="recompute existing entries")
     group.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    group.add_argument(
+        "--shard",
+        metavar="K/N",
+        help="process shard K (0-based) of N, one of N concurrent processes on one --out "
+        "(depth, semantics); 'auto' reads torchrun's RANK/WORLD_SIZE or a SLURM array's task id",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -143,6 +152,7 @@ def _run_images(
         overwrite=args.overwrite,
         desc=f"{product} {spec.provider}",
         progress=not args.no_progress,
+        shard=Shard.parse(args.shard) if args.shard else None,
     )
     return {"command": product, "provider": spec.provider, **stats.as_dict()}
 
@@ -213,6 +223,10 @@ def cmd_semantics(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def cmd_vfm(args: argparse.Namespace) -> dict[str, Any]:
+    if args.shard:
+        raise PrepError(
+            "--shard is supported by depth and semantics, not by vfm (its PCA is fitted over all images first)"
+        )
     from queryocc_pl.pseudolabels.dinov3 import Dinov3FeatureProvider, load_dinov3, prepare_vfm
 
     try:
@@ -243,6 +257,8 @@ def cmd_vfm(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def cmd_import(args: argparse.Namespace) -> dict[str, Any]:
+    if args.shard:
+        raise PrepError("--shard is supported by depth and semantics, not by import")
     from queryocc_pl.pseudolabels.gaussianflowocc import import_gaussianflowocc
 
     if args.limit is not None and args.limit < 1:

@@ -20,9 +20,12 @@ entry, and a rerun can skip entries that exist.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import io
 import json
 import os
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, Final
 
@@ -121,6 +124,36 @@ class PseudoLabelCache:
                 f"{self.manifest_path}: cache is for dataset {manifest.get('dataset')!r}, not {self.dataset!r}"
             )
         return manifest
+
+    @property
+    def lock_path(self) -> Path:
+        """The lock file of concurrent writers of the manifest (sharded ``queryocc-prep``)."""
+        return self.root / ".manifest.lock"
+
+    @contextlib.contextmanager
+    def locked(self) -> Iterator[None]:
+        """Hold the manifest lock (``flock`` on :attr:`lock_path`; blocks while another process
+        holds it), so that a read-modify-write of the manifest by several processes writing the
+        same cache loses nothing. Re-entrant within this object."""
+        if getattr(self, "_lock_depth", 0):
+            self._lock_depth += 1
+            try:
+                yield
+            finally:
+                self._lock_depth -= 1
+            return
+        self.root.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT, 0o666)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+            self._lock_depth = 1
+            try:
+                yield
+            finally:
+                self._lock_depth = 0
+                fcntl.flock(fd, fcntl.LOCK_UN)
+        finally:
+            os.close(fd)
 
     def products(self) -> set[str]:
         """Products recorded in the manifest."""
