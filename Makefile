@@ -23,7 +23,7 @@ WHEELS := build/wheels
 UV_VERSION := 0.13.15
 LOCK_TOOLS := build/lock-tools
 
-.PHONY: install test lint format demo docker-build docker-train lock clean
+.PHONY: install test lint format demo bench-gpu docker-build docker-train lock clean
 
 $(WHEELS)/av2.stamp: docker/av2_headless.py
 	mkdir -p $(WHEELS) && rm -f $(WHEELS)/av2-*.whl
@@ -52,6 +52,15 @@ format: install
 
 demo: install  ## generate simtown if missing (cached), train on CPU, test the best checkpoint
 	$(BIN)/python -m simtown.demo --config configs/demo.yaml --data data/simtown
+
+# The GPU figures of the README in one JSON (queryocc-bench gpu): the paper network's forward per
+# stage and FPS, a training step's time and peak memory, RayIoU on the device, and bench data on a
+# 1600x900 simtown world generated first (cached in build/bench-world). Unattended, < 10 minutes.
+BENCH_WORLD := build/bench-world
+bench-gpu: install  ## GPU benchmarks -> build/bench-gpu.json (needs CUDA)
+	$(BIN)/queryocc-sim --out $(BENCH_WORLD) --scenes 1 --frames 8 --val-scenes 0 --image-size 1600 900 --workers 4 --quiet
+	mkdir -p build && $(BIN)/queryocc-bench gpu --world $(BENCH_WORLD) > build/bench-gpu.json.tmp && mv build/bench-gpu.json.tmp build/bench-gpu.json
+	cat build/bench-gpu.json
 
 docker-build:  ## build the training image (torch from BASE_IMAGE, the rest from docker/requirements.lock)
 	docker build -f docker/Dockerfile --build-arg BASE_IMAGE=$(BASE_IMAGE) -t $(IMAGE) .
