@@ -69,6 +69,20 @@ def test_the_bench_runs_the_builder_training_runs(monkeypatch: pytest.MonkeyPatc
     assert calls[0].n_queries == 2000
 
 
+def _lifted_points_ego(frame, cam: int) -> torch.Tensor:
+    """Every pixel of one camera's depth map in ego t0: a plain reference (pixel centres, z-depth,
+    the camera's pose), independent of the builder's lifting."""
+    depth = torch.from_numpy(frame.depth_m[cam].astype("float32"))
+    h, w = depth.shape
+    rows, cols = torch.meshgrid(torch.arange(h) + 0.5, torch.arange(w) + 0.5, indexing="ij")
+    k = frame.intrinsics[cam]
+    points_cam = torch.stack(
+        [(cols - k[0, 2]) / k[0, 0] * depth, (rows - k[1, 2]) / k[1, 1] * depth, depth], dim=-1
+    ).reshape(-1, 3)
+    ego_SE3_cam = frame.ego_SE3_cam[cam]
+    return points_cam @ ego_SE3_cam[:3, :3].T + ego_SE3_cam[:3, 3]
+
+
 def test_synthetic_window_is_consistent_in_ego_t0() -> None:
     frames = bench.make_window(3, (54, 96), render_scale=1, seed=1)
     assert [f.time_s for f in frames] == [-0.5, 0.0, 0.5]
@@ -78,7 +92,7 @@ def test_synthetic_window_is_consistent_in_ego_t0() -> None:
         assert frame.ego_SE3_cam[:, 2, 3].tolist() == pytest.approx([1.6] * 6, abs=1e-4)
         fractions = []
         for cam in range(6):
-            points = bench.lifted_points_ego(frame, cam)
+            points = _lifted_points_ego(frame, cam)
             on_ground = torch.from_numpy(frame.semantics[cam].reshape(-1).astype("int64")) == ground
             fractions.append(on_ground.float().mean().item())
             # every frame's ground pixels land on z = 0 of ego t0: poses and maps agree

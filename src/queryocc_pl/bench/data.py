@@ -168,25 +168,26 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         raise BenchDataError(f"the training set has {len(dataset)} item(s); need 2 or more")
     seconds, read_mb, per_stage = [], [], []
     queries = 0
-    for position in range(n):
-        totals: dict[str, float] = {}
-        before = _read_chars()
-        start = time.perf_counter()
-        with timed_stages(dataset, totals):
+    totals: dict[str, float] = {}
+    with timed_stages(dataset, totals):
+        for position in range(n):
+            totals.clear()
+            before = _read_chars()
+            start = time.perf_counter()
             sample = dataset[(position, 0)]
-        elapsed = time.perf_counter() - start
-        after = _read_chars()
-        if position == 0:
-            continue  # warm-up: imports, first allocations
-        seconds.append(elapsed)
-        if before is not None and after is not None:
-            read_mb.append((after - before) / 1e6)
-        merged: dict[str, float] = {}
-        for name, value in totals.items():
-            merged[MERGED.get(name, name)] = merged.get(MERGED.get(name, name), 0.0) + value
-        merged["other"] = max(0.0, elapsed - sum(merged.values()))
-        per_stage.append(merged)
-        queries = int(sample.queries.shape[0])
+            elapsed = time.perf_counter() - start
+            after = _read_chars()
+            if position == 0:
+                continue  # warm-up: imports, first allocations
+            seconds.append(elapsed)
+            if before is not None and after is not None:
+                read_mb.append((after - before) / 1e6)
+            merged: dict[str, float] = {}
+            for name, value in totals.items():
+                merged[MERGED.get(name, name)] = merged.get(MERGED.get(name, name), 0.0) + value
+            merged["other"] = max(0.0, elapsed - sum(merged.values()))
+            per_stage.append(merged)
+            queries = int(sample.queries.shape[0])
     names = sorted({name for stages in per_stage for name in stages})
     s_per_sample = statistics.median(seconds)
     return {

@@ -31,7 +31,6 @@ from torch import Tensor
 from queryocc_pl.classes import TRAIN_CLASS_NAMES
 from queryocc_pl.geometry import (
     scale_crop_intrinsics,
-    se3_apply,
     se3_compose,
     se3_from_rotation_translation,
     se3_inverse,
@@ -211,18 +210,6 @@ def make_window(
             )
         )
     return frames
-
-
-def lifted_points_ego(frame: FrameObservation, cam: int) -> Tensor:
-    """Every pixel of one camera's depth map in ego t0 (a plain reference for the tests)."""
-    depth = torch.from_numpy(frame.depth_m[cam].astype(np.float32))
-    h, w = depth.shape
-    rows, cols = torch.meshgrid(torch.arange(h) + 0.5, torch.arange(w) + 0.5, indexing="ij")
-    k = frame.intrinsics[cam]
-    points_cam = torch.stack(
-        [(cols - k[0, 2]) / k[0, 0] * depth, (rows - k[1, 2]) / k[1, 1] * depth, depth], dim=-1
-    )
-    return se3_apply(frame.ego_SE3_cam[cam], points_cam.reshape(-1, 3))
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -67,8 +67,9 @@ class CameraInfo:
     ego_SE3_cam: np.ndarray
     world_SE3_ego: np.ndarray
 
-    def validated(self, what: str) -> CameraInfo:
-        """This camera after checking every field; errors name ``what``.
+    def validated(self, what: str, intrinsics_field: str = "intrinsics") -> CameraInfo:
+        """This camera after checking every field; errors name ``what`` (and the intrinsics by
+        the dataset's own field name, ``intrinsics_field``).
 
         Raises:
             ValueError: an empty file name, a negative size, intrinsics that are not a finite
@@ -81,7 +82,7 @@ class CameraInfo:
             raise ValueError(f"{what}: invalid image size {self.width_px}x{self.height_px}")
         k = self.intrinsics
         if k.shape != (3, 3) or not np.isfinite(k).all() or k[0, 0] <= 0 or k[1, 1] <= 0:
-            raise ValueError(f"{what}: invalid intrinsics {k.tolist()}")
+            raise ValueError(f"{what}: invalid {intrinsics_field} {k.tolist()}")
         for name in ("ego_SE3_cam", "world_SE3_ego"):
             pose = getattr(self, name)
             if (
@@ -102,16 +103,11 @@ class CameraInfo:
     ) -> CameraInfo:
         """From the image's ``sample_data`` record and the ``calibrated_sensor`` and ``ego_pose``
         records it points to."""
-        intrinsics = np.asarray(calibrated_sensor["camera_intrinsic"], dtype=np.float64)
-        if intrinsics.shape != (3, 3) or not np.isfinite(intrinsics).all() or intrinsics[0, 0] <= 0:
-            raise ValueError(
-                f"{what}: invalid camera_intrinsic {calibrated_sensor['camera_intrinsic']!r}"
-            )
         return cls(
             channel=sample_data["channel"],
             filename=sample_data["filename"],
             timestamp_us=int(sample_data["timestamp"]),
-            intrinsics=intrinsics,
+            intrinsics=np.asarray(calibrated_sensor["camera_intrinsic"], dtype=np.float64),
             width_px=int(sample_data["width"]),
             height_px=int(sample_data["height"]),
             ego_SE3_cam=se3_from_translation_quaternion(
@@ -122,7 +118,7 @@ class CameraInfo:
             world_SE3_ego=se3_from_translation_quaternion(
                 ego_pose["translation"], ego_pose["rotation"], f"{what} ego pose"
             ),
-        ).validated(what)
+        ).validated(what, intrinsics_field="camera_intrinsic")
 
     @classmethod
     def from_av2(
