@@ -310,8 +310,8 @@ def test_pseudo_labels_are_taken_where_the_cache_has_them(av2_root: Path, tmp_pa
     frame = FrameObservation(0.0, torch.eye(4)[None], torch.eye(3)[None], [(1, 1)], torch.zeros(1))
     pseudo_maps(cache, cache.products(), sup, cams, frame)
     assert [s is not None for s in frame.semantics] == [False, True] + [False] * 5
-    assert frame.semantics[1].shape == (97, 128)
-    assert int(frame.semantics[1][0, 0]) == 3
+    assert frame.semantics[1].hw == (97, 128)
+    assert int(frame.semantics[1].full()[0, 0]) == 3
     assert frame.depth_m == [None] * 7
     assert frame.vfm == [None] * 7
     with pytest.raises(FileNotFoundError, match="depth"):  # the pseudo source requires depth

@@ -19,7 +19,7 @@ CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 def test_demo_config_on_a_simtown_prints_the_json(
     simtown_root: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    originals = (builder.subsample, builder._pseudo_cloud, PseudoLabelCache.read_depth)
+    originals = (builder.draw_frame_pixels, builder._lift, PseudoLabelCache.open_depth)
     argv = ["data", "--config", str(CONFIGS / "demo.yaml"), "--dataroot", str(simtown_root)]
     assert main([*argv, "--samples", "2"]) == 0
     result = json.loads(capsys.readouterr().out)
@@ -27,15 +27,15 @@ def test_demo_config_on_a_simtown_prints_the_json(
     assert result["queries"] == 20000  # configs/demo.yaml's supervision.n_queries
     assert (result["frames"], result["cameras"], result["threads"]) == (3, 6, 1)
     stages = result["stages_s"]
-    # the pseudo-label source: the cache was read, lifted, subsampled, queried
-    for name in ("pseudo_read", "images", "lift", "subsample", "queries", "depth_targets"):
+    # the pseudo-label source: the cache was opened, pixels drawn and lifted, queries made
+    for name in ("pseudo_read", "draw", "images", "lift", "queries", "depth_targets"):
         assert stages[name] > 0.0, name
     assert "lidar_read" not in stages  # demo.yaml supervises with pseudo-labels only
     assert sum(stages.values()) <= 2.5 * result["s_per_sample"]  # medians of parts of it
     assert result["mb_read_per_sample"] > 0.1  # 3 frames x 6 cameras of cache + 6 JPEGs
     assert result["samples_per_s_per_core"] == pytest.approx(1.0 / result["s_per_sample"])
     # the timers are gone: training runs the plain functions again
-    assert (builder.subsample, builder._pseudo_cloud, PseudoLabelCache.read_depth) == originals
+    assert (builder.draw_frame_pixels, builder._lift, PseudoLabelCache.open_depth) == originals
 
 
 def test_data_block_moves_the_cache_with_the_dataroot(tmp_path: Path) -> None:

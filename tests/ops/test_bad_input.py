@@ -13,13 +13,13 @@ import re
 import shutil
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
 
 from queryocc_pl.data.nuscenes_datamodule import NuScenesDataModule
 from queryocc_pl.data.nuscenes_dataset import NuScenesDataset, NuScenesSampleConfig
 from queryocc_pl.data.nuscenes_index import build_nuscenes_index, load_nuscenes
+from queryocc_pl.pixel_maps import shuffled_bytes
 from queryocc_pl.pseudolabels import PseudoLabelCache, PseudoLabelMissingError
 from queryocc_pl.supervision.builder import SupervisionConfig
 
@@ -264,17 +264,21 @@ def test_malformed_depth_entry_names_the_file_and_skip_substitutes(
     _assert_skip_takes_the_next_item(root, train, 1)
 
 
-def test_out_of_range_semantic_id_names_the_png_and_skip_substitutes(
+def test_out_of_range_semantic_id_names_the_entry_and_skip_substitutes(
     simtown_root: Path, tmp_path: Path
 ) -> None:
     root = _make_simtown_copy(simtown_root, tmp_path)
     train = _make_datamodule(root).train_set
     rel = train.index.keyframes[train.items[0]].cameras[2].filename
-    png = PseudoLabelCache(root / "pseudolabels").path("semantics", rel)
-    labels = cv2.imread(str(png), cv2.IMREAD_UNCHANGED)
-    labels[0, :3] = [20, 17, 255]  # 255 (unknown) is valid; 17 and 20 are not trained ids
-    assert cv2.imwrite(str(png), labels)
-    expected = f"{png}: holds class id(s) [17, 20]; expected trained ids 0..14 or 255 (unknown)"
+    cache = PseudoLabelCache(root / "pseudolabels")
+    labels = cache.read_semantics(rel)
+    # 255 (unknown) stays valid; 17 and 20 are not trained ids. Spread over the map, so any
+    # window of the pixel order meets both.
+    labels[0::2, 0::2] = 20
+    labels[1::2, 1::2] = 17
+    entry = cache.path("semantics", rel)
+    entry.write_bytes(shuffled_bytes(labels))  # bypasses write_semantics' checks
+    expected = f"{entry}: holds class id(s) [17, 20]; expected trained ids 0..14 or 255 (unknown)"
     with pytest.raises(ValueError, match=re.escape(expected)):
         train[0]
     _assert_skip_takes_the_next_item(root, train, 0)

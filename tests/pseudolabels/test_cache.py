@@ -9,8 +9,12 @@ from queryocc_pl.pseudolabels import PseudoLabelCache, PseudoLabelMissingError
 REL = "samples/CAM_FRONT/n015__CAM_FRONT__1.jpg"
 
 
-def test_round_trip_of_all_products(tmp_path) -> None:
-    cache = PseudoLabelCache(tmp_path, dataset="simtown")
+@pytest.mark.parametrize("layout", ["shuffled", "raster"])
+def test_round_trip_of_all_products(tmp_path, layout) -> None:
+    cache = PseudoLabelCache(
+        tmp_path, dataset="simtown", layout=None if layout == "shuffled" else layout
+    )
+    assert cache.layout == layout  # shuffled: the default of a new cache
     depth = np.array([[1.5, 0.0], [np.nan, 80.25]], dtype=np.float32)
     cache.write_depth(REL, depth)
     back = cache.read_depth(REL)
@@ -22,9 +26,14 @@ def test_round_trip_of_all_products(tmp_path) -> None:
     feats = np.arange(24, dtype=np.float32).reshape(2, 3, 4) / 7
     cache.write_vfm(REL, feats)
     np.testing.assert_allclose(cache.read_vfm(REL), feats, atol=1e-3)
-    assert (tmp_path / "depth" / (REL + ".npy")).is_file()
-    assert (tmp_path / "semantics" / (REL + ".png")).is_file()
+    suffix = {"shuffled": (".shuffled.npy", ".shuffled.npy"), "raster": (".npy", ".png")}[layout]
+    assert (tmp_path / "depth" / (REL + suffix[0])).is_file()
+    assert (tmp_path / "semantics" / (REL + suffix[1])).is_file()
     assert not list(tmp_path.rglob("*.tmp"))
+    cache.record("depth", provider="test", parameters={}, count=1)
+    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    assert (manifest["version"], manifest["layout"]) == (2, layout)
+    assert PseudoLabelCache(tmp_path).layout == layout  # read back from the manifest
 
 
 def test_manifest_records_products_and_checks_dataset(tmp_path) -> None:
@@ -41,8 +50,64 @@ def test_manifest_records_products_and_checks_dataset(tmp_path) -> None:
         cache.manifest()
 
 
-def test_missing_and_corrupt_entries_name_the_file(tmp_path) -> None:
+def test_version_1_manifest_reads_as_raster(tmp_path) -> None:
+    manifest = {"format": "queryocc-pseudolabels", "version": 1, "dataset": None, "products": {}}
+    (tmp_path / "manifest.json").write_text(json.dumps(manifest))
     cache = PseudoLabelCache(tmp_path)
+    assert cache.layout == "raster"
+    assert cache.path("depth", REL).name.endswith(".jpg.npy")
+    assert cache.path("semantics", REL).name.endswith(".jpg.png")
+
+
+def test_windows_of_both_layouts_are_equal(tmp_path) -> None:
+    rng = np.random.default_rng(0)
+    depth = rng.uniform(0, 90, (37, 53)).astype(np.float16)
+    labels = rng.integers(0, 15, (37, 53)).astype(np.uint8)
+    layouts = {}
+    for layout in ("shuffled", "raster"):
+        cache = PseudoLabelCache(tmp_path / layout, layout=layout)
+        cache.write_depth(REL, depth)
+        cache.write_semantics(REL, labels)
+        layouts[layout] = (cache.open_depth(REL, (37, 53)), cache.open_semantics(REL, (37, 53)))
+    for start, count in ((0, 37 * 53), (1900, 500), (5, 1)):  # 1900 + 500 wraps around
+        for a, b in zip(layouts["shuffled"], layouts["raster"], strict=True):
+            index_a, values_a = a.take(start, count)
+            index_b, values_b = b.take(start, count)
+            np.testing.assert_array_equal(index_a, index_b)
+            np.testing.assert_array_equal(values_a, values_b)
+    whole, _ = layouts["shuffled"][0].take(0, 37 * 53)
+    assert sorted(whole.tolist()) == list(range(37 * 53))  # a window of everything: every pixel
+    np.testing.assert_array_equal(layouts["shuffled"][0].full(), depth)
+
+
+def test_shuffled_entries_that_are_truncated_or_foreign_name_the_file(tmp_path) -> None:
+    cache = PseudoLabelCache(tmp_path)
+    cache.write_depth(REL, np.ones((20, 30), dtype=np.float32))
+    path = cache.path("depth", REL)
+    path.write_bytes(path.read_bytes()[:-7])
+    with pytest.raises(ValueError, match=r"CAM_FRONT.*: corrupt depth entry: .*truncated"):
+        cache.open_depth(REL)
+    with pytest.raises(ValueError, match="truncated"):
+        cache.read_depth(REL)
+    cache.write_depth(REL, np.ones((20, 30), dtype=np.float32))
+    with pytest.raises(ValueError, match="expected the image size"):
+        cache.open_depth(REL, (30, 20))  # transposed
+    labels = np.zeros((20, 30), dtype=np.uint8)
+    labels[3, 4] = 77
+    path = cache.path("semantics", REL)
+    from queryocc_pl.pixel_maps import shuffled_bytes
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(shuffled_bytes(labels))  # bypasses write_semantics' checks
+    with pytest.raises(ValueError, match=r"CAM_FRONT.*class id\(s\) \[77\]"):
+        cache.open_semantics(REL).take(0, 600)
+    with pytest.raises(ValueError, match=r"\[77\]"):
+        cache.read_semantics(REL)
+
+
+@pytest.mark.parametrize("layout", ["shuffled", "raster"])
+def test_missing_and_corrupt_entries_name_the_file(tmp_path, layout) -> None:
+    cache = PseudoLabelCache(tmp_path, layout=layout)
     with pytest.raises(PseudoLabelMissingError, match="CAM_FRONT"):
         cache.read_depth(REL)
     path = cache.path("depth", REL)

@@ -92,3 +92,38 @@ def test_indivisible_image_size_raises() -> None:
     cameras, intrinsics = _make_rig()
     with pytest.raises(ValueError, match="not divisible by stride 16"):
         depth_targets(torch.zeros(1, 3), cameras, intrinsics, (900, 1600), 16)
+
+
+@pytest.mark.parametrize(
+    ("map_scale", "input_hw"), [(1.0, (48, 64)), (0.5, (32, 96)), (0.37, (64, 96))]
+)
+def test_map_depth_targets_equal_lifting_every_pixel_and_projecting(map_scale, input_hw) -> None:
+    """The input cameras' own depth maps, pooled per cell without lifting (the training path),
+    against the plain definition: every pixel lifted, projected into the (resized, cropped)
+    network input and min-reduced per cell."""
+    from queryocc_pl.geometry import scale_crop_intrinsics
+    from queryocc_pl.supervision import lift_depth_map
+    from queryocc_pl.supervision.depth_targets import map_depth_targets
+
+    cameras, _ = _make_rig()
+    generator = torch.Generator().manual_seed(0)
+    h_map, w_map = round(90 * map_scale), round(160 * map_scale)
+    image_k = torch.tensor([[120.0, 0.0, 81.3], [0.0, 118.0, 44.2], [0.0, 0.0, 1.0]])
+    map_k = scale_crop_intrinsics(image_k, w_map / 160, h_map / 90)
+    # the network input: the image resized by 0.55 and cropped (top 9 rows, left 12 columns)
+    input_k = scale_crop_intrinsics(image_k, 0.55, 0.55, crop_left_px=12.0, crop_top_px=9.0)
+    maps = []
+    for _ in range(2):
+        depth = torch.rand(h_map, w_map, generator=generator) * 60 + 0.05
+        depth[torch.rand(h_map, w_map, generator=generator) < 0.2] = 0.0
+        depth[:3, :5] = float("nan")
+        maps.append(depth.numpy())
+    ours = map_depth_targets(maps, map_k.expand(2, 3, 3), input_k.expand(2, 3, 3), input_hw, 8)
+    reference = torch.zeros_like(ours)
+    for c in range(2):
+        cloud = lift_depth_map(maps[c], map_k, cameras[c])
+        reference[c] = depth_targets(
+            cloud.points_ego, cameras[c : c + 1], input_k[None], input_hw, stride=8
+        )[0]
+    assert (ours > 0).sum() > 0.5 * ours.numel()
+    torch.testing.assert_close(ours, reference, atol=1e-4, rtol=1e-5)

@@ -6,14 +6,17 @@ Builds the ``data`` block of a training config (``configs/queryocc.yaml``, ``con
 loader workers run — on ``--samples`` items after one warm-up. The stages are the training code's
 own functions, timed in place while the samples are drawn:
 
-* ``pseudo_read``: the pseudo-label cache reads (depth ``.npy``, semantics ``.png``, VFM ``.npy``;
-  the cache stores decoded arrays, so reading is decoding),
+* ``pseudo_read``: opening the pseudo-label cache's entries (a shuffled entry: its header; a
+  raster entry: the whole ``.npy`` / ``.png``, read and decoded; VFM ``.npy``),
+* ``draw``: drawing each frame's pixels (``pixel_draw.draw_frame_pixels``: reading the windows
+  of a shuffled entry, i.e. only the drawn pixels),
 * ``images``: input images read, decoded, resized, cropped and normalised,
 * ``lidar_read``: lidar sweeps read and moved to ego t0 (lidar supervision),
-* ``lift``: pseudo depth maps lifted to labelled points (``build_supervision``'s pseudo source),
+* ``lift``: the drawn pixels lifted to labelled points,
 * ``lidar_label``: lidar points labelled by camera projection,
 * ``subsample``: the per-frame subsampling, ``queries``: the 4D query draws (free-space rays
-  included), ``depth_targets``: the depth-bin targets,
+  included), ``depth_targets``: the depth-bin targets (pseudo: the input frame's whole depth
+  maps read and min-pooled per cell),
 
 plus ``other`` (the rest of ``__getitem__``: poses, the window, assembling the sample).
 ``mb_read_per_sample`` is the process's bytes read through ``read`` calls per sample
@@ -38,23 +41,26 @@ from queryocc_pl.data.base_datamodule import QueryOccDataModule
 from queryocc_pl.pseudolabels.cache import PseudoLabelCache
 from queryocc_pl.supervision import builder
 
-#: stage -> (object, attribute) of the training code timed in place
+#: stage -> (object, attribute) of the training code timed in place (none calls another)
 STAGES: dict[str, tuple[Any, str]] = {
-    "pseudo_read": (PseudoLabelCache, "read_depth"),
-    "pseudo_read_semantics": (PseudoLabelCache, "read_semantics"),
+    "pseudo_read": (PseudoLabelCache, "open_depth"),
+    "pseudo_read_semantics": (PseudoLabelCache, "open_semantics"),
     "pseudo_read_vfm": (PseudoLabelCache, "read_vfm"),
-    "lift": (builder, "_pseudo_cloud"),
+    "draw": (builder, "draw_frame_pixels"),
+    "lift": (builder, "_lift"),
     "lidar_label": (builder, "_lidar_cloud"),
     "subsample": (builder, "subsample"),
     "queries": (builder, "generate_queries"),
     "queries_free_space": (builder, "free_space_queries"),
-    "depth_targets": (builder, "depth_targets"),
+    "depth_targets": (builder, "_input_depth_targets"),
+    "depth_targets_lidar": (builder, "depth_targets"),
 }
 #: stages reported together (the reads of one cache, the two query draws)
 MERGED: dict[str, str] = {
     "pseudo_read_semantics": "pseudo_read",
     "pseudo_read_vfm": "pseudo_read",
     "queries_free_space": "queries",
+    "depth_targets_lidar": "depth_targets",
 }
 #: dataset methods timed on the instance
 DATASET_STAGES: dict[str, str] = {"images": "_input_camera", "lidar_read": "_add_lidar"}

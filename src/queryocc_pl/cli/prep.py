@@ -11,6 +11,7 @@ see :mod:`queryocc_pl.pseudolabels.runner`).
     queryocc-prep semantics --provider lidarseg|grounded_sam ...
     queryocc-prep vfm --provider dinov3 ...
     queryocc-prep import gaussianflowocc --depth-dir D --semantics-dir S ...
+    queryocc-prep convert --cache DIR [--workers N] [--keep-raster]
     queryocc-prep frequencies --cache DIR [--source pseudo|lidar]
 
 Heavy packages (torch hub models, timm, GroundedSAM) are imported only by the chosen command.
@@ -116,6 +117,16 @@ def build_parser() -> argparse.ArgumentParser:
     gfo.add_argument("--depth-dir", help="their metric_3d_nusc folder")
     gfo.add_argument("--semantics-dir", help="their grounded_sam_nusc folder")
     gfo.add_argument("--skip-missing", action="store_true", help="skip samples without files")
+
+    conv = sub.add_parser(
+        "convert", help="rewrite a raster (version-1) cache in the shuffled layout, in place"
+    )
+    conv.add_argument("--cache", required=True, help="cache folder (its manifest.json)")
+    conv.add_argument("--workers", type=int, default=1, help="processes converting entries")
+    conv.add_argument(
+        "--keep-raster", action="store_true", help="keep the raster files after the switch"
+    )
+    conv.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
     freq = sub.add_parser("frequencies", help="class frequencies and loss weights of a cache")
     freq.add_argument("--cache", required=True, help="cache folder")
@@ -278,6 +289,18 @@ def cmd_import(args: argparse.Namespace) -> dict[str, Any]:
     return {"command": "import", "source": args.source, **result}
 
 
+def cmd_convert(args: argparse.Namespace) -> dict[str, Any]:
+    from queryocc_pl.pseudolabels.convert import convert_cache
+
+    result = convert_cache(
+        args.cache,
+        keep_raster=args.keep_raster,
+        workers=args.workers,
+        progress=not args.no_progress,
+    )
+    return {"command": "convert", "cache": str(args.cache), **result}
+
+
 def cmd_frequencies(args: argparse.Namespace) -> dict[str, Any]:
     from queryocc_pl.pseudolabels.frequencies import cache_frequencies
 
@@ -292,6 +315,7 @@ COMMANDS: dict[str, Callable[[argparse.Namespace], dict[str, Any]]] = {
     "semantics": cmd_semantics,
     "vfm": cmd_vfm,
     "import": cmd_import,
+    "convert": cmd_convert,
     "frequencies": cmd_frequencies,
 }
 
@@ -302,9 +326,11 @@ def main(argv: list[str] | None = None) -> int:
     configure_console_logging(args, argv)
     try:
         # Before any model is loaded or image read: a read-only --out used to fail at the end.
-        problem = folder_write_problem(Path(args.out)) if getattr(args, "out", None) else None
+        written = "cache" if args.command == "convert" else "out"
+        folder = getattr(args, written, None)
+        problem = folder_write_problem(Path(folder)) if folder else None
         if problem is not None:
-            raise PrepError(f"--out {args.out}: {problem}")
+            raise PrepError(f"--{written} {folder}: {problem}")
         result = COMMANDS[args.command](args)
     except (PrepError, OSError) as err:  # OSError: e.g. the disk fills up mid-run
         print(f"queryocc-prep: error: {err}", file=sys.stderr)

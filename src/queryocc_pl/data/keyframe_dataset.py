@@ -84,7 +84,8 @@ def pseudo_maps(
     frame: FrameObservation,
     require_all: bool = False,
 ) -> None:
-    """Attach the cache's maps of ``cams`` (objects with a ``filename``) to ``frame``.
+    """Attach the cache's maps of ``cams`` (objects with a ``filename``) to ``frame``, opened
+    as :class:`~queryocc_pl.pixel_maps.PixelMap` s (a shuffled cache reads only the drawn pixels).
 
     Depth is required when the source uses pseudo-labels (a missing entry raises, naming it).
     ``products`` are the cache's recorded products, read once when the dataset is built rather
@@ -98,10 +99,11 @@ def pseudo_maps(
     for c in cams:
         # each map's shape is checked against its image (a foreign or transposed entry raises)
         hw = (c.height_px, c.width_px)
-        frame.depth_m.append(cache.read_depth(c.filename, hw) if sup.uses_pseudo else None)
+        # opened, not read: the builder reads the pixels it draws (queryocc_pl.pixel_maps)
+        frame.depth_m.append(cache.open_depth(c.filename, hw) if sup.uses_pseudo else None)
         want_sem = sup.use_semantics and "semantics" in products
         want_sem = want_sem and (require_all or cache.has("semantics", c.filename))
-        frame.semantics.append(cache.read_semantics(c.filename, hw) if want_sem else None)
+        frame.semantics.append(cache.open_semantics(c.filename, hw) if want_sem else None)
         want_vfm = sup.use_vfm and "vfm" in products
         want_vfm = want_vfm and (require_all or cache.has("vfm", c.filename))
         frame.vfm.append(cache.read_vfm(c.filename, hw) if want_vfm else None)

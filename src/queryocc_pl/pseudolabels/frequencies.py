@@ -1,6 +1,6 @@
 """Class frequencies of a cache's semantics (``queryocc-prep frequencies``).
 
-Counts every labelled pixel (255 = unknown is counted apart) of every ``semantics/**/*.png`` of a
+Counts every labelled pixel (255 = unknown is counted apart) of every semantics entry of a
 cache, and gives the percentages and the log-frequency loss weights
 (``supervision.log_frequency_weights``) they imply, next to the supplement's table of the chosen
 ``source`` (``pseudo`` or ``lidar``) for comparison: a cache whose distribution is far from the
@@ -16,20 +16,14 @@ import numpy as np
 from jaxtyping import Int
 
 from queryocc_pl.classes import NUM_TRAIN_CLASSES, TRAIN_CLASS_NAMES, class_frequencies
-from queryocc_pl.pseudolabels.cache import PRODUCTS, UNKNOWN_SEMANTIC, PseudoLabelCache
+from queryocc_pl.pseudolabels.cache import UNKNOWN_SEMANTIC, PseudoLabelCache
 from queryocc_pl.pseudolabels.images import PrepError
 from queryocc_pl.supervision.class_weights import log_frequency_weights
 
 
 def semantic_keys(cache: PseudoLabelCache) -> list[str]:
     """Relative image paths of every semantics entry, sorted."""
-    folder = cache.root / "semantics"
-    suffix = PRODUCTS["semantics"]
-    return sorted(
-        str(p.relative_to(folder))[: -len(suffix)]
-        for p in folder.rglob(f"*{suffix}")
-        if not p.name.startswith(".")
-    )
+    return cache.keys("semantics")
 
 
 def count_labels(labels: np.ndarray) -> tuple[Int[np.ndarray, " 15"], int]:

@@ -134,11 +134,7 @@ class RunStats:
 
 def count_entries(cache: PseudoLabelCache, product: str) -> int:
     """Number of finished entries of ``product`` on disk (temp files excluded)."""
-    folder = cache.root / product
-    if not folder.is_dir():
-        return 0
-    suffix = PRODUCTS[product]
-    return sum(1 for p in folder.rglob(f"*{suffix}") if not p.name.startswith("."))
+    return len(cache.keys(product))
 
 
 def check_compatible(cache: PseudoLabelCache, spec: ProductSpec, overwrite: bool) -> None:

@@ -10,7 +10,6 @@ cameras. Keeping this in one place is what makes mixed datasets behave identical
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
@@ -20,6 +19,7 @@ from torch import Tensor
 
 from queryocc_pl.geometry import scale_crop_intrinsics
 from queryocc_pl.geometry.strides import FEATURE_STRIDES
+from queryocc_pl.pixel_maps import PixelMap, RasterPixelMap
 from queryocc_pl.supervision import (
     DEFAULT_DELTA_M,
     PointCloud,
@@ -27,13 +27,16 @@ from queryocc_pl.supervision import (
     free_space_queries,
     generate_queries,
     label_lidar_points,
-    lift_depth_map,
     subsample,
 )
+from queryocc_pl.supervision.depth_targets import map_depth_targets
+from queryocc_pl.supervision.image_sampling import semantic_ids
 from queryocc_pl.supervision.lidar_source import (
     DEFAULT_MIN_DEPTH_MARGIN_M,
     DEFAULT_NEIGHBOURHOOD_PX,
 )
+from queryocc_pl.supervision.pixel_draw import CameraPixels, draw_frame_pixels
+from queryocc_pl.supervision.pseudo_source import lift_pixels
 
 SupervisionSource = Literal["pseudo", "lidar", "union"]
 
@@ -46,14 +49,14 @@ class SupervisionConfig:
         source: ``pseudo`` (lifted depth maps + semantic pseudo-labels, the camera-only QueryOcc),
             ``lidar`` (lidar labelled by camera projection), or ``union`` (QueryOcc+).
         offsets: frame offsets of the temporal window (keyframes; 0 = the input frame).
-        points_per_frame: points kept per frame after subsampling.
+        points_per_frame: points kept per frame and source: pseudo points drawn uniformly from all
+            valid pixels of the frame's cameras (every pixel with a strategy other than uniform),
+            lidar points subsampled from the sweep; ``union`` takes up to this many of each.
         strategy: ``uniform`` (default), ``dynamic`` (up-weight dynamic classes by
             ``dynamic_factor``) or ``voxel`` (uniform over 0.4 m voxels).
         n_queries: queries per sample (half free, half occupied).
         delta_m: length of the occupied buffer behind each point.
         max_range_m: drop points beyond this |x|/|y| (the "short supervision range" ablation).
-        candidate_factor: pseudo depth maps are lifted with a pixel stride that leaves about this
-            many times ``points_per_frame`` candidates per frame before subsampling.
         min_depth_margin_m, neighbourhood_px: the lidar min-depth filter.
         max_depth_m: the supervised range along a ray: pseudo depth beyond it (the sky, where a
             metric-depth model returns its far limit) is no surface.
@@ -78,7 +81,6 @@ class SupervisionConfig:
     n_queries: int = 800_000
     delta_m: float = DEFAULT_DELTA_M
     max_range_m: float | None = None
-    candidate_factor: float = 4.0
     min_depth_margin_m: float = DEFAULT_MIN_DEPTH_MARGIN_M
     neighbourhood_px: int = DEFAULT_NEIGHBOURHOOD_PX
     max_depth_m: float = 180.0
@@ -157,6 +159,10 @@ class SupervisionTargets:
     num_points: int
 
 
+#: reads only the depth maps of a frame
+_DEPTH_ONLY = SupervisionConfig(use_semantics=False)
+
+
 def _map_intrinsics(
     intrinsics: Tensor, image_hw: tuple[int, int], map_hw: tuple[int, int]
 ) -> Tensor:
@@ -164,63 +170,157 @@ def _map_intrinsics(
     return scale_crop_intrinsics(intrinsics, map_hw[1] / image_hw[1], map_hw[0] / image_hw[0])
 
 
-def _pseudo_cloud(
-    frame: FrameObservation, config: SupervisionConfig
-) -> tuple[PointCloud, PointCloud, PointCloud]:
-    """Lifted pseudo depth: (surface points, free-space rays truncated at ``free_ray_length_m``,
-    the points of those rays at their own far depth)."""
+def _as_pixel_map(name: str, value: object) -> PixelMap | None:
+    """A frame's map entry as a :class:`PixelMap` (arrays and tensors are wrapped)."""
+    if value is None:
+        return None
+    if isinstance(value, Tensor):
+        value = value.cpu().numpy()
+    if isinstance(value, np.ndarray):
+        if value.ndim != 2:  # the cache reader checks its entries; this guards other callers
+            raise ValueError(f"{name}: expected a (h, w) map, got shape {tuple(value.shape)}")
+        return RasterPixelMap(value)
+    return value  # type: ignore[return-value]
+
+
+@dataclass
+class PseudoPoints:
+    """One frame's pseudo points: the supervised surface (at most ``points_per_frame``), the
+    free-space rays (truncated at ``free_ray_length_m``) and the estimated pixel counts."""
+
+    surface: PointCloud
+    free: PointCloud
+    surface_px: float
+    far_px: float
+
+
+def _lift(
+    frame: FrameObservation,
+    pixels: list[CameraPixels],
+    maps: list[PixelMap | None],
+    map_intrinsics: list[Tensor],
+    other_semantics: list[PixelMap | None],
+    config: SupervisionConfig,
+) -> PointCloud:
+    """Lift drawn pixels (per camera) with their labels and features."""
     clouds = []
-    n_cams = frame.ego_SE3_cam.shape[0]
-    for i in range(n_cams):
-        depth = frame.depth_m[i] if i < len(frame.depth_m) else None
-        if depth is None:
+    for part in pixels:
+        if not len(part):
             continue
-        if depth.ndim != 2:  # the cache reader checks its entries; this guards other callers
-            raise ValueError(
-                f"FrameObservation.depth_m[{i}]: expected a (h, w) depth map, got shape "
-                f"{tuple(depth.shape)}"
-            )
-        map_hw = (int(depth.shape[0]), int(depth.shape[1]))
-        wanted = config.candidate_factor * config.points_per_frame / n_cams
-        stride = max(1, int(math.sqrt(map_hw[0] * map_hw[1] / max(wanted, 1.0))))
-        semantics = (
-            frame.semantics[i] if config.use_semantics and i < len(frame.semantics) else None
-        )
-        vfm = frame.vfm[i] if config.use_vfm and i < len(frame.vfm) else None
+        c = part.camera
+        hw = maps[c].hw  # type: ignore[union-attr]
+        row, col = np.divmod(part.pixel, hw[1])
+        uv_px = torch.from_numpy(np.stack([col + 0.5, row + 0.5], axis=1).astype(np.float32))
+        sem_ids = None
+        if part.sem is not None:
+            sem_ids = semantic_ids(f"FrameObservation.semantics[{c}]", part.sem)
+        other = other_semantics[c]
+        vfm = frame.vfm[c] if config.use_vfm and c < len(frame.vfm) else None
         clouds.append(
-            lift_depth_map(
-                depth,
-                _map_intrinsics(frame.intrinsics[i], frame.image_hw[i], map_hw),
-                frame.ego_SE3_cam[i],
-                time_s=float(frame.cam_time_s[i]),
-                semantics=semantics,
+            lift_pixels(
+                uv_px,
+                torch.from_numpy(part.depth_m),
+                hw,
+                map_intrinsics[c],
+                frame.ego_SE3_cam[c],
+                time_s=float(frame.cam_time_s[c]),
+                semantics=None if other is None else other.full(),
                 vfm=vfm,
-                pixel_stride=stride,
+                sem_ids=sem_ids,
             )
         )
-    if not clouds:
-        return PointCloud.empty(), PointCloud.empty(), PointCloud.empty()
-    cloud = PointCloud.concat(clouds)
-    ray = cloud.points_ego - cloud.origins_ego
-    range_m = ray.norm(dim=1)
-    far = range_m > config.max_depth_m
-    if not bool(far.any()):
-        return cloud, PointCloud.empty(), PointCloud.empty()
-    far_points = cloud.select(far)
-    length_m = config.max_depth_m if config.free_ray_length_m is None else config.free_ray_length_m
-    scale = (min(length_m, config.max_depth_m) / range_m[far]).unsqueeze(1)
-    free = replace(far_points, points_ego=far_points.origins_ego + ray[far] * scale)
-    return cloud.select(~far), free, far_points
+    return PointCloud.concat(clouds) if clouds else PointCloud.empty()
+
+
+def _frame_maps(
+    frame: FrameObservation, config: SupervisionConfig
+) -> tuple[list[PixelMap | None], list[Tensor], list[PixelMap | None], list[PixelMap | None]]:
+    """Per camera: depth map, its intrinsics, semantics of the depth's size (read at the drawn
+    pixels) and semantics of another size (looked up by position)."""
+    n_cams = frame.ego_SE3_cam.shape[0]
+    depth, intrinsics, same, other = [], [], [], []
+    for i in range(n_cams):
+        d = _as_pixel_map(
+            f"FrameObservation.depth_m[{i}]", frame.depth_m[i] if i < len(frame.depth_m) else None
+        )
+        sem = None
+        if config.use_semantics and i < len(frame.semantics):
+            sem = _as_pixel_map(f"FrameObservation.semantics[{i}]", frame.semantics[i])
+        depth.append(d)
+        intrinsics.append(
+            frame.intrinsics[i]
+            if d is None
+            else _map_intrinsics(frame.intrinsics[i], frame.image_hw[i], d.hw)
+        )
+        co_indexed = sem is not None and d is not None and sem.hw == d.hw
+        same.append(sem if co_indexed else None)
+        other.append(None if co_indexed else sem)
+    return depth, intrinsics, same, other
+
+
+def pseudo_points(
+    frame: FrameObservation, config: SupervisionConfig, generator: torch.Generator
+) -> PseudoPoints:
+    """Draw and lift a frame's pseudo points (:func:`draw_frame_pixels`): uniform over all its
+    valid pixels; the dynamic and voxel strategies weigh every valid pixel."""
+    depth, intrinsics, same, other = _frame_maps(frame, config)
+    whole = config.strategy != "uniform"
+    draw = draw_frame_pixels(
+        depth,
+        [k.double().numpy() for k in intrinsics],
+        config.points_per_frame,
+        generator,
+        max_depth_m=config.max_depth_m,
+        semantics=same,
+        whole=whole,
+    )
+    surface = _lift(frame, draw.surface, depth, intrinsics, other, config)
+    if whole and len(surface):
+        surface = subsample(
+            surface,
+            config.points_per_frame,
+            strategy=config.strategy,
+            dynamic_factor=config.dynamic_factor,
+            generator=generator,
+        )
+    surface_px, far_px = draw.estimated_counts()
+    free = PointCloud.empty()
+    if config.free_space_rays and draw.far_seen:
+        far = _lift(frame, draw.far, depth, intrinsics, other, config)
+        ray = far.points_ego - far.origins_ego
+        length_m = (
+            config.max_depth_m if config.free_ray_length_m is None else config.free_ray_length_m
+        )
+        scale = (min(length_m, config.max_depth_m) / ray.norm(dim=1)).unsqueeze(1)
+        free = replace(far, points_ego=far.origins_ego + ray * scale)
+    return PseudoPoints(surface, free, surface_px, far_px)
+
+
+def _input_depth_targets(
+    frame: FrameObservation, input_intrinsics: Tensor, input_hw: tuple[int, int], stride: int
+) -> Tensor:
+    """Depth targets of the input cameras from every pixel of their own pseudo depth maps (sky
+    pixels at the far limit included: they train the infinity bin)."""
+    depth, intrinsics, _, _ = _frame_maps(frame, _DEPTH_ONLY)
+    return map_depth_targets(
+        [None if d is None else d.full() for d in depth],
+        torch.stack(intrinsics),
+        input_intrinsics,
+        input_hw,
+        stride=stride,
+    )
 
 
 def _lidar_cloud(frame: FrameObservation, config: SupervisionConfig) -> PointCloud:
     if frame.lidar_points is None or frame.lidar_points.shape[0] == 0:
         return PointCloud.empty()
-    semantics = (
-        frame.semantics
-        if config.use_semantics and any(s is not None for s in frame.semantics)
-        else None
-    )
+    semantics = None
+    if config.use_semantics and any(s is not None for s in frame.semantics):
+        maps = [
+            _as_pixel_map(f"FrameObservation.semantics[{i}]", s)
+            for i, s in enumerate(frame.semantics)
+        ]
+        semantics = [None if m is None else m.full() for m in maps]
     vfm = frame.vfm if config.use_vfm and any(v is not None for v in frame.vfm) else None
     # label against each camera's map resolution when maps exist, else the image size
     image_hw = list(frame.image_hw)
@@ -269,40 +369,31 @@ def build_supervision(
     """
     per_frame: list[PointCloud] = []
     free_rays: list[PointCloud] = []
-    n_surface_px = n_free_px = 0
-    depth_source: PointCloud | None = None
+    surface_px = far_px = 0.0
+    lidar_depth: PointCloud | None = None
     for f, frame in enumerate(frames):
-        parts = []
-        far_points = PointCloud.empty()
         if config.uses_pseudo:
-            surface, free, far_points = _pseudo_cloud(frame, config)
-            parts.append(surface)
-            n_surface_px += len(surface)
-            n_free_px += len(free)
-            if config.free_space_rays and len(free):
-                free_rays.append(subsample(free, config.points_per_frame, generator=generator))
+            pseudo = pseudo_points(frame, config, generator)
+            per_frame.append(pseudo.surface)
+            surface_px += pseudo.surface_px
+            far_px += pseudo.far_px
+            if len(pseudo.free):
+                free_rays.append(pseudo.free)
         if config.uses_lidar:
-            parts.append(_lidar_cloud(frame, config))
-        cloud = PointCloud.concat(parts) if len(parts) > 1 else parts[0]
-        if f == current:
-            # The paper supervises depth with lidar when lidar is the source, else with pseudo
-            # depth, including the far limit of sky pixels: they train the infinity bin.
-            if config.uses_lidar:
-                depth_source = parts[-1]
-            else:
-                depth_source = (
-                    PointCloud.concat([parts[0], far_points]) if len(far_points) else parts[0]
+            lidar = _lidar_cloud(frame, config)
+            if f == current:
+                lidar_depth = lidar
+            if len(lidar):
+                per_frame.append(
+                    subsample(
+                        lidar,
+                        config.points_per_frame,
+                        strategy=config.strategy,
+                        dynamic_factor=config.dynamic_factor,
+                        generator=generator,
+                    )
                 )
-        if len(cloud):
-            per_frame.append(
-                subsample(
-                    cloud,
-                    config.points_per_frame,
-                    strategy=config.strategy,
-                    dynamic_factor=config.dynamic_factor,
-                    generator=generator,
-                )
-            )
+    per_frame = [cloud for cloud in per_frame if len(cloud)]
     if not per_frame:
         raise ValueError(
             f"{where}: no supervision point in the whole temporal window (source {config.source!r}); "
@@ -320,25 +411,24 @@ def build_supervision(
     queries = targets.queries
     if free_rays:
         # negatives are first in `targets`; free-space rays take their pixel share of them
-        n_free = round((config.n_queries // 2) * n_free_px / max(n_free_px + n_surface_px, 1))
+        n_free = round((config.n_queries // 2) * far_px / max(far_px + surface_px, 1.0))
         if n_free > 0:
             queries = queries.clone()
             queries[:n_free] = free_space_queries(
                 PointCloud.concat(free_rays), n_free, generator, config.negative_sampling
             )
     n_cams = input_ego_SE3_cam.shape[0]
-    feature_stride = config.depth_stride
-    hf, wf = input_hw[0] // feature_stride, input_hw[1] // feature_stride
-    if depth_source is not None and len(depth_source):
-        depth = depth_targets(
-            depth_source.points_ego,
-            input_ego_SE3_cam,
-            input_intrinsics,
-            input_hw,
-            stride=feature_stride,
-        )
+    stride = config.depth_stride
+    # The paper supervises depth with lidar when lidar is a source, else with pseudo depth.
+    if config.uses_lidar:
+        if lidar_depth is not None and len(lidar_depth):
+            depth = depth_targets(
+                lidar_depth.points_ego, input_ego_SE3_cam, input_intrinsics, input_hw, stride
+            )
+        else:
+            depth = torch.zeros(n_cams, input_hw[0] // stride, input_hw[1] // stride)
     else:
-        depth = torch.zeros(n_cams, hf, wf)
+        depth = _input_depth_targets(frames[current], input_intrinsics, input_hw, stride)
     return SupervisionTargets(
         queries=queries,
         occ=targets.occ,

@@ -6,6 +6,10 @@ its target is one depth per cell, 0 where none:
 * :func:`depth_targets` projects a point cloud (the frame's lidar, or its pseudo cloud) into the
   network input cameras and keeps the *nearest* depth per cell (``scatter_reduce("amin")``): the
   surface the camera sees first is the one the lifted features should land on.
+* :func:`map_depth_targets` gives the same result for depth maps of the input cameras
+  themselves (the pseudo depth of the input frame: same poses, intrinsics scaled/cropped) without
+  lifting: a map pixel's cell follows from the two intrinsics alone, so every pixel of the maps
+  counts, at the cost of a min-pooling.
 * :func:`pool_depth_map` pools a dense depth map already aligned with the cells: ``"min"`` (the
   same rule as above) or ``"median"`` (robust to flying pixels at depth edges, the lower median
   of the valid pixels). A dense map at another resolution or crop than the network input is
@@ -16,8 +20,10 @@ Depth is z-depth along the optical axis, like the bins of ``geometry.depth_bins`
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Final, Literal
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from jaxtyping import Float
@@ -84,6 +90,89 @@ def depth_targets(
     nearest.scatter_reduce_(0, cell[valid], depth_m[valid], reduce="amin", include_self=True)
     nearest = torch.where(torch.isinf(nearest), torch.zeros_like(nearest), nearest)
     return nearest.view(n, hf, wf)
+
+
+def _cells(
+    n_px: int, f_map: float, c_map: float, f_in: float, c_in: float, size_in: int, stride: int
+) -> np.ndarray:
+    """The input cell (-1: outside the input image) of each map pixel centre along one axis."""
+    position = (np.arange(n_px, dtype=np.float64) + 0.5 - c_map) * (f_in / f_map) + c_in
+    cell = np.floor(position / stride).astype(np.int64)
+    cell[(position < 0) | (position >= size_in)] = -1
+    return cell
+
+
+def _block_min(values: np.ndarray, cell: np.ndarray, axis: int) -> tuple[np.ndarray, np.ndarray]:
+    """Min of ``values`` over the runs of equal ``cell`` (>= 0, non-decreasing) along ``axis``;
+    the reduced array and the cell of each run."""
+    inside = np.flatnonzero(cell >= 0)
+    if inside.size == 0:
+        return np.empty((0,), dtype=values.dtype), np.empty((0,), dtype=np.int64)
+    cells = cell[inside]
+    starts = np.flatnonzero(np.diff(cells, prepend=-2))
+    part = np.take(values, inside, axis=axis)
+    return np.minimum.reduceat(part, starts, axis=axis), cells[starts]
+
+
+def map_depth_targets(
+    depth_maps: Sequence[np.ndarray | None],
+    map_intrinsics: Float[Tensor, "n_cams 3 3"],
+    intrinsics: Float[Tensor, "n_cams 3 3"],
+    image_hw: tuple[int, int],
+    stride: int = DEFAULT_FEATURE_STRIDE,
+    min_depth_m: float = MIN_TARGET_DEPTH_M,
+) -> Float[Tensor, "n_cams h w"]:
+    """:func:`depth_targets` of every pixel of the input cameras' own depth maps.
+
+    Args:
+        depth_maps: per input camera its ``(h_c, w_c)`` z-depth map (metres, 0 / non-finite =
+            none; any resolution) taken by that very camera, or None (no target).
+        map_intrinsics: ``(n, 3, 3)`` of each map's resolution, px.
+        intrinsics: ``(n, 3, 3)`` of the network input images (after resize/crop), px.
+        image_hw, stride, min_depth_m: as :func:`depth_targets`.
+
+    Returns:
+        ``(n, H / stride, W / stride)`` float32, the nearest depth per cell, 0 = none; equal to
+        lifting every pixel and projecting it with :func:`depth_targets`.
+    """
+    hf, wf = feature_hw(image_hw, stride)
+    n = len(depth_maps)
+    out = np.zeros((n, hf, wf), dtype=np.float32)
+    k_map = map_intrinsics.double().numpy()
+    k_in = intrinsics.double().numpy()
+    for c, depth in enumerate(depth_maps):
+        if depth is None:
+            continue
+        if k_map[c, 0, 1] != 0 or k_in[c, 0, 1] != 0:
+            raise ValueError("map_depth_targets: intrinsics with skew; use depth_targets")
+        rows = _cells(
+            depth.shape[0],
+            k_map[c, 1, 1],
+            k_map[c, 1, 2],
+            k_in[c, 1, 1],
+            k_in[c, 1, 2],
+            image_hw[0],
+            stride,
+        )
+        cols = _cells(
+            depth.shape[1],
+            k_map[c, 0, 0],
+            k_map[c, 0, 2],
+            k_in[c, 0, 0],
+            k_in[c, 0, 2],
+            image_hw[1],
+            stride,
+        )
+        z = depth.astype(np.float32, copy=False)
+        masked = np.where(np.isfinite(z) & (z > min_depth_m), z, np.float32(np.inf))
+        by_row, row_cells = _block_min(masked, rows, axis=0)
+        if row_cells.size == 0:
+            continue
+        pooled, col_cells = _block_min(by_row, cols, axis=1)
+        if col_cells.size:
+            out[c][np.ix_(row_cells, col_cells)] = pooled
+    out[np.isinf(out)] = 0.0
+    return torch.from_numpy(out)
 
 
 def pool_depth_map(

@@ -56,6 +56,24 @@ def semantic_ids_from_map(name: str, semantics: Tensor | np.ndarray) -> Int[Tens
     return torch.where(unknown, torch.full_like(sem, UNKNOWN_TRAIN_ID), sem)
 
 
+def semantic_ids(name: str, labels: np.ndarray) -> Int[Tensor, " p"]:
+    """Stored uint8 labels read at some pixels (255 = unknown) as int64 trained ids with -1.
+
+    Raises:
+        ValueError: naming ``name`` for ids other than 0..14 and 255.
+    """
+    if labels.dtype != np.uint8:
+        raise ValueError(f"{name}: expected uint8 trained ids (255 = unknown), got {labels.dtype}")
+    bad = (labels >= NUM_TRAIN_CLASSES) & (labels != UNKNOWN_SEMANTIC_PIXEL)
+    if bad.any():
+        raise ValueError(
+            f"{name}: holds id {int(labels[bad][0])}; expected trained ids "
+            f"0..{NUM_TRAIN_CLASSES - 1} or {UNKNOWN_SEMANTIC_PIXEL} (unknown)"
+        )
+    ids = torch.from_numpy(labels.astype(np.int64))
+    return torch.where(ids == UNKNOWN_SEMANTIC_PIXEL, UNKNOWN_TRAIN_ID, ids)
+
+
 def sample_nearest(image: Tensor, uv_px: Float[Tensor, "p 2"], ref_hw: tuple[int, int]) -> Tensor:
     """Nearest-pixel lookup ``image[row, col]`` of ``(h', w', ...)`` at positions given in ``ref_hw``.
 

@@ -23,7 +23,7 @@ from __future__ import annotations
 from typing import Final, Literal
 
 import torch
-from jaxtyping import Int
+from jaxtyping import Float, Int
 from torch import Tensor
 
 from queryocc_pl.classes import DYNAMIC_TRAIN_IDS
@@ -63,11 +63,11 @@ def subsample_indices(
     elif strategy == "dynamic":
         if not dynamic_factor > 0:
             raise ValueError(f"subsample: dynamic_factor must be > 0, got {dynamic_factor}")
-        index = _weighted_without_replacement(cloud.sem.cpu(), n_points, dynamic_factor, generator)
+        index = weighted_indices(cloud.sem.cpu(), n_points, dynamic_factor, generator)
     else:
         if not voxel_size_m > 0:
             raise ValueError(f"subsample: voxel_size_m must be > 0, got {voxel_size_m}")
-        index = _voxel_uniform(cloud.points_ego.cpu(), n_points, voxel_size_m, generator)
+        index = voxel_indices(cloud.points_ego.cpu(), n_points, voxel_size_m, generator)
     # Increasing order via a mask: O(p) and cheaper than sorting the index on the CPU.
     keep = torch.zeros(p, dtype=torch.bool)
     keep[index] = True
@@ -87,9 +87,11 @@ def subsample(
     return cloud.select(index)
 
 
-def _weighted_without_replacement(
-    sem: Tensor, n: int, dynamic_factor: float, generator: torch.Generator | None
-) -> Tensor:
+def weighted_indices(
+    sem: Int[Tensor, " p"], n: int, dynamic_factor: float, generator: torch.Generator | None
+) -> Int[Tensor, " sel"]:
+    """``n`` indices of ``sem`` drawn without replacement, dynamic classes ``dynamic_factor``
+    times as heavy (``n < p``; any order)."""
     dynamic_ids = torch.tensor(DYNAMIC_TRAIN_IDS)
     is_dynamic = torch.isin(sem, dynamic_ids)
     weight = torch.where(is_dynamic, dynamic_factor, 1.0)
@@ -99,9 +101,10 @@ def _weighted_without_replacement(
     return keys.topk(n, sorted=False).indices
 
 
-def _voxel_uniform(
-    points_m: Tensor, n: int, voxel_size_m: float, generator: torch.Generator | None
-) -> Tensor:
+def voxel_indices(
+    points_m: Float[Tensor, "p 3"], n: int, voxel_size_m: float, generator: torch.Generator | None
+) -> Int[Tensor, " sel"]:
+    """``n`` indices of ``points_m``, uniform over their voxels (``n < p``; any order)."""
     p = points_m.shape[0]
     cell = torch.floor(points_m / voxel_size_m).long()
     cell = cell - cell.amin(dim=0)
