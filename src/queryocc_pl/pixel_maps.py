@@ -49,7 +49,8 @@ def _mix64(x: np.ndarray) -> np.ndarray:
 @functools.lru_cache(maxsize=16)
 def pixel_order(n_pixels: int) -> np.ndarray:
     """The fixed pseudo-random order of ``n_pixels`` pixels: a read-only int64 permutation of
-    ``0..n_pixels-1`` (cached per size; ~0.15 s once for a 1600x900 map)."""
+    ``0..n_pixels-1`` (cached per size; ~0.25 s once for a 1600x900 map; int64 because numpy
+    indexes with intp: int32 indices cost a conversion on every use)."""
     if n_pixels < 1:
         raise ValueError(f"pixel_order: expected at least one pixel, got {n_pixels}")
     with np.errstate(over="ignore"):

@@ -110,3 +110,38 @@ def test_cli_vfm_end_to_end_with_a_tiny_local_vit(tmp_path, capsys) -> None:
     other_dim = [("3" if argv[i - 1] == "--dim" else a) for i, a in enumerate(argv)]
     assert main(other_dim) == 2
     assert "pca.npz was fitted with" in capsys.readouterr().err
+
+
+def test_vfm_shards_run_concurrently_and_equal_one_unsharded_run(tmp_path) -> None:
+    """Two concurrent `queryocc-prep vfm --shard K/2`: one fits the PCA (the same subset as an
+    unsharded run), both write their features; the cache equals the unsharded one byte for byte."""
+    import os
+    import subprocess
+    import sys
+
+    weights = tmp_path / "tiny.pth"
+    _make_tiny_weights(weights)
+    base = ["vfm", "--provider", "dinov3", "--dataroot", str(SAMPLE_ROOT), "--version", VERSION]
+    base += ["--weights", str(weights), "--model", MODEL, "--model-kwargs", json.dumps(TINY)]
+    base += ["--dim", "4", "--pca-samples", "3", "--patches-per-image", "10"]
+    base += ["--input-size", "64", "112", "--limit", "5", "--no-progress", "--device", "cpu"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "HF_HUB_OFFLINE": "1", "WANDB_MODE": "offline"}
+    prep = [sys.executable, "-m", "queryocc_pl.cli.prep", *base]
+    whole = subprocess.run([*prep, "--out", str(tmp_path / "whole")], env=env, timeout=300)
+    assert whole.returncode == 0  # same threads as the shards: the same floats
+    command = [*prep, "--out", str(tmp_path / "shards")]
+    shards = [
+        subprocess.Popen([*command, "--shard", f"{k}/2"], env=env, stdout=subprocess.PIPE)
+        for k in range(2)
+    ]
+    outputs = [p.communicate(timeout=300)[0] for p in shards]
+    assert [p.returncode for p in shards] == [0, 0]
+    processed = [json.loads(o)["processed"] for o in outputs]
+    assert sorted(processed) == [2, 3]  # 5 images: every other one per shard
+
+    def tree(root):
+        return {
+            str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()
+        }
+
+    assert tree(tmp_path / "shards") == tree(tmp_path / "whole")

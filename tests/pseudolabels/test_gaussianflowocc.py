@@ -69,6 +69,9 @@ def test_import_reorders_cameras_maps_classes_and_lifts(tmp_path, real_selection
     summary = json.loads(capsys.readouterr().out)
     assert (summary["processed"], summary["entries"]) == (1, {"depth": 6, "semantics": 6})
     cache = PseudoLabelCache(out)
+    assert cache.layout == "shuffled"  # the training layout: samples read only their pixels
+    assert cache.path("depth", real_selection.images[0].rel).is_file()
+    assert cache.path("depth", real_selection.images[0].rel).name.endswith(".shuffled.npy")
     for record in real_selection.images:
         channel = record.camera.channel
         depth = cache.read_depth(record.rel)

@@ -97,7 +97,10 @@ def test_indivisible_image_size_raises() -> None:
 @pytest.mark.parametrize(
     ("map_scale", "input_hw"), [(1.0, (48, 64)), (0.5, (32, 96)), (0.37, (64, 96))]
 )
-def test_map_depth_targets_equal_lifting_every_pixel_and_projecting(map_scale, input_hw) -> None:
+@pytest.mark.parametrize("dtype", ["float32", "float16"])
+def test_map_depth_targets_equal_lifting_every_pixel_and_projecting(
+    map_scale, input_hw, dtype
+) -> None:
     """The input cameras' own depth maps, pooled per cell without lifting (the training path),
     against the plain definition: every pixel lifted, projected into the (resized, cropped)
     network input and min-reduced per cell."""
@@ -117,7 +120,10 @@ def test_map_depth_targets_equal_lifting_every_pixel_and_projecting(map_scale, i
         depth = torch.rand(h_map, w_map, generator=generator) * 60 + 0.05
         depth[torch.rand(h_map, w_map, generator=generator) < 0.2] = 0.0
         depth[:3, :5] = float("nan")
-        maps.append(depth.numpy())
+        depth[3:5, :5] = float("inf")
+        depth[5:7, :5] = -3.0
+        depth[7:9, :9] = 0.0999  # at most the 0.1 m minimum: no target
+        maps.append(depth.numpy().astype(dtype))
     ours = map_depth_targets(maps, map_k.expand(2, 3, 3), input_k.expand(2, 3, 3), input_hw, 8)
     reference = torch.zeros_like(ours)
     for c in range(2):

@@ -6,11 +6,14 @@ a ground plane and box-shaped cars and buildings, seen by a ring of 6 cameras 1.
 ground from an ego driving at 10 m/s with a gentle turn (2 Hz keyframes). Every camera of every
 frame has a pseudo depth map and a semantic map at ``--map-size`` (rendered at 1/``--render-scale``
 and repeated up to it, so that building the window stays quick; sky pixels get a far depth, as a
-metric-depth network gives, and become free-space rays). The builder lifts them, subsamples
-``--points-per-frame`` per frame, draws ``--queries`` 4D queries and the depth targets of the
-224 x 704 input (paper defaults: 7 frames, 30k points, 800k queries, stride 16). Building the
-window is not timed; reading and decoding the cache files are not part of it (``bench data``
-will time those). ``peak_mem_mb`` is the process's peak resident set size (torch's own footprint
+metric-depth network gives, and become free-space rays). The builder draws
+``--points-per-frame`` of each frame's valid pixels (uniformly over all cameras,
+``supervision.pixel_draw``) and lifts them, draws ``--queries`` 4D queries and pools the depth
+targets of the 224 x 704 input from the input frame's whole maps (paper defaults: 7 frames, 30k points, 800k queries, stride 16). Building the
+window is not timed. With ``--layout shuffled`` (the default, as the default cache) the maps are
+written to a temporary pseudo-label cache and the builder gets its opened entries, so it reads
+the drawn pixels' windows and the input frame's depth maps from the files (page cache), as in
+training; ``--layout raster`` hands it in-memory arrays (a version-1 cache after reading). ``peak_mem_mb`` is the process's peak resident set size (torch's own footprint
 included).
 """
 
@@ -21,6 +24,7 @@ import math
 import os
 import resource
 import statistics
+import tempfile
 import time
 from typing import Any, Final
 
@@ -35,6 +39,7 @@ from queryocc_pl.geometry import (
     se3_from_rotation_translation,
     se3_inverse,
 )
+from queryocc_pl.pseudolabels.cache import PseudoLabelCache
 from queryocc_pl.supervision.builder import (
     FrameObservation,
     SupervisionConfig,
@@ -231,12 +236,40 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch.set_num_threads")
     parser.add_argument("--repeats", type=int, default=10, help="timed samples (after 1 warm-up)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--layout",
+        choices=["shuffled", "raster"],
+        default="shuffled",
+        help="shuffled: the maps are written to a temporary pseudo-label cache and opened from it, "
+        "as training reads the default cache; raster: in-memory arrays (a version-1 cache, read)",
+    )
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     torch.set_num_threads(args.threads)
     map_hw = (int(args.map_size[1]), int(args.map_size[0]))
     frames = make_window(args.frames, map_hw, args.render_scale, seed=args.seed)
+    with tempfile.TemporaryDirectory(prefix="queryocc-bench-") as folder:
+        if args.layout == "shuffled":
+            open_from_cache(frames, PseudoLabelCache(folder, layout="shuffled"))
+        return _time_builder(args, frames, map_hw)
+
+
+def open_from_cache(frames: list[FrameObservation], cache: PseudoLabelCache) -> None:
+    """Write the window's maps to ``cache`` and replace them by the cache's opened entries, as
+    a dataset hands them to the builder."""
+    for f, frame in enumerate(frames):
+        for c in range(len(frame.depth_m)):
+            key = f"frame{f}/camera{c}.jpg"
+            cache.write_depth(key, np.asarray(frame.depth_m[c], dtype=np.float32))
+            cache.write_semantics(key, np.asarray(frame.semantics[c]))
+            frame.depth_m[c] = cache.open_depth(key, frame.image_hw[c])
+            frame.semantics[c] = cache.open_semantics(key, frame.image_hw[c])
+
+
+def _time_builder(
+    args: argparse.Namespace, frames: list[FrameObservation], map_hw: tuple[int, int]
+) -> dict[str, Any]:
     t0 = args.frames // 2
     config = SupervisionConfig(
         source="pseudo",
@@ -273,6 +306,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "peak_mem_mb": peak_kib / 1024.0,
         "threads": torch.get_num_threads(),
         "repeats": args.repeats,
+        "layout": args.layout,
         # Transparent huge pages for large CPU tensors (env var read by torch at start-up) cut
         # the page-fault cost of the ~80 MB of fresh query targets per sample.
         "thp_alloc": os.environ.get("THP_MEM_ALLOC_ENABLE", "0"),

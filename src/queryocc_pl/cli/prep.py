@@ -3,9 +3,9 @@
 Every subcommand takes ``--dataroot --version [--split | --scenes] --out CACHE_DIR [--limit N]``,
 shows a progress bar, skips entries that exist (a rerun after a kill redoes nothing), writes
 atomically, records itself in ``CACHE_DIR/manifest.json`` and prints a JSON summary.
-``depth`` and ``semantics`` split over processes with ``--shard K/N`` (N concurrent commands on one
-``--out``, e.g. a SLURM array with ``--shard auto``; the finished cache equals one unsharded run's,
-see :mod:`queryocc_pl.pseudolabels.runner`).
+``depth``, ``semantics`` and ``vfm`` split over processes with ``--shard K/N`` (N concurrent
+commands on one ``--out``, e.g. a SLURM array with ``--shard auto``; the finished cache equals one
+unsharded run's, see :mod:`queryocc_pl.pseudolabels.runner`).
 
     queryocc-prep depth --provider lidar|metric3d ...
     queryocc-prep semantics --provider lidarseg|grounded_sam ...
@@ -58,7 +58,7 @@ def _add_dataset_arguments(parser: argparse.ArgumentParser, scale: bool = True) 
         "--shard",
         metavar="K/N",
         help="process shard K (0-based) of N, one of N concurrent processes on one --out "
-        "(depth, semantics); 'auto' reads torchrun's RANK/WORLD_SIZE or a SLURM array's task id",
+        "(depth, semantics, vfm); 'auto' reads torchrun's RANK/WORLD_SIZE or a SLURM array's task id",
     )
 
 
@@ -234,10 +234,7 @@ def cmd_semantics(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def cmd_vfm(args: argparse.Namespace) -> dict[str, Any]:
-    if args.shard:
-        raise PrepError(
-            "--shard is supported by depth and semantics, not by vfm (its PCA is fitted over all images first)"
-        )
+    shard = Shard.parse(args.shard) if args.shard else None
     from queryocc_pl.pseudolabels.dinov3 import Dinov3FeatureProvider, load_dinov3, prepare_vfm
 
     try:
@@ -263,6 +260,7 @@ def cmd_vfm(args: argparse.Namespace) -> dict[str, Any]:
         patches_per_image=args.patches_per_image,
         overwrite=args.overwrite,
         progress=not args.no_progress,
+        shard=shard,
     )
     return {"command": "vfm", "provider": "dinov3", **stats.as_dict()}
 

@@ -22,6 +22,7 @@ the image. The portrait camera loses its top and bottom (sky and bonnet) and kee
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,7 +34,7 @@ from torch import Tensor
 
 from queryocc_pl.data.av2_index import LASERS_PER_LIDAR, AV2Keyframe
 from queryocc_pl.data.camera_info import CameraInfo
-from queryocc_pl.data.image_transform import ResizeCrop, normalise
+from queryocc_pl.data.image_transform import ResizeCrop
 from queryocc_pl.data.keyframe_dataset import KeyframeDataset, SampleConfig, sensor_to_ego_t0
 from queryocc_pl.supervision.builder import FrameObservation, SupervisionConfig
 
@@ -69,13 +70,7 @@ def horizon_resize_crop(
     resized_h = round(height_in * cover.scale)
     top = round(cy_px * cover.scale - horizon_fraction * height_out)
     top = min(max(top, 0), resized_h - height_out)
-    return ResizeCrop(
-        scale=cover.scale,
-        crop_left_px=cover.crop_left_px,
-        crop_top_px=top,
-        width_out=width_out,
-        height_out=height_out,
-    )
+    return dataclasses.replace(cover, crop_top_px=top)
 
 
 def read_av2_sweep(path: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -146,7 +141,6 @@ class AV2Dataset(KeyframeDataset):
     def _input_camera(self, cam: CameraInfo) -> tuple[Tensor, Tensor]:
         """Normalised, resized/cropped image and its intrinsics."""
         recorded = f"intrinsics.feather says {cam.width_px}x{cam.height_px} for {cam.channel}"
-        image = self._read_image(cam, recorded)
         h_out, w_out = self.config.image_hw
         transform = horizon_resize_crop(
             cam.width_px,
@@ -156,8 +150,7 @@ class AV2Dataset(KeyframeDataset):
             h_out,
             self.config.horizon_fraction,
         )
-        intrinsics = transform.intrinsics(torch.from_numpy(cam.intrinsics).float())
-        return normalise(transform.apply(image)), intrinsics
+        return self._resized_input(cam, recorded, transform)
 
     def _reference_pose(self, info: AV2Keyframe) -> np.ndarray:
         return info.city_SE3_ego

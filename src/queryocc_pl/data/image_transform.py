@@ -3,6 +3,11 @@
 The image is scaled so that it covers the target size (scale = max of the two ratios), then
 cropped: horizontally centred, vertically keeping the bottom (the sky at the top carries the
 least signal), as BEVDet-style pipelines do for nuScenes (1600x900 -> 704x396 -> 704x256).
+
+When the output is at most half the stored size (the paper's 224x704 from nuScenes' 1600x900:
+scale 0.44), a JPEG is decoded at 1/2 or 1/4 scale by libjpeg's DCT scaling
+(``cv2.IMREAD_REDUCED_COLOR_*``: less decode and resize work) and resized from there to the same
+resized size, so the geometry (and the intrinsics) are those of the full-size path.
 """
 
 from __future__ import annotations
@@ -36,6 +41,9 @@ class ResizeCrop:
     crop_top_px: int
     width_out: int
     height_out: int
+    #: the stored size the geometry was fitted to (0: take it from the image given to apply)
+    width_in: int = 0
+    height_in: int = 0
 
     @classmethod
     def fit(cls, width_in: int, height_in: int, width_out: int, height_out: int) -> ResizeCrop:
@@ -52,7 +60,19 @@ class ResizeCrop:
             crop_top_px=resized_h - height_out,
             width_out=width_out,
             height_out=height_out,
+            width_in=width_in,
+            height_in=height_in,
         )
+
+    @property
+    def decode_reduction(self) -> int:
+        """The largest JPEG decode reduction (1, 2 or 4) that still leaves at least the resized
+        size: the largest ``f`` with ``scale * f <= 1`` (1 when the stored size is unknown). Not 8:
+        libjpeg's 1/8 decode keeps only each 8x8 block's mean, visibly coarser than area
+        resizing (tested at 1/2 and 1/4: within 1 level of 255 at the 99th percentile)."""
+        if not (self.width_in and self.height_in):
+            return 1
+        return next((f for f in (4, 2) if self.scale * f <= 1.0), 1)
 
     def intrinsics(self, intrinsics: Tensor) -> Tensor:
         """Intrinsics of the output image from those of the input image."""
@@ -61,8 +81,11 @@ class ResizeCrop:
         )
 
     def apply(self, image: np.ndarray, interpolation: int = cv2.INTER_AREA) -> np.ndarray:
-        """Resize then crop an ``(h, w[, c])`` array."""
+        """Resize then crop an ``(h, w[, c])`` array: the stored image, or one decoded at a
+        reduction of it (resized to the same size)."""
         height_in, width_in = image.shape[:2]
+        if self.width_in and self.height_in:
+            width_in, height_in = self.width_in, self.height_in
         resized = cv2.resize(
             image,
             (round(width_in * self.scale), round(height_in * self.scale)),
@@ -72,13 +95,31 @@ class ResizeCrop:
         return resized[top : top + self.height_out, left : left + self.width_out]
 
 
-def read_rgb(path: str | Path) -> np.ndarray:
-    """Read an image file as ``(h, w, 3)`` uint8 RGB; a missing or corrupt file names itself."""
+#: decode reduction -> OpenCV flag (DCT-domain scaling for JPEG; other formats are decoded whole
+#: and resized by OpenCV)
+_DECODE_FLAGS: Final[dict[int, int]] = {
+    1: cv2.IMREAD_COLOR,
+    2: cv2.IMREAD_REDUCED_COLOR_2,
+    4: cv2.IMREAD_REDUCED_COLOR_4,
+    8: cv2.IMREAD_REDUCED_COLOR_8,
+}
+
+
+def reduced_size(width_px: int, height_px: int, reduction: int) -> tuple[int, int]:
+    """``(w, h)`` of an image decoded at ``1 / reduction`` (each side rounded up)."""
+    return -(-width_px // reduction), -(-height_px // reduction)
+
+
+def read_rgb(path: str | Path, reduction: int = 1) -> np.ndarray:
+    """Read an image file as ``(h, w, 3)`` uint8 RGB, optionally decoded at ``1 / reduction``
+    (1, 2, 4, 8); a missing or corrupt file names itself."""
     path = Path(path)
+    if reduction not in _DECODE_FLAGS:
+        raise ValueError(f"read_rgb: reduction must be 1, 2, 4 or 8, got {reduction}")
     if not path.is_file():
         raise ImageReadError(f"image file is missing: {path}")
     data = np.fromfile(path, dtype=np.uint8)
-    image = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
+    image = cv2.imdecode(data, _DECODE_FLAGS[reduction]) if data.size else None
     if image is None:
         raise ImageReadError(f"image file cannot be decoded (corrupt or not an image): {path}")
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)

@@ -23,7 +23,7 @@ from torch import Tensor
 from torch.utils.data import Dataset
 
 from queryocc_pl.data.batch import BadSample, QueryOccSample
-from queryocc_pl.data.image_transform import read_rgb
+from queryocc_pl.data.image_transform import ResizeCrop, normalise, read_rgb, reduced_size
 from queryocc_pl.data.sampling import unpack_index
 from queryocc_pl.pseudolabels.cache import PseudoLabelCache
 from queryocc_pl.supervision.builder import (
@@ -126,13 +126,19 @@ def camera_frame(
     )
 
 
-def read_camera_image(path: Path, cam: Any, recorded: str) -> np.ndarray:
-    """The ``(h, w, 3)`` RGB image of ``cam`` at ``path``, checked against the size the dataset's
-    metadata gives (``recorded`` says where: "the tables say 1600x900"; a size of 0 there means
-    unrecorded, not checked)."""
-    image = read_rgb(path)
-    if image.shape[:2] != (cam.height_px, cam.width_px) and cam.height_px > 0:
-        raise ValueError(f"{path}: image is {image.shape[1]}x{image.shape[0]} but {recorded}")
+def read_camera_image(path: Path, cam: Any, recorded: str, reduction: int = 1) -> np.ndarray:
+    """The ``(h, w, 3)`` RGB image of ``cam`` at ``path`` (decoded at ``1 / reduction``), checked
+    against the size the dataset's metadata gives (``recorded`` says where: "the tables say
+    1600x900"; a size of 0 there means unrecorded, not checked)."""
+    image = read_rgb(path, reduction)
+    if cam.height_px > 0:
+        w, h = reduced_size(cam.width_px, cam.height_px, reduction)
+        if image.shape[:2] != (h, w):
+            stored_w, stored_h = image.shape[1] * reduction, image.shape[0] * reduction
+            size = f"{image.shape[1]}x{image.shape[0]}"
+            if reduction > 1:
+                size = f"about {stored_w}x{stored_h} ({size} at 1/{reduction})"
+            raise ValueError(f"{path}: image is {size} but {recorded}")
     return image
 
 
@@ -256,10 +262,19 @@ class KeyframeDataset(Dataset[QueryOccSample]):
         """Set ``frame``'s lidar points, origin(s) and time (in ego t0) from ``info``'s sweep."""
         raise NotImplementedError
 
-    def _read_image(self, cam: Any, recorded: str) -> np.ndarray:
+    def _read_image(self, cam: Any, recorded: str, reduction: int = 1) -> np.ndarray:
         """``cam``'s image under the dataset root, checked against the size ``recorded`` names
         (:func:`read_camera_image`)."""
-        return read_camera_image(self.root / cam.filename, cam, recorded)
+        return read_camera_image(self.root / cam.filename, cam, recorded, reduction)
+
+    def _resized_input(
+        self, cam: Any, recorded: str, transform: ResizeCrop
+    ) -> tuple[Tensor, Tensor]:
+        """``cam``'s image through ``transform`` (decoded at its ``decode_reduction`` when the
+        stored size is recorded), normalised, and the intrinsics that go with it."""
+        image = self._read_image(cam, recorded, transform.decode_reduction)
+        intrinsics = transform.intrinsics(torch.from_numpy(cam.intrinsics).float())
+        return normalise(transform.apply(image)), intrinsics
 
     def _input_camera(self, cam: Any) -> tuple[Tensor, Tensor]:
         """Normalised, resized/cropped image ``(3, H, W)`` and its intrinsics ``(3, 3)``."""

@@ -24,7 +24,7 @@ from torch import Tensor
 
 from queryocc_pl.data.av2_dataset import LIDAR_SUPERVISION
 from queryocc_pl.data.camera_info import CameraInfo
-from queryocc_pl.data.image_transform import ResizeCrop, normalise
+from queryocc_pl.data.image_transform import ResizeCrop
 from queryocc_pl.data.keyframe_dataset import KeyframeDataset, SampleConfig, sensor_to_ego_t0
 from queryocc_pl.data.nuplan_db import NuPlanKeyframe
 from queryocc_pl.supervision.builder import FrameObservation, SupervisionConfig
@@ -141,11 +141,9 @@ class NuPlanDataset(KeyframeDataset):
 
     def _input_camera(self, cam: CameraInfo) -> tuple[Tensor, Tensor]:
         recorded = f"table 'camera' says {cam.width_px}x{cam.height_px} for {cam.channel}"
-        image = self._read_image(cam, recorded)
         h_out, w_out = self.config.image_hw
         transform = ResizeCrop.fit(cam.width_px, cam.height_px, w_out, h_out)
-        intrinsics = transform.intrinsics(torch.from_numpy(cam.intrinsics).float())
-        return normalise(transform.apply(image)), intrinsics
+        return self._resized_input(cam, recorded, transform)
 
     def _reference_pose(self, info: NuPlanKeyframe) -> np.ndarray:
         return info.global_SE3_ego

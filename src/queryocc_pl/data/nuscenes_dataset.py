@@ -84,11 +84,14 @@ class NuScenesDataset(KeyframeDataset):
     def _input_camera(self, cam: CameraInfo) -> tuple[Tensor, Tensor]:
         """Normalised, resized/cropped image and its intrinsics."""
         recorded = f"the tables say {cam.width_px}x{cam.height_px}"
-        image = self._read_image(cam, recorded)
         h_out, w_out = self.config.image_hw
-        transform = ResizeCrop.fit(image.shape[1], image.shape[0], w_out, h_out)
-        intrinsics = transform.intrinsics(torch.from_numpy(cam.intrinsics).float())
-        return normalise(transform.apply(image)), intrinsics
+        if cam.height_px <= 0:  # size not in the tables: fit to the decoded image
+            image = self._read_image(cam, recorded)
+            transform = ResizeCrop.fit(image.shape[1], image.shape[0], w_out, h_out)
+            intrinsics = transform.intrinsics(torch.from_numpy(cam.intrinsics).float())
+            return normalise(transform.apply(image)), intrinsics
+        transform = ResizeCrop.fit(cam.width_px, cam.height_px, w_out, h_out)
+        return self._resized_input(cam, recorded, transform)
 
     def _reference_pose(self, info: KeyframeInfo) -> np.ndarray:
         return info.global_SE3_ego

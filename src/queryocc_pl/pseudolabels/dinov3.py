@@ -24,6 +24,7 @@ Hugging Face cache (``HF_HUB_OFFLINE=1`` never downloads).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
 import json
@@ -42,7 +43,7 @@ from tqdm import tqdm
 from queryocc_pl.data.image_transform import read_rgb
 from queryocc_pl.pseudolabels.cache import PseudoLabelCache, atomic_write_bytes
 from queryocc_pl.pseudolabels.images import ImageRecord, PrepError
-from queryocc_pl.pseudolabels.runner import ProductSpec, RunStats, run_resumable
+from queryocc_pl.pseudolabels.runner import ProductSpec, RunStats, Shard, run_resumable
 
 DINOV3_VERSION: Final[str] = "1"
 DEFAULT_DINOV3_MODEL: Final[str] = "vit_base_patch16_dinov3.lvd1689m"
@@ -251,8 +252,14 @@ def prepare_vfm(
     patches_per_image: int = DEFAULT_PATCHES_PER_IMAGE,
     overwrite: bool = False,
     progress: bool = True,
+    shard: Shard | None = None,
 ) -> RunStats:
-    """Fit (or reuse) the PCA basis, then write every image's reduced features to the cache."""
+    """Fit (or reuse) the PCA basis, then write every image's reduced features to the cache.
+
+    With ``shard`` (one of N concurrent processes on one cache, ``queryocc-prep vfm --shard``)
+    the basis is fitted once, by the first shard, over the same image subset as an unsharded run
+    (``images`` is the whole list); each shard then writes its share of the features.
+    """
     pca_path = cache.root / "vfm" / PCA_FILENAME
     meta = {
         "model": model_name,
@@ -262,25 +269,25 @@ def prepare_vfm(
         "patches_per_image": patches_per_image,
         "seed": PCA_SEED,
     }
-    if pca_path.is_file() and not overwrite:
-        basis = PcaBasis.load(pca_path)
-        if basis.meta != meta:
-            raise PrepError(
-                f"{pca_path} was fitted with {basis.meta}, not {meta}; use another --out or --overwrite"
-            )
+    # Sharded: the first shard to take the manifest lock fits the basis (from the same
+    # deterministic subset an unsharded run uses) and the others load it.
+    with cache.locked() if shard is not None else contextlib.nullcontext():
+        # unsharded --overwrite refits; a shard reuses a basis of these parameters (every shard
+        # would fit the same one), so only the first shard of an --overwrite run refits
+        refit = (overwrite and shard is None) or not pca_path.is_file()
+        if not refit:
+            basis = PcaBasis.load(pca_path)
+            if basis.meta != meta:
+                if not overwrite:
+                    raise PrepError(
+                        f"{pca_path} was fitted with {basis.meta}, not {meta}; use another --out "
+                        "or --overwrite"
+                    )
+                refit = True
+        if refit:
+            basis = _fit_basis(images, provider, meta, progress)
+            basis.save(pca_path)
         digest = hashlib.sha256(pca_path.read_bytes()).hexdigest()
-    else:
-        rng = np.random.default_rng(PCA_SEED)
-        samples = []
-        subset = pca_subset(len(images), pca_samples)
-        for i in tqdm(subset, desc="vfm pca fit", unit="image", disable=not progress):
-            feats = provider.features(images[i])
-            flat = feats.reshape(-1, feats.shape[-1])
-            if flat.shape[0] > patches_per_image:
-                flat = flat[np.sort(rng.choice(flat.shape[0], patches_per_image, replace=False))]
-            samples.append(flat)
-        basis = fit_pca(np.concatenate(samples), dim, meta)
-        digest = basis.save(pca_path)
 
     spec = ProductSpec(
         "vfm",
@@ -301,4 +308,25 @@ def prepare_vfm(
         overwrite=overwrite,
         desc="vfm dinov3",
         progress=progress,
+        shard=shard,
     )
+
+
+def _fit_basis(
+    images: Sequence[ImageRecord],
+    provider: Dinov3FeatureProvider,
+    meta: dict[str, Any],
+    progress: bool,
+) -> PcaBasis:
+    """The PCA basis of ``meta["patches_per_image"]`` patches of each image of the subset."""
+    rng = np.random.default_rng(PCA_SEED)
+    samples = []
+    subset = pca_subset(len(images), meta["pca_samples"])
+    for i in tqdm(subset, desc="vfm pca fit", unit="image", disable=not progress):
+        feats = provider.features(images[i])
+        flat = feats.reshape(-1, feats.shape[-1])
+        if flat.shape[0] > meta["patches_per_image"]:
+            chosen = rng.choice(flat.shape[0], meta["patches_per_image"], replace=False)
+            flat = flat[np.sort(chosen)]
+        samples.append(flat)
+    return fit_pca(np.concatenate(samples), meta["dim"], meta)

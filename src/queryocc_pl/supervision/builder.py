@@ -17,6 +17,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from queryocc_pl.classes import UNKNOWN_TRAIN_ID
 from queryocc_pl.geometry import scale_crop_intrinsics
 from queryocc_pl.geometry.strides import FEATURE_STRIDES
 from queryocc_pl.pixel_maps import PixelMap, RasterPixelMap
@@ -30,13 +31,13 @@ from queryocc_pl.supervision import (
     subsample,
 )
 from queryocc_pl.supervision.depth_targets import map_depth_targets
-from queryocc_pl.supervision.image_sampling import semantic_ids
+from queryocc_pl.supervision.image_sampling import as_tensor, sample_features, semantic_ids
 from queryocc_pl.supervision.lidar_source import (
     DEFAULT_MIN_DEPTH_MARGIN_M,
     DEFAULT_NEIGHBOURHOOD_PX,
 )
 from queryocc_pl.supervision.pixel_draw import CameraPixels, draw_frame_pixels
-from queryocc_pl.supervision.pseudo_source import lift_pixels
+from queryocc_pl.supervision.subsample import weighted_indices
 
 SupervisionSource = Literal["pseudo", "lidar", "union"]
 
@@ -202,34 +203,68 @@ def _lift(
     other_semantics: list[PixelMap | None],
     config: SupervisionConfig,
 ) -> PointCloud:
-    """Lift drawn pixels (per camera) with their labels and features."""
-    clouds = []
-    for part in pixels:
-        if not len(part):
-            continue
+    """Lift drawn pixels (per camera) with their labels and features, into one cloud.
+
+    The pinhole lift of ``pseudo_source.lift_pixels`` (pixel centres, z-depth, camera -> ego),
+    written out in numpy over each camera's pixels: this runs ~84 times per sample, where the
+    per-call overhead of small torch ops and of a validated cloud per camera would dominate.
+    """
+    parts = [p for p in pixels if len(p)]
+    if not parts:
+        return PointCloud.empty()
+    n = sum(len(p) for p in parts)
+    points = np.empty((n, 3), dtype=np.float32)
+    origins = np.empty((n, 3), dtype=np.float32)
+    times = np.empty(n, dtype=np.float32)
+    sem = np.full(n, UNKNOWN_TRAIN_ID, dtype=np.int64)
+    features: list[tuple[slice, Tensor]] = []
+    first = 0
+    for part in parts:
         c = part.camera
+        rows = slice(first, first + len(part))
+        first += len(part)
         hw = maps[c].hw  # type: ignore[union-attr]
         row, col = np.divmod(part.pixel, hw[1])
-        uv_px = torch.from_numpy(np.stack([col + 0.5, row + 0.5], axis=1).astype(np.float32))
-        sem_ids = None
-        if part.sem is not None:
-            sem_ids = semantic_ids(f"FrameObservation.semantics[{c}]", part.sem)
-        other = other_semantics[c]
-        vfm = frame.vfm[c] if config.use_vfm and c < len(frame.vfm) else None
-        clouds.append(
-            lift_pixels(
-                uv_px,
-                torch.from_numpy(part.depth_m),
-                hw,
-                map_intrinsics[c],
-                frame.ego_SE3_cam[c],
-                time_s=float(frame.cam_time_s[c]),
-                semantics=None if other is None else other.full(),
-                vfm=vfm,
-                sem_ids=sem_ids,
-            )
+        (fx, skew, cx), (_, fy, cy) = map_intrinsics[c][:2].tolist()
+        y_n = (row.astype(np.float32) + np.float32(0.5 - cy)) / np.float32(fy)
+        x_n = (col.astype(np.float32) + np.float32(0.5 - cx) - np.float32(skew) * y_n) / np.float32(
+            fx
         )
-    return PointCloud.concat(clouds) if clouds else PointCloud.empty()
+        z = part.depth_m
+        pose = frame.ego_SE3_cam[c].numpy().astype(np.float32)
+        cam = np.stack([x_n * z, y_n * z, z], axis=1)
+        points[rows] = cam @ pose[:3, :3].T + pose[:3, 3]
+        origins[rows] = pose[:3, 3]
+        times[rows] = float(frame.cam_time_s[c])
+        if part.sem is not None:
+            sem[rows] = semantic_ids(f"FrameObservation.semantics[{c}]", part.sem).numpy()
+        elif other_semantics[c] is not None:
+            labels = other_semantics[c].full()  # type: ignore[union-attr]
+            h_s, w_s = labels.shape[:2]
+            r_s = np.minimum(((row + 0.5) * (h_s / hw[0])).astype(np.int64), h_s - 1)
+            c_s = np.minimum(((col + 0.5) * (w_s / hw[1])).astype(np.int64), w_s - 1)
+            sem[rows] = semantic_ids(f"FrameObservation.semantics[{c}]", labels[r_s, c_s]).numpy()
+        vfm = frame.vfm[c] if config.use_vfm and c < len(frame.vfm) else None
+        if vfm is not None:
+            uv_px = torch.from_numpy(np.stack([col + 0.5, row + 0.5], axis=1).astype(np.float32))
+            vfm_map = as_tensor(f"FrameObservation.vfm[{c}]", vfm, 3)
+            features.append((rows, sample_features(vfm_map, uv_px, hw)))
+    vfm_all = vfm_mask = None
+    if features:
+        width = features[0][1].shape[1]
+        vfm_all = torch.zeros(n, width)
+        vfm_mask = torch.zeros(n, dtype=torch.bool)
+        for rows, values in features:
+            vfm_all[rows] = values
+            vfm_mask[rows] = True
+    return PointCloud(
+        points_ego=torch.from_numpy(points),
+        origins_ego=torch.from_numpy(origins),
+        time_s=torch.from_numpy(times),
+        sem=torch.from_numpy(sem),
+        vfm=vfm_all,
+        vfm_mask=vfm_mask,
+    )
 
 
 def _frame_maps(
@@ -274,7 +309,14 @@ def pseudo_points(
         semantics=same,
         whole=whole,
     )
-    surface = _lift(frame, draw.surface, depth, intrinsics, other, config)
+    parts = draw.surface
+    labelled = all(p.sem is not None or other[p.camera] is None for p in parts)
+    if config.strategy == "dynamic" and labelled:
+        # weigh by the labels read with the pixels, then lift only the chosen ones (the same
+        # draw as lifting everything and subsampling: the same keys over the same order)
+        parts = _weighted_choice(parts, config, generator)
+        whole = False
+    surface = _lift(frame, parts, depth, intrinsics, other, config)
     if whole and len(surface):
         surface = subsample(
             surface,
@@ -294,6 +336,29 @@ def pseudo_points(
         scale = (min(length_m, config.max_depth_m) / ray.norm(dim=1)).unsqueeze(1)
         free = replace(far, points_ego=far.origins_ego + ray * scale)
     return PseudoPoints(surface, free, surface_px, far_px)
+
+
+def _weighted_choice(
+    parts: list[CameraPixels], config: SupervisionConfig, generator: torch.Generator
+) -> list[CameraPixels]:
+    """``points_per_frame`` of ``parts`` by the dynamic strategy's weights, in order."""
+    ids = [
+        semantic_ids(f"FrameObservation.semantics[{p.camera}]", p.sem)
+        if p.sem is not None
+        else torch.full((len(p),), -1, dtype=torch.int64)
+        for p in parts
+    ]
+    sem = torch.cat(ids) if ids else torch.empty(0, dtype=torch.int64)
+    if sem.numel() <= config.points_per_frame:
+        return parts
+    keep = np.zeros(sem.numel(), dtype=bool)
+    index = weighted_indices(sem, config.points_per_frame, config.dynamic_factor, generator)
+    keep[index.numpy()] = True
+    out, first = [], 0
+    for part in parts:
+        out.append(part.select(keep[first : first + len(part)]))
+        first += len(part)
+    return out
 
 
 def _input_depth_targets(

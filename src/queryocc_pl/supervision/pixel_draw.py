@@ -74,11 +74,40 @@ class FrameDraw:
 
 
 def ray_length_factor(pixel: np.ndarray, hw: tuple[int, int], intrinsics: np.ndarray) -> np.ndarray:
-    """``|K^-1 (u + 0.5, v + 0.5, 1)|`` per raster index: ray length per metre of z-depth."""
+    """``|K^-1 (u + 0.5, v + 0.5, 1)|`` per raster index: ray length per metre of z-depth
+    (``K`` upper triangular with ``K[2] = (0, 0, 1)``, as every pinhole here)."""
     row, col = np.divmod(pixel, hw[1])
-    k_inv = np.linalg.inv(intrinsics.astype(np.float64))
-    uv1 = np.stack([col + 0.5, row + 0.5, np.ones(pixel.shape[0])])
-    return np.linalg.norm(k_inv @ uv1, axis=0).astype(np.float32)
+    fx, skew, cx = (float(v) for v in intrinsics[0])
+    fy, cy = float(intrinsics[1, 1]), float(intrinsics[1, 2])
+    y_n = (row.astype(np.float32) + np.float32(0.5 - cy)) * np.float32(1.0 / fy)
+    x_n = col.astype(np.float32) + np.float32(0.5 - cx)
+    if skew:
+        x_n -= np.float32(skew) * y_n
+    x_n *= np.float32(1.0 / fx)
+    return np.sqrt(1.0 + x_n * x_n + y_n * y_n)
+
+
+def _merge(parts: list[CameraPixels]) -> list[CameraPixels]:
+    """One part per camera (in camera order), the pixels of its parts concatenated."""
+    by_camera: dict[int, list[CameraPixels]] = {}
+    for part in parts:
+        by_camera.setdefault(part.camera, []).append(part)
+    merged = []
+    for camera in sorted(by_camera):
+        group = by_camera[camera]
+        if len(group) == 1:
+            merged.append(group[0])
+            continue
+        sems = [p.sem for p in group]
+        merged.append(
+            CameraPixels(
+                camera,
+                np.concatenate([p.pixel for p in group]),
+                np.concatenate([p.depth_m for p in group]),
+                None if any(x is None for x in sems) else np.concatenate(sems),  # type: ignore[arg-type]
+            )
+        )
+    return merged
 
 
 def _choose(parts: list[CameraPixels], n: int, generator: torch.Generator) -> list[CameraPixels]:
@@ -119,7 +148,8 @@ def draw_frame_pixels(
     cams = [c for c, d in enumerate(depth) if d is not None]
     sizes = {c: depth[c].hw[0] * depth[c].hw[1] for c in cams}  # type: ignore[union-attr]
     total = sum(sizes.values())
-    starts = {c: int(torch.randint(sizes[c], (1,), generator=generator)) for c in cams}
+    u = torch.rand(len(cams), generator=generator, dtype=torch.float64).tolist()
+    starts = {c: min(int(u_c * sizes[c]), sizes[c] - 1) for c, u_c in zip(cams, u, strict=True)}
     read = dict.fromkeys(cams, 0)
     surface: list[CameraPixels] = []
     far: list[CameraPixels] = []
@@ -134,27 +164,29 @@ def draw_frame_pixels(
             depth_map = depth[c]
             assert depth_map is not None
             pixel, z = depth_map.take(starts[c] + read[c], count)
-            z = z.astype(np.float32)
             sem_map = semantics[c] if semantics is not None else None
             sem = sem_map.take(starts[c] + read[c], count)[1] if sem_map is not None else None
             read[c] = target
-            positive = np.isfinite(z) & (z > 0)
-            pixel, z = pixel[positive], z[positive]
-            sem = None if sem is None else sem[positive]
+            z = z.astype(np.float32)
+            valid = np.flatnonzero((z > 0) & (z < np.inf))  # NaN fails both
             if math.isfinite(max_depth_m):
-                is_far = z * ray_length_factor(pixel, depth_map.hw, intrinsics[c]) > max_depth_m
+                length = z[valid] * ray_length_factor(pixel[valid], depth_map.hw, intrinsics[c])
+                is_far = length > max_depth_m
+                near, beyond = valid[~is_far], valid[is_far]
             else:
-                is_far = np.zeros(z.shape[0], dtype=bool)
-            got = CameraPixels(c, pixel, z, sem)
-            surface.append(got.select(~is_far))
-            far.append(got.select(is_far))
-            n_surface += len(surface[-1])
-            n_far += len(far[-1])
+                near, beyond = valid, valid[:0]
+            for index, out in ((near, surface), (beyond, far)):
+                out.append(
+                    CameraPixels(c, pixel[index], z[index], None if sem is None else sem[index])
+                )
+            n_surface += len(near)
+            n_far += len(beyond)
         if fraction >= 1.0 or n_surface >= n_points:
             break
         rate = n_surface / max(sum(read.values()), 1)
         needed = FIRST_READ_FACTOR * n_points / (rate * total) if rate > 0 else fraction * 8
         fraction = min(1.0, max(needed, fraction * 1.25))
+    surface, far = _merge(surface), _merge(far)
     kept = surface if whole else _choose(surface, n_points, generator)
     return FrameDraw(
         surface=kept,
