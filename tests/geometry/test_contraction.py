@@ -43,6 +43,17 @@ def test_contract_is_continuous_and_monotone_at_the_border() -> None:
     assert (u - BETA).abs().max() < 1e-9
 
 
+def test_the_slope_jumps_from_beta_to_one_minus_beta_at_the_border() -> None:
+    """What the module docstring says: continuous in value, not in slope (0.8 inside, 0.2 out)."""
+    h = 1e-6
+    x = torch.tensor([K_HR_M - 2 * h, K_HR_M - h, K_HR_M + h, K_HR_M + 2 * h], dtype=torch.float64)
+    u = contract(x, K_HR_M, BETA)
+    inside = (u[1] - u[0]).item() / h * K_HR_M
+    outside = (u[3] - u[2]).item() / h * K_HR_M
+    assert inside == pytest.approx(BETA, rel=1e-6)
+    assert outside == pytest.approx(1.0 - BETA, rel=1e-5)
+
+
 def test_round_trip_to_1e6() -> None:
     x = torch.cat(
         [

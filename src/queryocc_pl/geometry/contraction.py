@@ -6,8 +6,10 @@ Each of x and y is normalised by the high-resolution range ``K_hr`` and mapped t
     f(k) = sign(k) * (1 - (1 - beta) / |k|)  for |k| > 1,        k = coordinate / K_hr
 
 so the inner ``beta`` fraction of the grid covers ``[-K_hr, K_hr]`` linearly and the rest of
-the grid covers everything beyond, out to infinity. The map is continuous (value and slope
-``beta`` at |k| = 1) and strictly increasing, hence invertible on (-1, 1).
+the grid covers everything beyond, out to infinity. The map is continuous (value ``beta`` at
+|k| = 1 from both sides) but its slope is not: ``beta`` inside, ``1 - beta`` just outside (0.8
+and 0.2 at the paper's beta = 0.8, falling as ``(1 - beta) / k**2`` beyond). It is strictly
+increasing, hence invertible on (-1, 1).
 """
 
 from __future__ import annotations
