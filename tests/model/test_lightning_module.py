@@ -152,7 +152,9 @@ def test_undefined_metrics_are_null_in_the_report_and_not_logged(
     ground = torch.full((1, 200, 200, 16), 17, dtype=torch.uint8)
     ground[..., 2] = 11  # the synthetic ground layer: a perfect prediction
     module = QueryOccModule(network=_make_network_config(), eval_protocol="occ3d")
-    monkeypatch.setattr(module, "predict_voxels", lambda scene: ground)
+    # probability 1 where the ground is, 0 elsewhere: every threshold predicts exactly it
+    occupied = (ground != 17).float()
+    monkeypatch.setattr(module, "voxel_outputs", lambda scene: (occupied, ground))
     trainer = _make_trainer(tmp_path)
     trainer.test(module, datamodule=SyntheticDataModule(n_test=1))
     report = json.loads((Path(trainer.log_dir) / "test_metrics.json").read_text())

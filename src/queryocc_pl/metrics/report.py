@@ -17,6 +17,9 @@ The report's keys, in this order:
   class 0..17 (``free`` has no RayIoU); a class the protocol does not score is null.
 * ``source``: what was scored, per command: ``{"command": "test", "occ_threshold"}`` or
   ``{"command": "eval", "pred_dir", "gt_root", "num_ground_truth"}``.
+* ``threshold_sweep`` (``test`` with ``model.init_args.threshold_sweep`` only):
+  ``{"by": "RayIoU", "best_threshold", "rows": [{"threshold", "RayIoU", "mIoU", ...}]}``
+  (:mod:`queryocc_pl.metrics.threshold_sweep`).
 
 Metric keys are absent when the metric was not computed: all of them when no sample could be
 scored, the RayIoU keys when ``queryocc-eval`` was given no ray origins.

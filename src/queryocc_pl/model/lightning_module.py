@@ -49,6 +49,13 @@ from queryocc_pl.metrics.report import (
     loggable_scalars,
     write_metrics_report,
 )
+from queryocc_pl.metrics.threshold_sweep import (
+    SWEEP_CRITERION,
+    SWEEP_KEYS,
+    ThresholdSweep,
+    best_threshold,
+    format_sweep,
+)
 from queryocc_pl.model import config as network_config_module
 from queryocc_pl.model.config import NetworkConfig
 from queryocc_pl.model.network import QueryOccNetwork, SceneEncoding
@@ -153,6 +160,11 @@ class QueryOccModule(LightningModule):
         weight_decay: AdamW weight decay (paper 1e-4).
         warmup_steps: linear warm-up steps (paper 6k), then cosine decay to 0 at the last step.
         occ_threshold: occupancy probability above which a voxel is occupied.
+        threshold_sweep: also score these thresholds at validation and test, in the same pass
+            (``metrics.threshold_sweep``): logged as ``{stage}/threshold_<t>/<metric>`` and
+            ``{stage}/best_threshold`` (highest RayIoU), printed as a table, and written into
+            ``test_metrics.json`` (``threshold_sweep``); the main metrics stay at
+            ``occ_threshold``. None = off.
         eval_protocol: ``self_supervised`` (the paper's 15 classes) or ``occ3d`` (classes 0-16).
         eval_chunk_size: queries decoded at a time at evaluation (bounded memory).
         max_nonfinite_steps: abort after this many consecutive non-finite losses.
@@ -176,6 +188,7 @@ class QueryOccModule(LightningModule):
         weight_decay: float = 1e-4,
         warmup_steps: int = 6000,
         occ_threshold: float = 0.5,
+        threshold_sweep: list[float] | None = None,
         eval_protocol: Literal["self_supervised", "occ3d"] = "self_supervised",
         eval_chunk_size: int = 160_000,
         max_nonfinite_steps: int = 50,
@@ -195,6 +208,10 @@ class QueryOccModule(LightningModule):
         self.val_rayiou = RayIoU(eval_classes=eval_classes)
         self.test_iou = OccupancyIoU(protocol=eval_protocol)
         self.test_rayiou = RayIoU(eval_classes=eval_classes)
+        self.val_sweep = self.test_sweep = None
+        if threshold_sweep:
+            self.val_sweep = ThresholdSweep(threshold_sweep, eval_protocol, eval_classes)
+            self.test_sweep = ThresholdSweep(threshold_sweep, eval_protocol, eval_classes)
         # ops/DDP: the eval loss is a metric synced in the epoch-end hook every rank runs (a
         # sync_dist log would wait forever for a rank whose share of the set is empty)
         self.val_loss = MeanMetric()
@@ -222,15 +239,22 @@ class QueryOccModule(LightningModule):
         return scene, self.network.decode(scene, batch.queries)
 
     @torch.no_grad()
-    def predict_voxels(self, scene: SceneEncoding) -> Tensor:
-        """``(b, 200, 200, 16)`` uint8 Occ3D labels (17 = free) from the voxel-centre queries."""
+    def voxel_outputs(self, scene: SceneEncoding) -> tuple[Tensor, Tensor]:
+        """Occupancy probability (float32) and the semantic argmax as Occ3D ids (uint8) at the
+        voxel centres, both ``(b, 200, 200, 16)``."""
         b = scene.bev.shape[0]
         queries = self.voxel_queries.unsqueeze(0).expand(b, -1, -1)
         out = self.network.decode(scene, queries, chunk_size=self.hparams.eval_chunk_size)
-        occupied = torch.sigmoid(out["occ_logit"].float()) > self.hparams.occ_threshold
+        prob = torch.sigmoid(out["occ_logit"].float())
         labels = self.train_to_occ3d[out["sem_logits"].argmax(dim=-1)]
-        labels = torch.where(occupied, labels, torch.full_like(labels, OCC3D_FREE_ID))
-        return labels.reshape(b, *OCC3D_GRID.shape)
+        return prob.reshape(b, *OCC3D_GRID.shape), labels.reshape(b, *OCC3D_GRID.shape)
+
+    @torch.no_grad()
+    def predict_voxels(self, scene: SceneEncoding) -> Tensor:
+        """``(b, 200, 200, 16)`` uint8 Occ3D labels (17 = free) from the voxel-centre queries."""
+        prob, labels = self.voxel_outputs(scene)
+        occupied = prob > self.hparams.occ_threshold
+        return torch.where(occupied, labels, torch.full_like(labels, OCC3D_FREE_ID))
 
     # ------------------------------------------------------------------------------- training
     def _loss(self, batch: QueryOccBatch, scene: SceneEncoding, outputs: dict[str, Tensor]):
@@ -329,10 +353,16 @@ class QueryOccModule(LightningModule):
             getattr(self, f"{stage}_loss").update(result.total.detach(), batch.batch_size)
         if not batch.has_eval_targets:
             return
-        pred = self.predict_voxels(scene)
+        prob, labels = self.voxel_outputs(scene)
+        pred = torch.where(
+            prob > self.hparams.occ_threshold, labels, torch.full_like(labels, OCC3D_FREE_ID)
+        )
         gt = batch.occ3d_semantics
         iou.update(pred, gt, batch.mask_camera)
         rayiou.update(pred, gt, batch.ray_origins)
+        sweep = getattr(self, f"{stage}_sweep")
+        if sweep is not None:
+            sweep.update(prob, labels, gt, batch.mask_camera, batch.ray_origins)
         tally.num_samples += batch.batch_size
 
     def on_validation_epoch_start(self) -> None:
@@ -407,7 +437,24 @@ class QueryOccModule(LightningModule):
             return tally, None
         report = self._report(tally, iou, rayiou)
         self._log_metrics(report, stage)
+        sweep = getattr(self, f"{stage}_sweep")
+        if sweep is not None:
+            report["threshold_sweep"] = self._end_sweep(sweep, stage)
         return tally, report
+
+    def _end_sweep(self, sweep: ThresholdSweep, stage: str) -> dict[str, Any]:
+        """Log and print the sweep (rank 0, not in the sanity check); its report entry."""
+        rows = sweep.compute()  # collective: every rank is here
+        best = best_threshold(rows)
+        for row in rows:
+            for key in SWEEP_KEYS:
+                if row[key] is not None:
+                    self.log(f"{stage}/threshold_{row['threshold']:g}/{key}", row[key])
+        if best is not None:
+            self.log(f"{stage}/best_threshold", best)
+        if self.trainer.is_global_zero and not self.trainer.sanity_checking:
+            print(f"{stage}: occupancy threshold sweep (percent)\n{format_sweep(rows)}")
+        return {"by": SWEEP_CRITERION, "best_threshold": best, "rows": rows}
 
     def on_validation_epoch_end(self) -> None:
         self._end_evaluation("val", self.val_iou, self.val_rayiou)
