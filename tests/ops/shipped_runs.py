@@ -65,6 +65,33 @@ def run_cli(
     )
 
 
+def demo_csv_args(data_root: Path, out: Path) -> list[str]:
+    """``configs/demo.yaml`` on a tiny simtown, logging to CSV under ``out`` (readable logged
+    values)."""
+    return [
+        "--config",
+        str(CONFIGS / "demo.yaml"),
+        *demo_overrides(data_root, out),
+        "--trainer.logger=lightning.pytorch.loggers.CSVLogger",
+        f"--trainer.logger.init_args.save_dir={out}",
+    ]
+
+
+def fit_one_step(data_root: Path, out: Path) -> Path:
+    """``queryocc-cli fit`` of the demo config for one step (no sanity check); its checkpoint."""
+    fit = run_cli(
+        [
+            "fit",
+            *demo_csv_args(data_root, out),
+            "--trainer.max_steps=1",
+            "--trainer.num_sanity_val_steps=0",
+        ]
+    )
+    assert fit.returncode == 0, tail(fit)
+    (checkpoint,) = out.rglob("last*.ckpt")
+    return checkpoint
+
+
 def run_torchrun(args: list[str], timeout_s: float = 240) -> subprocess.CompletedProcess[str]:
     """``torchrun --standalone --nproc_per_node=2 ARGS`` (2 CPU processes, gloo on loopback),
     with this folder on ``PYTHONPATH`` so workers import the test helpers by class path."""

@@ -10,20 +10,11 @@ import json
 from pathlib import Path
 
 import pytest
-from shipped_runs import CONFIGS, demo_overrides, run_cli, tail
+from shipped_runs import demo_csv_args, fit_one_step, run_cli, tail
 
 from queryocc_pl.metrics.report import SCALAR_KEYS
 
-
-def _csv_overrides(data_root: Path, out: Path) -> list[str]:
-    """``demo.yaml`` on the tiny simtown, logging to CSV under ``out`` (readable logged values)."""
-    return [
-        "--config",
-        str(CONFIGS / "demo.yaml"),
-        *demo_overrides(data_root, out),
-        "--trainer.logger=lightning.pytorch.loggers.CSVLogger",
-        f"--trainer.logger.init_args.save_dir={out}",
-    ]
+_csv_overrides = demo_csv_args
 
 
 #: After one step nearly every voxel is free at 0.5; a low threshold gives non-trivial numbers.
@@ -42,16 +33,7 @@ def _logged(metrics_csv: Path) -> dict[str, str]:
 def test_test_and_predict_then_eval_report_the_same_metrics(
     simtown_root: Path, tmp_path: Path
 ) -> None:
-    fit = run_cli(
-        [
-            "fit",
-            *_csv_overrides(simtown_root, tmp_path / "fit"),
-            "--trainer.max_steps=1",
-            "--trainer.num_sanity_val_steps=0",
-        ]
-    )
-    assert fit.returncode == 0, tail(fit)
-    (checkpoint,) = (tmp_path / "fit").rglob("last*.ckpt")
+    checkpoint = fit_one_step(simtown_root, tmp_path / "fit")
 
     test = run_cli(
         [

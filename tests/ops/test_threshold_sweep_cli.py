@@ -9,30 +9,13 @@ import json
 from pathlib import Path
 
 import pytest
-from shipped_runs import CONFIGS, demo_overrides, run_cli, tail
+from shipped_runs import demo_csv_args, fit_one_step, run_cli, tail
 
-
-def _args(data_root: Path, out: Path) -> list[str]:
-    return [
-        "--config",
-        str(CONFIGS / "demo.yaml"),
-        *demo_overrides(data_root, out),
-        "--trainer.logger=lightning.pytorch.loggers.CSVLogger",
-        f"--trainer.logger.init_args.save_dir={out}",
-    ]
+_args = demo_csv_args
 
 
 def test_threshold_sweep_in_test_and_validate(simtown_root: Path, tmp_path: Path) -> None:
-    fit = run_cli(
-        [
-            "fit",
-            *_args(simtown_root, tmp_path / "fit"),
-            "--trainer.max_steps=1",
-            "--trainer.num_sanity_val_steps=0",
-        ]
-    )
-    assert fit.returncode == 0, tail(fit)
-    (checkpoint,) = (tmp_path / "fit").rglob("last*.ckpt")
+    checkpoint = fit_one_step(simtown_root, tmp_path / "fit")
     # after one step nearly everything is free at 0.5: low thresholds give non-trivial numbers
     sweep = [
         "--model.init_args.occ_threshold=0.02",
