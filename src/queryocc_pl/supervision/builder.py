@@ -3,9 +3,10 @@
 Every datamodule (nuScenes, AV2, nuPlan, simtown) turns the frames of a window into
 :class:`FrameObservation`s — calibration and poses already expressed in ego t0, plus whatever
 pseudo-labels and lidar the dataset has — and :func:`build_supervision` does the rest the same
-way for all of them: lift pseudo depth, label lidar by camera projection with min-depth filtering,
-subsample each frame, generate the balanced 4D queries and the depth-bin targets of the input
-cameras. Keeping this in one place is what makes mixed datasets behave identically.
+way for all of them: draw each frame's pseudo points uniformly from all its valid pixels and lift
+them (``pixel_draw``), label lidar by camera projection with min-depth filtering and subsample it,
+generate the balanced 4D queries and the depth-bin targets of the input cameras. Keeping this in
+one place is what makes mixed datasets behave identically.
 """
 
 from __future__ import annotations
@@ -63,7 +64,9 @@ class SupervisionConfig:
             metric-depth model returns its far limit) is no surface.
         free_space_rays: rays whose pseudo depth lies beyond ``max_depth_m`` still observed free
             space: they give negatives up to ``max_depth_m`` (their share of the negatives equals
-            their share of the lifted pixels) and no positive. Off = such pixels are ignored.
+            their share of the window's pixels, estimated from the draw) and no positive. Off =
+            such pixels give no queries (the input frame's depth targets still count them: they
+            train the infinity bin).
         free_ray_length_m: where free-space rays end (default ``max_depth_m``); a shorter length
             concentrates their negatives in the evaluated volume (+-40 m) instead of the far sky.
         negative_sampling: ``ray`` (the paper: negatives uniform along each ray) or ``volume``
@@ -128,7 +131,11 @@ class FrameObservation:
         intrinsics: ``(n, 3, 3)`` of the stored (full-size) images, px.
         image_hw: per camera ``(h, w)`` of the stored images.
         cam_time_s: ``(n,)`` capture time minus t0.
-        depth_m, semantics, vfm: per camera pseudo-label maps (any resolution) or None.
+        depth_m, semantics: per camera a pseudo-label map (any resolution): an ``(h, w)`` array
+            or a :class:`~queryocc_pl.pixel_maps.PixelMap` (the cache's opened entries, read
+            by windows), or None. Semantics read at the drawn pixels need the depth's size;
+            another size is looked up by position.
+        vfm: per camera ``(h, w, f)`` features or None.
         lidar_points: ``(p, 3)`` lidar points in ego t0, or None.
         lidar_origin: ``(3,)`` or ``(p, 3)`` lidar origin(s) in ego t0.
         lidar_time_s: the sweep's time minus t0.
