@@ -145,3 +145,21 @@ def test_lidar_source_has_no_sky_depth_target() -> None:
 def test_depth_stride_must_be_an_encoder_stride() -> None:
     with pytest.raises(ValueError, match="depth_stride must be 8 or 16"):
         SupervisionConfig(depth_stride=32)
+
+
+def test_far_pixels_train_the_infinity_bin_only_with_far_depth_targets() -> None:
+    """The sky (300 m, beyond max_depth_m = 60 m) is a depth target at 300 m with the default
+    (configs/queryocc_extended.yaml) and no target in the paper's recipe (configs/queryocc.yaml);
+    the wall below is a target either way."""
+    on = SupervisionConfig(offsets=(0,), n_queries=2000, max_depth_m=60.0)
+    off = replace(on, far_depth_targets=False, free_space_rays=False)
+    depth_on, depth_off = _build(on, _make_frame()).depth[0], _build(off, _make_frame()).depth[0]
+    top, bottom = 0, 1  # the 2 x 4 cells of the 32 x 64 input at stride 16: sky, then wall
+    assert torch.allclose(depth_on[top], torch.full_like(depth_on[top], 300.0))
+    assert (depth_off[top] == 0).all()
+    assert depth_on.shape == (2, 4)
+    assert torch.equal(depth_on[bottom], depth_off[bottom])
+    assert torch.allclose(depth_on[bottom], torch.full((4,), WALL_X_M))
+    # and without free-space rays no negative lies beyond the wall
+    targets = _build(off, _make_frame())
+    assert (targets.queries[targets.occ == 0][:, 0] <= WALL_X_M + 1e-4).all()

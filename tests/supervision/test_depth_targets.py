@@ -97,9 +97,10 @@ def test_indivisible_image_size_raises() -> None:
 @pytest.mark.parametrize(
     ("map_scale", "input_hw"), [(1.0, (48, 64)), (0.5, (32, 96)), (0.37, (64, 96))]
 )
+@pytest.mark.parametrize("max_range_m", [None, 35.0])
 @pytest.mark.parametrize("dtype", ["float32", "float16"])
 def test_map_depth_targets_equal_lifting_every_pixel_and_projecting(
-    map_scale, input_hw, dtype
+    map_scale, input_hw, dtype, max_range_m
 ) -> None:
     """The input cameras' own depth maps, pooled per cell without lifting (the training path),
     against the plain definition: every pixel lifted, projected into the (resized, cropped)
@@ -123,13 +124,23 @@ def test_map_depth_targets_equal_lifting_every_pixel_and_projecting(
         depth[3:5, :5] = float("inf")
         depth[5:7, :5] = -3.0
         depth[7:9, :9] = 0.0999  # at most the 0.1 m minimum: no target
+        depth[h_map // 2 :] = 50.0 + 10 * depth[h_map // 2 :] / 60  # a far half (50-60 m)
         maps.append(depth.numpy().astype(dtype))
-    ours = map_depth_targets(maps, map_k.expand(2, 3, 3), input_k.expand(2, 3, 3), input_hw, 8)
+    ours = map_depth_targets(
+        maps, map_k.expand(2, 3, 3), input_k.expand(2, 3, 3), input_hw, 8, max_range_m=max_range_m
+    )
     reference = torch.zeros_like(ours)
     for c in range(2):
         cloud = lift_depth_map(maps[c], map_k, cameras[c])
+        if max_range_m is not None:  # rays longer than the range give no target
+            cloud = cloud.select((cloud.points_ego - cloud.origins_ego).norm(dim=1) <= max_range_m)
         reference[c] = depth_targets(
             cloud.points_ego, cameras[c : c + 1], input_k[None], input_hw, stride=8
         )[0]
-    assert (ours > 0).sum() > 0.5 * ours.numel()
+    assert (ours > 0).sum() > 0.15 * ours.numel()
+    if max_range_m is not None:  # the far half gives no target, unlike without a range
+        unlimited = map_depth_targets(
+            maps, map_k.expand(2, 3, 3), input_k.expand(2, 3, 3), input_hw, 8
+        )
+        assert (ours == 0).sum() > (unlimited == 0).sum() + 0.1 * ours.numel()
     torch.testing.assert_close(ours, reference, atol=1e-4, rtol=1e-5)

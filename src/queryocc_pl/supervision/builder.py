@@ -65,8 +65,10 @@ class SupervisionConfig:
         free_space_rays: rays whose pseudo depth lies beyond ``max_depth_m`` still observed free
             space: they give negatives up to ``max_depth_m`` (their share of the negatives equals
             their share of the window's pixels, estimated from the draw) and no positive. Off =
-            such pixels give no queries (the input frame's depth targets still count them: they
-            train the infinity bin).
+            such pixels give no queries. Not in the paper (``configs/queryocc_extended.yaml``).
+        far_depth_targets: pixels beyond ``max_depth_m`` are depth targets of the input cameras
+            at their own (far) depth, so they train the depth head's infinity bin. Off = they
+            give no depth target. Not in the paper (``configs/queryocc_extended.yaml``).
         free_ray_length_m: where free-space rays end (default ``max_depth_m``); a shorter length
             concentrates their negatives in the evaluated volume (+-40 m) instead of the far sky.
         negative_sampling: ``ray`` (the paper: negatives uniform along each ray) or ``volume``
@@ -89,6 +91,7 @@ class SupervisionConfig:
     neighbourhood_px: int = DEFAULT_NEIGHBOURHOOD_PX
     max_depth_m: float = 180.0
     free_space_rays: bool = True
+    far_depth_targets: bool = True
     free_ray_length_m: float | None = None
     negative_sampling: Literal["ray", "volume"] = "ray"
     use_semantics: bool = True
@@ -369,10 +372,14 @@ def _weighted_choice(
 
 
 def _input_depth_targets(
-    frame: FrameObservation, input_intrinsics: Tensor, input_hw: tuple[int, int], stride: int
+    frame: FrameObservation,
+    input_intrinsics: Tensor,
+    input_hw: tuple[int, int],
+    stride: int,
+    max_range_m: float | None = None,
 ) -> Tensor:
-    """Depth targets of the input cameras from every pixel of their own pseudo depth maps (sky
-    pixels at the far limit included: they train the infinity bin)."""
+    """Depth targets of the input cameras from every pixel of their own pseudo depth maps; with
+    ``max_range_m``, pixels whose ray is longer give none (else they train the infinity bin)."""
     depth, intrinsics, _, _ = _frame_maps(frame, _DEPTH_ONLY)
     return map_depth_targets(
         [None if d is None else d.full() for d in depth],
@@ -380,6 +387,7 @@ def _input_depth_targets(
         input_intrinsics,
         input_hw,
         stride=stride,
+        max_range_m=max_range_m,
     )
 
 
@@ -500,7 +508,8 @@ def build_supervision(
         else:
             depth = torch.zeros(n_cams, input_hw[0] // stride, input_hw[1] // stride)
     else:
-        depth = _input_depth_targets(frames[current], input_intrinsics, input_hw, stride)
+        far = None if config.far_depth_targets else config.max_depth_m
+        depth = _input_depth_targets(frames[current], input_intrinsics, input_hw, stride, far)
     return SupervisionTargets(
         queries=queries,
         occ=targets.occ,

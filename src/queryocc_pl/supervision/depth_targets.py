@@ -122,6 +122,7 @@ def map_depth_targets(
     image_hw: tuple[int, int],
     stride: int = DEFAULT_FEATURE_STRIDE,
     min_depth_m: float = MIN_TARGET_DEPTH_M,
+    max_range_m: float | None = None,
 ) -> Float[Tensor, "n_cams h w"]:
     """:func:`depth_targets` of every pixel of the input cameras' own depth maps.
 
@@ -131,6 +132,7 @@ def map_depth_targets(
         map_intrinsics: ``(n, 3, 3)`` of each map's resolution, px.
         intrinsics: ``(n, 3, 3)`` of the network input images (after resize/crop), px.
         image_hw, stride, min_depth_m: as :func:`depth_targets`.
+        max_range_m: pixels whose ray (camera centre to point) is longer give no target.
 
     Returns:
         ``(n, H / stride, W / stride)`` float32, the nearest depth per cell, 0 = none; equal to
@@ -170,6 +172,10 @@ def map_depth_targets(
         else:
             z = depth.astype(np.float32, copy=False)
             masked = np.where(np.isfinite(z) & (z > min_depth_m), z, np.float32(np.inf))
+        if max_range_m is not None:
+            far = _beyond_range(depth, k_map[c], max_range_m)
+            invalid = np.uint16(0xFFFF) if depth.dtype == np.float16 else np.float32(np.inf)
+            masked = np.where(far, invalid, masked)
         by_row, row_cells = _block_min(masked, rows, axis=0)
         if row_cells.size == 0:
             continue
@@ -183,6 +189,17 @@ def map_depth_targets(
         out[c][np.ix_(row_cells, col_cells)] = pooled
     out[np.isinf(out)] = 0.0
     return torch.from_numpy(out)
+
+
+def _beyond_range(depth: np.ndarray, k: np.ndarray, max_range_m: float) -> np.ndarray:
+    """Pixels of an ``(h, w)`` z-depth map whose ray is longer than ``max_range_m``."""
+    h, w = depth.shape
+    y_n = (np.arange(h, dtype=np.float64) + 0.5 - k[1, 2]) / k[1, 1]
+    x_n = (np.arange(w, dtype=np.float64)[None, :] + 0.5 - k[0, 2] - k[0, 1] * y_n[:, None]) / k[
+        0, 0
+    ]
+    factor = np.sqrt(1.0 + x_n * x_n + (y_n * y_n)[:, None]).astype(np.float32)
+    return depth.astype(np.float32) * factor > max_range_m
 
 
 def _float16_keys(depth: np.ndarray, min_depth_m: float) -> tuple[np.ndarray, np.uint16, int]:
