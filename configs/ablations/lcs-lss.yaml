@@ -1,0 +1,22 @@
+# Main paper, Table "Lift-contract-splat components" (tab:ablations:lift-contract-splat)
+# row: row 1, no component (the original LSS, highlighted)
+# paper: RayIoU sem / dyn / occ: 21.7 / 18.7 / 43.5
+# changes: uniform depth bins, no contraction, no point encoding, short supervision range (40 m)
+# note: short range: no contraction, grid +-40 m linear (625 cells: 0.128 m, finer than the
+#   contracted 0.16 m), supervision points beyond 40 m |x|/|y| dropped
+# note: uniform depth bins use the code's LSS layout (64 bins, 1-45 m, LCSConfig.d_max_m); the
+#   paper does not give the range of its uniform bins
+# run: queryocc-cli fit --config configs/queryocc.yaml \
+#        --config configs/ablations/lcs-lss.yaml
+model:
+  init_args:
+    network:
+      lcs:
+        depth_bins: uniform
+        contraction: false
+        range_m: 40.0
+        point_encoding: false
+data:
+  init_args:
+    supervision:
+      max_range_m: 40.0

@@ -1,0 +1,10 @@
+# Main paper, Figure "Pseudo point cloud subsampling" (fig:pseudopcd-subsampling)
+# row: 25k sampled points per frame
+# paper: mRayIoU 23.4; training time 13.1 h
+# changes: points_per_frame 25000 (the recipe: 30000, not a point of the figure)
+# run: queryocc-cli fit --config configs/queryocc.yaml \
+#        --config configs/ablations/subsampling-25k.yaml
+data:
+  init_args:
+    supervision:
+      points_per_frame: 25000

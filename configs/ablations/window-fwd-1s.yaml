@@ -1,0 +1,13 @@
+# Supplement, Figure "Temporal window" (fig:temporal-window)
+# row: "Forward", window 1 s
+# paper: mIoU 19.3
+# changes: offsets 0..+2 (forward only)
+# note: the window read as seconds on each supervised side of the input frame, nuScenes keyframes
+#   at 2 Hz (0.5 s = 1 keyframe); the recipe's +-3 keyframes (+-1.5 s) is not a point of the
+#   figure
+# run: queryocc-cli fit --config configs/queryocc.yaml \
+#        --config configs/ablations/window-fwd-1s.yaml
+data:
+  init_args:
+    supervision:
+      offsets: [0, 1, 2]
