@@ -125,6 +125,8 @@ def test_map_depth_targets_equal_lifting_every_pixel_and_projecting(
         depth[5:7, :5] = -3.0
         depth[7:9, :9] = 0.0999  # at most the 0.1 m minimum: no target
         depth[h_map // 2 :] = 50.0 + 10 * depth[h_map // 2 :] / 60  # a far half (50-60 m)
+        # a band around the 35 m range (rays 33-43 m): cells the range boundary crosses
+        depth[h_map // 4 : h_map // 2] = 33.0 + 3 * depth[h_map // 4 : h_map // 2] / 60
         maps.append(depth.numpy().astype(dtype))
     ours = map_depth_targets(
         maps, map_k.expand(2, 3, 3), input_k.expand(2, 3, 3), input_hw, 8, max_range_m=max_range_m

@@ -102,17 +102,67 @@ def _cells(
     return cell
 
 
-def _block_min(values: np.ndarray, cell: np.ndarray, axis: int) -> tuple[np.ndarray, np.ndarray]:
+def _block_min(
+    values: np.ndarray, cell: np.ndarray, axis: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Min of ``values`` over the runs of equal ``cell`` (>= 0, non-decreasing) along ``axis``;
-    the reduced array and the cell of each run."""
+    the reduced array, the cell of each run and the runs' ``[start, end)`` indices ``(runs, 2)``."""
     inside = np.flatnonzero(cell >= 0)  # one contiguous run: the mapping is monotonic
     if inside.size == 0:
-        return np.empty((0,), dtype=values.dtype), np.empty((0,), dtype=np.int64)
+        empty = np.empty((0,), dtype=np.int64)
+        return np.empty((0,), dtype=values.dtype), empty, empty.reshape(0, 2)
     first, last = int(inside[0]), int(inside[-1]) + 1
     cells = cell[first:last]
     starts = np.flatnonzero(np.diff(cells, prepend=-2))
     part = values[first:last] if axis == 0 else values[:, first:last]
-    return np.minimum.reduceat(part, starts, axis=axis), cells[starts]
+    bounds = np.stack([starts + first, np.append(starts[1:], last - first) + first], axis=1)
+    return np.minimum.reduceat(part, starts, axis=axis), cells[starts], bounds
+
+
+def _squared_range(
+    bounds: np.ndarray, focal: float, centre: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Min and max over each run of pixel centres of the squared normalised coordinate
+    ``((i + 0.5 - centre) / focal) ** 2``."""
+    lo = (bounds[:, 0] + 0.5 - centre) / focal
+    hi = (bounds[:, 1] - 0.5 - centre) / focal
+    smallest = np.where((lo <= 0) & (hi >= 0), 0.0, np.minimum(lo * lo, hi * hi))
+    return smallest, np.maximum(lo * lo, hi * hi)
+
+
+def _drop_beyond_range(
+    pooled: np.ndarray,
+    depth: np.ndarray,
+    row_bounds: np.ndarray,
+    col_bounds: np.ndarray,
+    k: np.ndarray,
+    min_depth_m: float,
+    max_range_m: float,
+) -> np.ndarray:
+    """The pooled nearest depths with pixels whose ray is longer than ``max_range_m`` left out.
+
+    A cell's nearest depth ``z`` already decides it unless the range boundary crosses the cell:
+    with ``f`` the ray length per metre of z-depth (``sqrt(1 + x_n^2 + y_n^2)``, bounded over the
+    cell), ``z f_max <= R`` keeps ``z`` (its pixel is within range) and ``z f_min > R`` puts every
+    pixel beyond range (all are at least ``z`` deep). Only the cells in between are recomputed
+    from their pixels, so a far range costs nothing on most frames.
+    """
+    y_min, y_max = _squared_range(row_bounds, k[1, 1], k[1, 2])
+    x_min, x_max = _squared_range(col_bounds, k[0, 0], k[0, 2])
+    f_min = np.sqrt(1.0 + y_min[:, None] + x_min[None, :])
+    f_max = np.sqrt(1.0 + y_max[:, None] + x_max[None, :])
+    out = pooled.copy()
+    out[pooled * f_min > max_range_m] = np.inf
+    ambiguous = np.argwhere((pooled * f_min <= max_range_m) & (pooled * f_max > max_range_m))
+    for i, j in ambiguous:
+        (r0, r1), (c0, c1) = row_bounds[i], col_bounds[j]
+        z = depth[r0:r1, c0:c1].astype(np.float64)
+        y_n = (np.arange(r0, r1) + 0.5 - k[1, 2]) / k[1, 1]
+        x_n = (np.arange(c0, c1) + 0.5 - k[0, 2]) / k[0, 0]
+        ray_m = z * np.sqrt(1.0 + y_n[:, None] ** 2 + x_n[None, :] ** 2)
+        keep = np.isfinite(z) & (z > min_depth_m) & (ray_m <= max_range_m)
+        out[i, j] = z[keep].min() if keep.any() else np.inf
+    return out
 
 
 def map_depth_targets(
@@ -172,34 +222,23 @@ def map_depth_targets(
         else:
             z = depth.astype(np.float32, copy=False)
             masked = np.where(np.isfinite(z) & (z > min_depth_m), z, np.float32(np.inf))
-        if max_range_m is not None:
-            far = _beyond_range(depth, k_map[c], max_range_m)
-            invalid = np.uint16(0xFFFF) if depth.dtype == np.float16 else np.float32(np.inf)
-            masked = np.where(far, invalid, masked)
-        by_row, row_cells = _block_min(masked, rows, axis=0)
+        by_row, row_cells, row_bounds = _block_min(masked, rows, axis=0)
         if row_cells.size == 0:
             continue
-        pooled, col_cells = _block_min(by_row, cols, axis=1)
+        pooled, col_cells, col_bounds = _block_min(by_row, cols, axis=1)
         if col_cells.size == 0:
             continue
         if depth.dtype == np.float16:
             none = pooled >= limit
             pooled = (pooled + offset).view(np.float16).astype(np.float32)
             pooled[none] = np.inf
+        if max_range_m is not None:
+            pooled = _drop_beyond_range(
+                pooled, depth, row_bounds, col_bounds, k_map[c], min_depth_m, max_range_m
+            )
         out[c][np.ix_(row_cells, col_cells)] = pooled
     out[np.isinf(out)] = 0.0
     return torch.from_numpy(out)
-
-
-def _beyond_range(depth: np.ndarray, k: np.ndarray, max_range_m: float) -> np.ndarray:
-    """Pixels of an ``(h, w)`` z-depth map whose ray is longer than ``max_range_m``."""
-    h, w = depth.shape
-    y_n = (np.arange(h, dtype=np.float64) + 0.5 - k[1, 2]) / k[1, 1]
-    x_n = (np.arange(w, dtype=np.float64)[None, :] + 0.5 - k[0, 2] - k[0, 1] * y_n[:, None]) / k[
-        0, 0
-    ]
-    factor = np.sqrt(1.0 + x_n * x_n + (y_n * y_n)[:, None]).astype(np.float32)
-    return depth.astype(np.float32) * factor > max_range_m
 
 
 def _float16_keys(depth: np.ndarray, min_depth_m: float) -> tuple[np.ndarray, np.uint16, int]:
