@@ -1,5 +1,6 @@
 """DDP on CPU: 2 processes (gloo, launched by torchrun) train a few steps of a tiny config; their
-test metrics equal a single-process test of the same checkpoint on the same data, and every
+test metrics (the occupancy-threshold sweep's included) equal a single-process test of the same
+checkpoint on the same data, and every
 test sample is evaluated exactly once (3 samples over 2 ranks: no padding duplicate)."""
 
 from __future__ import annotations
@@ -45,6 +46,7 @@ def _make_config(root: Path, devices: int) -> Path:
                 "warmup_steps": 1,
                 "encoder_lr": 1e-3,  # a random-init backbone at the paper's 1e-6 is refused
                 "eval_chunk_size": 320_000,
+                "threshold_sweep": [0.3, 0.5, 0.7],  # its metrics sync over the ranks too
                 "network": {
                     "hidden_dim": 16,
                     "encoder": {
@@ -110,6 +112,8 @@ def test_two_process_ddp_test_metrics_equal_a_single_process_run(tmp_path: Path)
     for key in ("RayIoU", "RayIoU@1", "RayIoU@2", "RayIoU@4", "mIoU", "IoU_geo"):
         assert ddp[key] == single[key], key
     assert ddp["per_class"] == single["per_class"]
+    assert [r["threshold"] for r in ddp["threshold_sweep"]["rows"]] == [0.3, 0.5, 0.7]
+    assert ddp["threshold_sweep"] == single["threshold_sweep"]
 
 
 def test_a_non_finite_loss_on_one_rank_skips_the_step_on_every_rank(tmp_path: Path) -> None:

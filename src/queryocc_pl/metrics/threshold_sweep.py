@@ -40,6 +40,13 @@ def check_thresholds(thresholds: Sequence[float]) -> list[float]:
     return values
 
 
+def occupied_labels(
+    occ_prob: Float[Tensor, "b x y z"], labels: Integer[Tensor, "b x y z"], threshold: float
+) -> Integer[Tensor, "b x y z"]:
+    """Occ3D ``labels`` where ``occ_prob`` exceeds ``threshold``, free (17) elsewhere."""
+    return torch.where(occ_prob > threshold, labels, torch.full_like(labels, OCC3D_FREE_ID))
+
+
 class ThresholdSweep(nn.Module):
     """One pair of Occ3D metrics per occupancy threshold.
 
@@ -70,9 +77,8 @@ class ThresholdSweep(nn.Module):
     ) -> None:
         """Score ``labels`` (Occ3D ids of the semantic argmax) where ``occ_prob`` exceeds each
         threshold, free elsewhere."""
-        free = torch.full_like(labels, OCC3D_FREE_ID)
         for threshold, voxel, rays in zip(self.thresholds, self.voxel, self.rays, strict=True):
-            pred = torch.where(occ_prob > threshold, labels, free)
+            pred = occupied_labels(occ_prob, labels, threshold)
             voxel.update(pred, gt, mask_camera)
             rays.update(pred, gt, ray_origins)
 

@@ -36,7 +36,6 @@ from torch import Tensor
 from torchmetrics import MeanMetric
 
 from queryocc_pl.classes import (
-    OCC3D_FREE_ID,
     SELF_SUPERVISED_EVAL_IDS,
     TRAIN_TO_OCC3D,
 )
@@ -55,6 +54,7 @@ from queryocc_pl.metrics.threshold_sweep import (
     ThresholdSweep,
     best_threshold,
     format_sweep,
+    occupied_labels,
 )
 from queryocc_pl.model import config as network_config_module
 from queryocc_pl.model.config import NetworkConfig
@@ -252,9 +252,7 @@ class QueryOccModule(LightningModule):
     @torch.no_grad()
     def predict_voxels(self, scene: SceneEncoding) -> Tensor:
         """``(b, 200, 200, 16)`` uint8 Occ3D labels (17 = free) from the voxel-centre queries."""
-        prob, labels = self.voxel_outputs(scene)
-        occupied = prob > self.hparams.occ_threshold
-        return torch.where(occupied, labels, torch.full_like(labels, OCC3D_FREE_ID))
+        return occupied_labels(*self.voxel_outputs(scene), self.hparams.occ_threshold)
 
     # ------------------------------------------------------------------------------- training
     def _loss(self, batch: QueryOccBatch, scene: SceneEncoding, outputs: dict[str, Tensor]):
@@ -354,9 +352,7 @@ class QueryOccModule(LightningModule):
         if not batch.has_eval_targets:
             return
         prob, labels = self.voxel_outputs(scene)
-        pred = torch.where(
-            prob > self.hparams.occ_threshold, labels, torch.full_like(labels, OCC3D_FREE_ID)
-        )
+        pred = occupied_labels(prob, labels, self.hparams.occ_threshold)
         gt = batch.occ3d_semantics
         iou.update(pred, gt, batch.mask_camera)
         rayiou.update(pred, gt, batch.ray_origins)

@@ -32,12 +32,22 @@ from queryocc_pl.supervision import (
     subsample,
 )
 from queryocc_pl.supervision.depth_targets import map_depth_targets
-from queryocc_pl.supervision.image_sampling import as_tensor, sample_features, semantic_ids
+from queryocc_pl.supervision.image_sampling import (
+    as_tensor,
+    sample_features,
+    sample_nearest,
+    semantic_ids,
+)
 from queryocc_pl.supervision.lidar_source import (
     DEFAULT_MIN_DEPTH_MARGIN_M,
     DEFAULT_NEIGHBOURHOOD_PX,
 )
-from queryocc_pl.supervision.pixel_draw import CameraPixels, draw_frame_pixels
+from queryocc_pl.supervision.pixel_draw import (
+    CameraPixels,
+    draw_frame_pixels,
+    normalised_coords,
+    select_parts,
+)
 from queryocc_pl.supervision.subsample import weighted_indices
 
 SupervisionSource = Literal["pseudo", "lidar", "union"]
@@ -215,7 +225,7 @@ def _lift(
 ) -> PointCloud:
     """Lift drawn pixels (per camera) with their labels and features, into one cloud.
 
-    The pinhole lift of ``pseudo_source.lift_pixels`` (pixel centres, z-depth, camera -> ego),
+    The pinhole lift of ``pseudo_source.lift_depth_map`` (pixel centres, z-depth, camera -> ego),
     written out in numpy over each camera's pixels: this runs ~84 times per sample, where the
     per-call overhead of small torch ops and of a validated cloud per camera would dominate.
     """
@@ -234,12 +244,8 @@ def _lift(
         rows = slice(first, first + len(part))
         first += len(part)
         hw = maps[c].hw  # type: ignore[union-attr]
-        row, col = np.divmod(part.pixel, hw[1])
-        (fx, skew, cx), (_, fy, cy) = map_intrinsics[c][:2].tolist()
-        y_n = (row.astype(np.float32) + np.float32(0.5 - cy)) / np.float32(fy)
-        x_n = (col.astype(np.float32) + np.float32(0.5 - cx) - np.float32(skew) * y_n) / np.float32(
-            fx
-        )
+        row, col, x_n, y_n = normalised_coords(part.pixel, hw, map_intrinsics[c].numpy())
+        uv_px = torch.from_numpy(np.stack([col + 0.5, row + 0.5], axis=1).astype(np.float32))
         z = part.depth_m
         pose = frame.ego_SE3_cam[c].numpy().astype(np.float32)
         cam = np.stack([x_n * z, y_n * z, z], axis=1)
@@ -249,14 +255,11 @@ def _lift(
         if part.sem is not None:
             sem[rows] = semantic_ids(f"FrameObservation.semantics[{c}]", part.sem).numpy()
         elif other_semantics[c] is not None:
-            labels = other_semantics[c].full()  # type: ignore[union-attr]
-            h_s, w_s = labels.shape[:2]
-            r_s = np.minimum(((row + 0.5) * (h_s / hw[0])).astype(np.int64), h_s - 1)
-            c_s = np.minimum(((col + 0.5) * (w_s / hw[1])).astype(np.int64), w_s - 1)
-            sem[rows] = semantic_ids(f"FrameObservation.semantics[{c}]", labels[r_s, c_s]).numpy()
+            labels = torch.from_numpy(other_semantics[c].full())  # type: ignore[union-attr]
+            looked_up = sample_nearest(labels, uv_px, hw).numpy()
+            sem[rows] = semantic_ids(f"FrameObservation.semantics[{c}]", looked_up).numpy()
         vfm = frame.vfm[c] if config.use_vfm and c < len(frame.vfm) else None
         if vfm is not None:
-            uv_px = torch.from_numpy(np.stack([col + 0.5, row + 0.5], axis=1).astype(np.float32))
             vfm_map = as_tensor(f"FrameObservation.vfm[{c}]", vfm, 3)
             features.append((rows, sample_features(vfm_map, uv_px, hw)))
     vfm_all = vfm_mask = None
@@ -364,11 +367,7 @@ def _weighted_choice(
     keep = np.zeros(sem.numel(), dtype=bool)
     index = weighted_indices(sem, config.points_per_frame, config.dynamic_factor, generator)
     keep[index.numpy()] = True
-    out, first = [], 0
-    for part in parts:
-        out.append(part.select(keep[first : first + len(part)]))
-        first += len(part)
-    return out
+    return select_parts(parts, keep)
 
 
 def _input_depth_targets(

@@ -198,23 +198,18 @@ def map_depth_targets(
             continue
         if k_map[c, 0, 1] != 0 or k_in[c, 0, 1] != 0:
             raise ValueError("map_depth_targets: intrinsics with skew; use depth_targets")
-        rows = _cells(
-            depth.shape[0],
-            k_map[c, 1, 1],
-            k_map[c, 1, 2],
-            k_in[c, 1, 1],
-            k_in[c, 1, 2],
-            image_hw[0],
-            stride,
-        )
-        cols = _cells(
-            depth.shape[1],
-            k_map[c, 0, 0],
-            k_map[c, 0, 2],
-            k_in[c, 0, 0],
-            k_in[c, 0, 2],
-            image_hw[1],
-            stride,
+        # map rows follow K's row 1 (fy, cy), map columns its row 0 (fx, cx)
+        rows, cols = (
+            _cells(
+                depth.shape[axis],
+                k_map[c, i, i],
+                k_map[c, i, 2],
+                k_in[c, i, i],
+                k_in[c, i, 2],
+                image_hw[axis],
+                stride,
+            )
+            for axis, i in ((0, 1), (1, 0))
         )
         if depth.dtype == np.float16:  # the cache's maps: min over order-keeping integer keys
             keys, offset, limit = _float16_keys(depth, min_depth_m)

@@ -73,18 +73,32 @@ class FrameDraw:
         return self.surface_seen * scale, self.far_seen * scale
 
 
-def ray_length_factor(pixel: np.ndarray, hw: tuple[int, int], intrinsics: np.ndarray) -> np.ndarray:
-    """``|K^-1 (u + 0.5, v + 0.5, 1)|`` per raster index: ray length per metre of z-depth
-    (``K`` upper triangular with ``K[2] = (0, 0, 1)``, as every pinhole here)."""
+def normalised_coords(
+    pixel: np.ndarray, hw: tuple[int, int], intrinsics: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Row, column and the float32 normalised coordinates ``(x_n, y_n)`` of pixel centres given
+    by raster index: ``K^-1 (u + 0.5, v + 0.5, 1) = (x_n, y_n, 1)`` (``K`` upper triangular with
+    ``K[2] = (0, 0, 1)``, as every pinhole here; ``unproject``'s formula in numpy)."""
     row, col = np.divmod(pixel, hw[1])
-    fx, skew, cx = (float(v) for v in intrinsics[0])
-    fy, cy = float(intrinsics[1, 1]), float(intrinsics[1, 2])
-    y_n = (row.astype(np.float32) + np.float32(0.5 - cy)) * np.float32(1.0 / fy)
-    x_n = col.astype(np.float32) + np.float32(0.5 - cx)
-    if skew:
-        x_n -= np.float32(skew) * y_n
-    x_n *= np.float32(1.0 / fx)
+    (fx, skew, cx), (_, fy, cy) = (intrinsics[0].tolist(), intrinsics[1].tolist())
+    y_n = (row.astype(np.float32) + np.float32(0.5 - cy)) / np.float32(fy)
+    x_n = (col.astype(np.float32) + np.float32(0.5 - cx) - np.float32(skew) * y_n) / np.float32(fx)
+    return row, col, x_n, y_n
+
+
+def ray_length_factor(pixel: np.ndarray, hw: tuple[int, int], intrinsics: np.ndarray) -> np.ndarray:
+    """``|K^-1 (u + 0.5, v + 0.5, 1)|`` per raster index: ray length per metre of z-depth."""
+    _, _, x_n, y_n = normalised_coords(pixel, hw, intrinsics)
     return np.sqrt(1.0 + x_n * x_n + y_n * y_n)
+
+
+def select_parts(parts: list[CameraPixels], keep: np.ndarray) -> list[CameraPixels]:
+    """``parts`` restricted by one boolean mask over their concatenation."""
+    out, first = [], 0
+    for part in parts:
+        out.append(part.select(keep[first : first + len(part)]))
+        first += len(part)
+    return out
 
 
 def _merge(parts: list[CameraPixels]) -> list[CameraPixels]:
@@ -117,11 +131,7 @@ def _choose(parts: list[CameraPixels], n: int, generator: torch.Generator) -> li
         return parts
     keep = np.zeros(total, dtype=bool)
     keep[torch.randperm(total, generator=generator)[:n].numpy()] = True
-    out, first = [], 0
-    for part in parts:
-        out.append(part.select(keep[first : first + len(part)]))
-        first += len(part)
-    return out
+    return select_parts(parts, keep)
 
 
 def draw_frame_pixels(

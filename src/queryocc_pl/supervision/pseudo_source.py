@@ -16,7 +16,7 @@ from typing import Literal
 
 import numpy as np
 import torch
-from jaxtyping import Float, Int
+from jaxtyping import Float
 from torch import Tensor
 
 from queryocc_pl.geometry import se3_apply, se3_translation, unproject
@@ -88,45 +88,20 @@ def lift_depth_map(
         row_idx, col_idx = row_idx[keep], col_idx[keep]
     z_m = depth_grid[row_idx, col_idx]
     uv_px = torch.stack([cols[col_idx].float() + 0.5, rows[row_idx].float() + 0.5], dim=-1)
-    return lift_pixels(
-        uv_px, z_m, (h, w), intrinsics, ego_SE3_cam, time_s, semantics, vfm, vfm_mode
-    )
-
-
-def lift_pixels(
-    uv_px: Float[Tensor, "p 2"],
-    z_m: Float[Tensor, " p"],
-    map_hw: tuple[int, int],
-    intrinsics: Float[Tensor, "3 3"],
-    ego_SE3_cam: Float[Tensor, "4 4"],
-    time_s: float = 0.0,
-    semantics: ArrayLike | None = None,
-    vfm: ArrayLike | None = None,
-    vfm_mode: Literal["bilinear", "nearest"] = "bilinear",
-    sem_ids: Int[Tensor, " p"] | None = None,
-) -> PointCloud:
-    """Lift chosen pixels of a depth map (centres ``uv_px`` at the map's resolution ``map_hw``,
-    depths ``z_m``) to a labelled cloud in the ego frame.
-
-    Labels: ``sem_ids`` (trained ids, -1 unknown, already read at these pixels), else looked up
-    in ``semantics`` (a uint8 map of any resolution), else -1; VFM features from ``vfm``.
-    """
-    device = z_m.device
     points_cam = unproject(uv_px, z_m, intrinsics.float().to(device))
     ego_SE3_cam = ego_SE3_cam.float().to(device)
     points_ego = se3_apply(ego_SE3_cam, points_cam)
     origins_ego = se3_translation(ego_SE3_cam).expand_as(points_ego).contiguous()
-    if sem_ids is not None:
-        sem = sem_ids.to(device)
-    elif semantics is None:
+
+    if semantics is None:
         sem = torch.full((z_m.numel(),), -1, dtype=torch.int64, device=device)
     else:
         sem_map = semantic_ids_from_map("lift_depth_map: semantics", semantics).to(device)
-        sem = sample_nearest(sem_map, uv_px, map_hw)
+        sem = sample_nearest(sem_map, uv_px, (h, w))
     vfm_points = None
     if vfm is not None:
         vfm_map = as_tensor("lift_depth_map: vfm", vfm, 3).to(device)
-        vfm_points = sample_features(vfm_map, uv_px, map_hw, vfm_mode)
+        vfm_points = sample_features(vfm_map, uv_px, (h, w), vfm_mode)
     return PointCloud(
         points_ego=points_ego,
         origins_ego=origins_ego,
