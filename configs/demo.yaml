@@ -37,6 +37,9 @@ trainer:
     - class_path: queryocc_pl.callbacks.OccupancyPictures
       init_args:
         every_n_steps: 250
+    # the validation scene as wandb 3D objects (predicted / GT voxels, ego box); nothing
+    # without a WandbLogger
+    - class_path: queryocc_pl.callbacks.VolumeObject3D
     # last.ckpt every N optimiser steps, whatever validation does (a kill loses < N steps);
     # `--ckpt_path last` continues the newest run of this config's output folder
     - class_path: queryocc_pl.callbacks.LastCheckpoint
@@ -82,3 +85,6 @@ data:
       depth_stride: 8           # model/tiny.yaml lifts stride-8 features (encoder.feature_stride)
       free_ray_length_m: 50.0   # sky rays end at 50 m: their negatives land in the evaluated volume
       negative_sampling: volume # as many negatives per m^3 far away as near (see SupervisionConfig)
+      # camera rays for --model.init_args.supervision_mode=rendering (unused by the query mode):
+      # 256 rays x (48 + 32) samples decode about as many points as the 20k queries of a step
+      render_rays: 256

@@ -41,6 +41,9 @@ trainer:
     - class_path: queryocc_pl.callbacks.OccupancyPictures
       init_args:
         every_n_steps: 5000
+    # the validation scene as wandb 3D objects (predicted / GT voxels, ego box); nothing
+    # without a WandbLogger
+    - class_path: queryocc_pl.callbacks.VolumeObject3D
     # last.ckpt every N optimiser steps, whatever validation does (a kill loses < N steps);
     # `--ckpt_path last` continues the newest run of this config's output folder
     - class_path: queryocc_pl.callbacks.LastCheckpoint

@@ -144,7 +144,15 @@ def _built_model(model_yaml: str) -> tuple[Any, int]:
 
 def test_every_ablation_row_has_an_overlay() -> None:
     assert len(ABLATIONS) >= 30, [p.name for p in ABLATIONS]
-    assert {_table(p) for p in ABLATIONS} >= {"lcs", "pcd", "sampling", "window", "backbone"}
+    assert {_table(p) for p in ABLATIONS} >= {
+        "lcs",
+        "pcd",
+        "sampling",
+        "window",
+        "backbone",
+        "noise",
+        "pseudolabels",
+    }
     for path in ABLATIONS:
         text = path.read_text()
         head = text.split("\n", 1)[0]
@@ -218,3 +226,71 @@ def test_console_script_prints_the_merged_config(path: Path) -> None:
     for key, value in _leaves(_overlay(path)).items():
         assert _lookup(printed, key) == value, ".".join(key)
     assert printed == _merged(path)
+
+
+_LCS = "model.init_args.network.lcs."
+_SUP = "data.init_args.supervision."
+_SHORT = {_LCS + "contraction": False, _LCS + "out_of_range": "drop", _SUP + "max_range_m": 40.0}
+_NOISE = {
+    "sem5": (0.0, 0.05),
+    "sem10": (0.0, 0.1),
+    "sem20": (0.0, 0.2),
+    "depth1e-3": (1e-3, 0.0),
+    "depth5e-3": (5e-3, 0.0),
+    "depth1e-2": (1e-2, 0.0),
+    "depth1e-3-sem5": (1e-3, 0.05),
+    "depth5e-3-sem10": (5e-3, 0.1),
+    "depth1e-2-sem20": (1e-2, 0.2),
+}
+#: the paper's wording for rows the code has to interpret: overlay -> {dotted key: merged value}
+EXPECTED: dict[str, dict[str, Any]] = {
+    # "Short-range variants (Row 1 & 2) ... far away queries (beyond 40 m range) are excluded"
+    "lcs-lss": _SHORT,
+    "lcs-loglin": _SHORT,
+    # "For long-range without contraction (Row 3), far away queries/features are mapped to the
+    # BEV boundary"
+    "lcs-loglin-longsup": {
+        _LCS + "contraction": False,
+        _LCS + "out_of_range": "clamp",
+        _SUP + "max_range_m": None,
+    },
+    # "we implement a rendering-based baseline ... using identical supervision sources"
+    "supervision-rendering-only": {
+        "model.init_args.supervision_mode": "rendering",
+        _SUP + "render_rays": 8192,
+        _SUP + "use_vfm": True,
+    },
+    "supervision-query-rendering": {
+        "model.init_args.supervision_mode": "query+rendering",
+        _SUP + "render_rays": 8192,
+        _SUP + "use_vfm": True,
+    },
+    "pseudolabels-grounded-sam2": {
+        "data.init_args.pseudolabel_root": "data/nuscenes/pseudolabels_grounded_sam2"
+    },
+    **{
+        f"noise-{row}": {
+            _SUP + "inverse_depth_noise_std": std,
+            _SUP + "label_flip_fraction": flip,
+        }
+        for row, (std, flip) in _NOISE.items()
+    },
+}
+
+
+def test_every_pseudo_label_noise_row_has_an_overlay() -> None:
+    names = {p.stem for p in ABLATIONS}
+    assert {f"noise-{row}" for row in _NOISE} <= names
+    assert set(EXPECTED) <= names
+
+
+@pytest.mark.parametrize("name", sorted(EXPECTED))
+def test_overlay_values_follow_the_paper(name: str) -> None:
+    merged = _merged(ROOT / "configs" / "ablations" / f"{name}.yaml")
+    for key, value in EXPECTED[name].items():
+        assert _lookup(merged, tuple(key.split("."))) == value, key
+    # the recipe itself: no noise, clamping (it is contracted), no range
+    recipe = _recipe()
+    assert _lookup(recipe, (*_SUP.split(".")[:-1], "label_flip_fraction")) == 0.0
+    assert _lookup(recipe, (*_SUP.split(".")[:-1], "inverse_depth_noise_std")) == 0.0
+    assert _lookup(recipe, (*_LCS.split(".")[:-1], "out_of_range")) == "clamp"

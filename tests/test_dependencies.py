@@ -24,9 +24,10 @@ PACKAGES = ("queryocc_pl", "simtown")
 #: declared for what they bring, not imported by name: wandb (Lightning's WandbLogger, the
 #: configs' logger), torchvision (timm imports it; the pair must match torch)
 NOT_IMPORTED_BY_NAME = {"wandb", "torchvision"}
-#: the GroundedSAM provider's own packages, installed by its users from their repositories
-#: (``queryocc-prep semantics --provider grounded_sam`` checks for them and says so)
-OPTIONAL_PROVIDERS = {"groundingdino", "segment_anything"}
+#: the GroundedSAM providers' own packages, installed by their users from their repositories or
+#: the ``grounded-sam2`` extra (``queryocc-prep semantics --provider grounded_sam|grounded_sam2``
+#: checks for them and says so)
+OPTIONAL_PROVIDERS = {"groundingdino", "segment_anything", "sam2"}
 
 
 def _declared() -> set[str]:

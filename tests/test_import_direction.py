@@ -15,7 +15,15 @@ SRC = Path(__file__).resolve().parents[1] / "src"
 PACKAGE = SRC / "queryocc_pl"
 
 #: the modules at the bottom: anything may import them, they import only each other
-BASE = {"classes", "atomic_io", "console", "occ3d", "pixel_maps", "geometry"}
+BASE = {
+    "classes",
+    "atomic_io",
+    "console",
+    "occ3d",
+    "lidarseg_labels",
+    "pixel_maps",
+    "geometry",
+}
 #: stage -> the stages it may import (besides itself and BASE)
 ALLOWED: dict[str, set[str]] = {
     "geometry": set(),

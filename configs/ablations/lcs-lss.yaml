@@ -3,7 +3,9 @@
 # paper: RayIoU sem / dyn / occ: 21.7 / 18.7 / 43.5
 # changes: uniform depth bins, no contraction, no point encoding, short supervision range (40 m)
 # note: short range: no contraction, grid +-40 m linear (625 cells: 0.128 m, finer than the
-#   contracted 0.16 m), supervision points beyond 40 m |x|/|y| dropped
+#   contracted 0.16 m); features beyond +-40 m dropped from the splat (lcs.out_of_range: drop,
+#   as LSS); no query beyond 40 m |x|/|y| (supervision.max_range_m: the near part of a far
+#   point's ray still gives negatives)
 # note: uniform depth bins use the code's LSS layout (64 bins, 1-45 m, LCSConfig.d_max_m); the
 #   paper does not give the range of its uniform bins
 # run: queryocc-cli fit --config configs/queryocc.yaml \
@@ -15,6 +17,7 @@ model:
         depth_bins: uniform
         contraction: false
         range_m: 40.0
+        out_of_range: drop
         point_encoding: false
 data:
   init_args:

@@ -1,6 +1,7 @@
 # "Original LSS" ablation (first row of the paper's LCS table) at tiny size: uniform depth bins,
-# short range (+-40 m, linear grid, far points clamped to the border cells), no contraction and
-# no point encoding (raw p_d * eps features). Same size as tiny.yaml; input 96x256 for CPU demos.
+# short range (+-40 m, linear grid, features beyond it dropped as LSS does: out_of_range drop),
+# no contraction and no point encoding (raw p_d * eps features). Same size as tiny.yaml; input
+# 96x256 for CPU demos.
 class_path: queryocc_pl.model.lightning_module.QueryOccModule
 init_args:
   # trained from scratch on CPU (no pretrained weights offline), so the encoder gets the full
@@ -28,6 +29,7 @@ init_args:
       d_max_m: 40.0
       contraction: false
       range_m: 40.0
+      out_of_range: drop     # the paper's short-range rows: nothing beyond +-40 m is splatted
       grid_size: 96          # 0.83 m cells over +-40 m
       point_encoding: false
     bev:

@@ -45,6 +45,13 @@ name          meaning
 ``r``         rays per origin (RayIoU)
 ``rays``      rays flattened (origins x directions of one ray cast)
 ``g``         occupancy grids walked in one ray cast
+``rend``      camera rays rendered per sample (the rendering supervision)
+``samp``      samples along a rendered ray
+``fine``      importance samples along a rendered ray
+``cols``      columns of a confusion matrix with a "no prediction" column (classes + 1)
+``xf yf zf``  cells of a finer voxel grid along ego x, y, z (the viewer's continuous field)
+``v``         vertices of a mesh
+``tri``       triangles of a mesh
 ``*batch``    any leading dimensions (broadcast with ``*#batch``)
 ============  ===================================================================================
 
@@ -98,6 +105,15 @@ DIMENSIONS: Final[frozenset[str]] = frozenset(
         "enc",
         "k",
         "r",
+        "rend",
+        "samp",
+        "fine",
+        "cols",
+        "xf",
+        "yf",
+        "zf",
+        "v",
+        "tri",
         "rays",
         "g",
         "batch",

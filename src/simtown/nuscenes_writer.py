@@ -21,6 +21,7 @@ import cv2
 import numpy as np
 
 from queryocc_pl.atomic_io import atomic_write_bytes
+from simtown.lidarseg import lidarseg_category_table
 from simtown.nuscenes_static import (
     ATTRIBUTE_TABLE,
     CATEGORY_TABLE,
@@ -44,6 +45,7 @@ TABLE_NAMES: Final[tuple[str, ...]] = (
     "scene",
     "sensor",
     "visibility",
+    "lidarseg",
 )
 SCENE_TABLES: Final[tuple[str, ...]] = (
     "ego_pose",
@@ -54,6 +56,7 @@ SCENE_TABLES: Final[tuple[str, ...]] = (
     "sample_annotation",
     "sample_data",
     "scene",
+    "lidarseg",
 )
 JPEG_QUALITY: Final[int] = 92
 CATEGORY_TOKEN: Final[dict[str, str]] = {r["name"]: r["token"] for r in CATEGORY_TABLE}
@@ -134,7 +137,10 @@ def static_tables(rig: Rig, seed: int) -> dict[str, list[dict[str, Any]]]:
     """The tables that do not depend on the scenes."""
     return {
         "attribute": [dict(r) for r in ATTRIBUTE_TABLE],
-        "category": [dict(r) for r in CATEGORY_TABLE],
+        # the lidarseg category table (with ``index``), which the devkit needs for lidarseg.json
+        "category": lidarseg_category_table(
+            CATEGORY_TABLE, lambda *parts: make_token(seed, *parts)
+        ),
         "visibility": [dict(r) for r in VISIBILITY_TABLE],
         "sensor": [dict(r) for r in SENSOR_TABLE],
         "calibrated_sensor": calibrated_sensor_table(rig, seed),

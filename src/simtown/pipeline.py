@@ -23,12 +23,13 @@ from queryocc_pl.classes import NUM_TRAIN_CLASSES
 from queryocc_pl.pseudolabels import PseudoLabelCache
 from simtown import nuscenes_writer as nw
 from simtown.layout import generate_world
+from simtown.lidarseg import lidarseg_filename, point_labels, write_lidarseg_bin
 from simtown.occupancy import camera_visibility, lidar_visibility, occupancy_semantics
 from simtown.render import UNKNOWN_ID, render_camera, render_lidar
 from simtown.rig import LIDAR_CHANNEL, Rig, make_rig
 from simtown.world import KEYFRAME_PERIOD_S, World
 
-GENERATOR_VERSION: Final[str] = "simtown-2"
+GENERATOR_VERSION: Final[str] = "simtown-3"  # 3: nuScenes-lidarseg labels
 DATASET_NAME: Final[str] = "simtown"
 VERSION: Final[str] = "v1.0-simtown"
 BASE_TIMESTAMP_US: Final[int] = 1_700_000_000_000_000
@@ -262,8 +263,18 @@ def generate_scene(
             folder = "samples" if j == 0 else "sweeps"
             rel = f"{folder}/{LIDAR_CHANNEL}/{logfile}__{LIDAR_CHANNEL}__{t_us}.pcd.bin"
             nw.write_pcd_bin(root / rel, sweep.points)
-            add_sample_data(LIDAR_CHANNEL, k, j, t_us, j == 0, rel, (0, 0))
+            sd_token = add_sample_data(LIDAR_CHANNEL, k, j, t_us, j == 0, rel, (0, 0))
             if j == 0:
+                seg_rel = lidarseg_filename(VERSION, sd_token)
+                labels = point_labels(sweep.train_id, sweep.object_id, world.objects.category)
+                write_lidarseg_bin(root / seg_rel, labels)
+                tables["lidarseg"].append(
+                    {
+                        "token": nw.make_token(seed, name, "lidarseg", k),
+                        "sample_data_token": sd_token,
+                        "filename": seg_rel,
+                    }
+                )
                 lidar_T_ego = np.linalg.inv(rig.lidar.ego_SE3_lidar)
                 lidar_mask = lidar_visibility(sweep.range_image_m, rig.lidar, lidar_T_ego)
                 key_points = np.bincount(sweep.object_id[sweep.object_id >= 0], minlength=n_objects)

@@ -83,3 +83,9 @@ def test_bad_files_raise_clear_errors(tmp_path: Path) -> None:
     wrong_type.write_text("init_args:\n  network:\n    lcs: {depth_bins: cubic}\n")
     with pytest.raises(ValueError, match="depth_bins"):
         load_network_config(wrong_type)
+
+
+def test_lss_config_drops_features_beyond_its_grid() -> None:
+    # the original LSS and the paper's short-range rows: nothing beyond ±40 m is splatted
+    assert load_network_config(CONFIGS / "lss.yaml").lcs.out_of_range == "drop"
+    assert load_network_config(CONFIGS / "tiny.yaml").lcs.out_of_range == "clamp"

@@ -86,3 +86,55 @@ def test_splat_of_known_points() -> None:
     assert out.tolist() == [[0.0, 0.0], [0.0, 0.0], [11.0, 22.0], [0.0, 0.0]]
     assert torch.equal(out, splat_reference(features, ranks, 4))
     assert splat_fast(features.bfloat16(), ranks, 4).dtype == torch.float32
+
+
+def _loop_splat(
+    xy_m: torch.Tensor, valid: torch.Tensor, features: torch.Tensor, n: int, range_m: float
+) -> torch.Tensor:
+    """Plain per-point loop of a linear ``n``-cell grid over ``[-range_m, range_m)`` that drops
+    every point outside it (the original LSS): cell ``floor((x + range_m) / cell)``."""
+    cell_m = 2.0 * range_m / n
+    out = torch.zeros(xy_m.shape[0], features.shape[-1], n, n, dtype=torch.float64)
+    for b in range(xy_m.shape[0]):
+        for p in range(xy_m.shape[1]):
+            x, y = (float(v) for v in xy_m[b, p])
+            if not valid[b, p] or not (-range_m <= x < range_m and -range_m <= y < range_m):
+                continue
+            ix, iy = math.floor((x + range_m) / cell_m), math.floor((y + range_m) / cell_m)
+            out[b, :, ix, iy] += features[b, p].double()
+    return out
+
+
+def test_linear_grid_drops_far_points_as_a_plain_loop() -> None:
+    grid = BEVGridSpec(grid_size=10, contraction=False, range_m=40.0, out_of_range="drop")
+    xy_m, valid = _make_points(400, seed=3)  # ±150 m: most points lie beyond ±40 m
+    edges = torch.tensor([[[-40.0, 0.0], [40.0, 0.0], [39.99, -40.0], [0.0, 40.0]]]).expand(2, 4, 2)
+    xy_m = torch.cat([xy_m, edges], dim=1)
+    valid = torch.cat([valid, torch.ones(2, 4, dtype=torch.bool)], dim=1)
+    features = torch.randn(2, xy_m.shape[1], 3)
+    ranks = splat_ranks(xy_m, valid, grid)
+    out = splat_to_grid(features, ranks, grid.grid_size)
+    reference = _loop_splat(xy_m, valid, features, 10, 40.0)
+    assert torch.allclose(out.double(), reference, atol=1e-5)
+    inside = valid & ((xy_m >= -40.0) & (xy_m < 40.0)).all(-1)
+    assert 0 < int(inside.sum()) < int(valid.sum())  # the test has points on both sides
+    assert bool((ranks[~inside] == 2 * 100).all())  # far points go to the trash row
+    # a far point changes no cell at all, not even the border
+    moved = xy_m.clone()
+    moved[0, 0] = torch.tensor([500.0, 3.0])
+    far = splat_to_grid(features, splat_ranks(moved, valid, grid), 10)
+    near = splat_to_grid(features[:, 1:], splat_ranks(moved[:, 1:], valid[:, 1:], grid), 10)
+    assert torch.equal(far[0], near[0])
+    # clamping (the default) keeps them, in the border cells
+    clamped = BEVGridSpec(grid_size=10, contraction=False, range_m=40.0)
+    kept = splat_to_grid(features, splat_ranks(xy_m, valid, clamped), 10)
+    assert torch.allclose(kept.sum((2, 3)), (features * valid[..., None]).sum(1), atol=1e-4)
+
+
+def test_contracted_grid_is_unchanged_by_drop() -> None:
+    xy_m, valid = _make_points(500, seed=4)
+    xy_m[0, :3] = torch.tensor([[1e4, -1e4], [179.0, 0.0], [-1e6, 5.0]])
+    ranks = splat_ranks(xy_m, valid, BEVGridSpec(grid_size=12))
+    assert torch.equal(ranks, splat_ranks(xy_m, valid, BEVGridSpec(12, out_of_range="drop")))
+    with pytest.raises(ValueError, match="out_of_range"):
+        BEVGridSpec(grid_size=12, out_of_range="wrap")

@@ -116,8 +116,8 @@ class NonFiniteOnRankOne(QueryOccModule):
     rank's loss is finite): DDP must skip the step on every rank, or rank 0 waits forever in
     the gradient all-reduce."""
 
-    def _loss(self, batch, scene, outputs):  # type: ignore[no-untyped-def]
-        result = super()._loss(batch, scene, outputs)
+    def _loss(self, batch, scene):  # type: ignore[no-untyped-def]
+        result = super()._loss(batch, scene)
         if self.global_rank == 1 and self.global_step == 0 and self.training:
             result = dataclasses.replace(result, finite=False)
         return result

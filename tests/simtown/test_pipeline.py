@@ -112,7 +112,7 @@ def test_devkit_loads_and_references_resolve(dataset: Path, nusc: NuScenes) -> N
     assert splits == {"train": ["scene-0000"], "val": ["scene-0001"]}
     meta = json.loads((dataset / "SIMTOWN.json").read_text())
     assert meta["seed"] == 0
-    assert meta["generator_version"] == "simtown-2"
+    assert meta["generator_version"] == "simtown-3"
 
 
 def test_occ3d_labels_match_the_real_format(dataset: Path, nusc: NuScenes) -> None:
@@ -201,8 +201,9 @@ def test_determinism_and_resume(
     frag = dataset / ".simtown" / "scenes" / "scene-0000.json"
     (resumed / ".simtown" / "scenes" / "scene-0000.json").write_bytes(frag.read_bytes())
     map_0 = nw.make_token(0, "scene-0000", "map")
+    lidarseg_0 = {r["filename"] for r in json.loads(frag.read_text())["tables"]["lidarseg"]}
     for rel, data in reference.items():
-        if "scene-0000" in rel or "-0000__" in rel or map_0 in rel:
+        if "scene-0000" in rel or "-0000__" in rel or map_0 in rel or rel in lidarseg_0:
             (resumed / rel).parent.mkdir(parents=True, exist_ok=True)
             (resumed / rel).write_bytes(data)
     _run(resumed)  # renders only scene-0001, then writes the tables

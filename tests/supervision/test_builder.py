@@ -163,3 +163,18 @@ def test_far_pixels_train_the_infinity_bin_only_with_far_depth_targets() -> None
     # and without free-space rays no negative lies beyond the wall
     targets = _build(off, _make_frame())
     assert (targets.queries[targets.occ == 0][:, 0] <= WALL_X_M + 1e-4).all()
+
+
+def test_max_range_keeps_queries_and_near_free_space_inside_the_square() -> None:
+    config = SupervisionConfig(offsets=(0,), n_queries=20_000, max_depth_m=60.0, max_range_m=30.0)
+    targets = _build(config, _make_frame())
+    q, occ = targets.queries, targets.occ
+    assert q.shape == (20_000, 4)
+    assert int(occ.sum()) == 10_000
+    assert bool((q[:, :2].abs() <= 30.0 + 1e-4).all())
+    # the sky's free-space rays (60 m long) still give negatives, up to the range
+    sky = q[(occ == 0) & (q[:, 0] > WALL_X_M)]
+    assert len(sky) > 0.3 * 10_000
+    assert sky[:, :2].abs().max().item() > 25.0
+    unlimited = _build(replace(config, max_range_m=None), _make_frame())
+    assert unlimited.queries[:, :2].abs().max().item() > 40.0

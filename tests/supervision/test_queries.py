@@ -132,14 +132,82 @@ def test_deterministic_for_a_seed() -> None:
     assert not torch.equal(a.queries, c.queries)
 
 
-def test_max_range_drops_far_points() -> None:
-    cloud, targets = _generate(max_range_m=15.0)
-    # Points 1 (|y| = 20) and 3 (|x| = 30) are gone; indices refer to the filtered cloud.
-    assert set(targets.point_index.tolist()) == {0, 1}
-    pos = targets.occ == 1
-    assert set(targets.sem[pos].tolist()) == {3, 14}
-    with pytest.raises(ValueError, match="no usable point"):
+def _in_square(queries: torch.Tensor, range_m: float) -> torch.Tensor:
+    return (queries[:, :2].abs() <= range_m).all(dim=1)
+
+
+@pytest.mark.parametrize("sampling", ["ray", "volume"])
+def test_max_range_drops_far_queries_as_rejection_sampling(sampling: str) -> None:
+    """Conditioned draws against the plain reference: draw without a range, reject far queries."""
+    cloud = _make_cloud()
+    # points 1 (|y| = 20) and 3 (|x| = 30) lie beyond 15 m; the near parts of their rays do not
+    ranged = generate_queries(
+        cloud, 200_000, DELTA_M, torch.Generator().manual_seed(1), 15.0, sampling
+    )
+    plain = generate_queries(
+        cloud, 400_000, DELTA_M, torch.Generator().manual_seed(2), None, sampling
+    )
+    assert ranged.num_queries == 200_000
+    assert ranged.occ.sum().item() == 100_000
+    assert bool(_in_square(ranged.queries, 15.0 + 1e-4).all())
+    # geometry: each query is eq. 3 / 4 of its point and r
+    head = slice(99_900, 100_100)
+    subset = QueryTargets(
+        ranged.queries[head],
+        ranged.occ[head],
+        ranged.sem[head],
+        None,
+        None,
+        ranged.point_index[head],
+        ranged.ray_r[head],
+    )
+    assert torch.allclose(_reference_queries(cloud, subset).float(), subset.queries, atol=1e-4)
+    kept = _in_square(plain.queries, 15.0)
+    for occupied in (0.0, 1.0):
+        mine = ranged.point_index[ranged.occ == occupied]
+        ref_rows = kept & (plain.occ == occupied)
+        ref = plain.point_index[ref_rows]
+        share = torch.bincount(mine, minlength=4).double() / mine.numel()
+        ref_share = torch.bincount(ref, minlength=4).double() / ref.numel()
+        assert torch.allclose(share, ref_share, atol=0.01), (occupied, share, ref_share)
+        for j in range(4):  # r within each point: same mean and spread as the rejected draw
+            r_mine = ranged.ray_r[ranged.occ == occupied][mine == j]
+            r_ref = plain.ray_r[ref_rows][ref == j]
+            if r_ref.numel() < 1000:
+                assert r_mine.numel() < 0.01 * mine.numel()
+                continue
+            assert abs(r_mine.mean().item() - r_ref.mean().item()) < 0.01
+            assert abs(r_mine.std().item() - r_ref.std().item()) < 0.01
+    negatives = ranged.point_index[ranged.occ == 0]
+    assert set(negatives.tolist()) == {0, 1, 2, 3}  # far points keep their near free space
+    assert set(ranged.point_index[ranged.occ == 1].tolist()) == {0, 2}
+    pos = ranged.occ == 1
+    assert set(ranged.sem[pos].tolist()) == {3, 14}
+    # the in-range share of point 1's ray (y from 0 to -20, cut at -15) is 0.75
+    r1 = ranged.ray_r[:100_000][negatives == 1]
+    assert r1.max().item() <= 0.75 + 1e-6
+    with pytest.raises(ValueError, match="no point's buffer"):
         generate_queries(cloud, 10, max_range_m=1.0)
+
+
+def test_free_space_queries_within_range() -> None:
+    from queryocc_pl.supervision.queries import free_space_queries
+
+    rays = PointCloud(
+        points_ego=torch.tensor([[100.0, 0.0, 2.0], [50.0, 60.0, 2.0], [-90.0, -90.0, 2.0]]),
+        origins_ego=torch.tensor([[0.0, 0.0, 1.8], [50.0, 0.0, 1.8], [0.0, 0.0, 1.8]]),
+        time_s=torch.zeros(3),
+        sem=torch.full((3,), -1),
+    )
+    q = free_space_queries(rays, 60_000, torch.Generator().manual_seed(0), max_range_m=40.0)
+    assert bool(_in_square(q, 40.0 + 1e-4).all())
+    # rejection reference: ray 1 (x = 50) never enters the square; rays 0 and 2 for r < 0.4, 4/9
+    plain = free_space_queries(rays, 200_000, torch.Generator().manual_seed(1))
+    plain = plain[_in_square(plain, 40.0)]
+    assert not bool(((q[:, 0] - 50.0).abs() < 1e-3).any())
+    for got in (q, plain):
+        on_x_axis = (got[:, 1].abs() < 1e-3).double().mean().item()
+        assert abs(on_x_axis - 0.4 / (0.4 + 4 / 9)) < 0.01
 
 
 def test_zero_length_rays_are_never_used() -> None:

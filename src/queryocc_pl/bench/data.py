@@ -48,7 +48,7 @@ STAGES: dict[str, tuple[Any, str]] = {
     "pseudo_read_vfm": (PseudoLabelCache, "read_vfm"),
     "draw": (builder, "draw_frame_pixels"),
     "lift": (builder, "_lift"),
-    "lidar_label": (builder, "_lidar_cloud"),
+    "lidar_label": (builder, "lidar_cloud"),
     "subsample": (builder, "subsample"),
     "queries": (builder, "generate_queries"),
     "queries_free_space": (builder, "free_space_queries"),

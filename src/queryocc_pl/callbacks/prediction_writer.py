@@ -4,7 +4,11 @@ returns (:class:`~queryocc_pl.model.lightning_module.OccupancyPrediction`).
 Into its folder (``output_dir``; default ``<trainer.log_dir>/predictions``) it writes, per sample:
 
 * ``<token>.npz``: the Occ3D submission file, key ``pred``, uint8 (200, 200, 16) Occ3D labels
-  (17 = free) indexed ``[x, y, z]``, as ``queryocc-eval --pred-dir`` reads it;
+  (17 = free) indexed ``[x, y, z]``, as ``queryocc-eval --pred-dir`` reads it; with the
+  lidar-segmentation keys in the batch (``data.init_args.lidarseg=true``) also ``lidarseg`` and
+  ``lidarseg_pseudo``, uint8 ``(p,)`` trained ids of the model and of the pseudo-labels at every
+  point of the keyframe's LIDAR_TOP sweep in file order (255 = none), as
+  ``queryocc-eval lidarseg`` reads them;
 * with ``pictures``: ``<token>_top.png`` (semantic top view) and ``<token>_cam.png`` (occupancy
   over the first camera), see :mod:`queryocc_pl.viz`;
 
@@ -38,10 +42,14 @@ log = logging.getLogger(__name__)
 DEFAULT_SUBDIR: Final[str] = "predictions"
 
 
-def write_prediction_file(path: Path, labels: UInt8[np.ndarray, "x y z"]) -> Path:
-    """Write one Occ3D submission file ``path`` (key ``pred``, uint8), atomically."""
+def write_prediction_file(
+    path: Path, labels: UInt8[np.ndarray, "x y z"], **per_point: np.ndarray
+) -> Path:
+    """Write one Occ3D submission file ``path`` (key ``pred``, uint8; ``per_point`` arrays, e.g.
+    ``lidarseg``, as further uint8 keys), atomically."""
+    arrays = {key: np.asarray(value, dtype=np.uint8) for key, value in per_point.items()}
     with atomic_path(path, suffix=".tmp.npz") as tmp:  # savez appends .npz to any other name
-        np.savez_compressed(tmp, pred=np.asarray(labels, dtype=np.uint8))
+        np.savez_compressed(tmp, pred=np.asarray(labels, dtype=np.uint8), **arrays)
     return path
 
 
@@ -92,8 +100,14 @@ class OccupancyPredictionWriter(BasePredictionWriter):
         if not prediction.tokens:
             return
         labels = prediction.labels.cpu().numpy()
-        for token, grid in zip(prediction.tokens, labels, strict=True):
-            write_prediction_file(self.folder / f"{token}.npz", grid)
+        for i, (token, grid) in enumerate(zip(prediction.tokens, labels, strict=True)):
+            per_point = {}
+            if prediction.lidarseg is not None and prediction.lidarseg_pseudo is not None:
+                per_point = {
+                    "lidarseg": prediction.lidarseg[i].numpy(),
+                    "lidarseg_pseudo": prediction.lidarseg_pseudo[i].numpy(),
+                }
+            write_prediction_file(self.folder / f"{token}.npz", grid, **per_point)
         self._tally.num_samples += len(prediction.tokens)
         if self.pictures:
             self._write_pictures(batch, prediction.tokens, labels)

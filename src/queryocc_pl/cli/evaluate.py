@@ -1,5 +1,9 @@
 """``queryocc-eval``: Occ3D-nuScenes mIoU and RayIoU of a folder of saved predictions.
 
+``queryocc-eval [occ3d] ARGS`` scores Occ3D grids (below); ``queryocc-eval lidarseg ARGS`` scores
+per-point lidar-segmentation predictions (``queryocc-eval lidarseg --help``,
+:mod:`queryocc_pl.cli.evaluate_lidarseg`).
+
 Inputs:
 
 * ``--pred-dir DIR``: one ``<sample_token>.npz`` per keyframe, key ``pred`` (or ``arr_0``, or
@@ -248,8 +252,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``queryocc-eval``; returns 0, or 2 with a one-line error on stderr."""
-    args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
-    configure_console_logging(args, argv)
+    console = argv is None  # run as the console command (logging configured from the flags)
+    words = sys.argv[1:] if argv is None else list(argv)
+    if words[:1] == ["lidarseg"]:
+        from queryocc_pl.cli.evaluate_lidarseg import main as lidarseg_main
+
+        return lidarseg_main(words[1:], console=console)
+    if words[:1] == ["occ3d"]:
+        words = words[1:]
+    args = build_parser().parse_args(words)
+    configure_console_logging(args, None if console else words)
     try:
         evaluate(args)
     except (EvaluationInputError, OSError, ValueError) as error:

@@ -8,13 +8,14 @@ commands on one ``--out``, e.g. a SLURM array with ``--shard auto``; the finishe
 unsharded run's, see :mod:`queryocc_pl.pseudolabels.runner`).
 
     queryocc-prep depth --provider lidar|metric3d ...
-    queryocc-prep semantics --provider lidarseg|grounded_sam ...
+    queryocc-prep semantics --provider lidarseg|grounded_sam|grounded_sam2 ...
     queryocc-prep vfm --provider dinov3 ...
     queryocc-prep import gaussianflowocc --depth-dir D --semantics-dir S ...
     queryocc-prep convert --cache DIR [--workers N] [--keep-raster]
     queryocc-prep frequencies --cache DIR [--source pseudo|lidar]
 
-Heavy packages (torch hub models, timm, GroundedSAM) are imported only by the chosen command.
+Heavy packages (torch hub models, timm, GroundedSAM, SAM 2) are imported only by the chosen
+command.
 Exit status: 0 on success, 2 with a one-line error on stderr (bad arguments, missing inputs, an
 ``--out`` folder that cannot be written).
 """
@@ -85,14 +86,31 @@ def build_parser() -> argparse.ArgumentParser:
     )
     m3d.add_argument("--device", default="auto", help="auto = cuda if available")
 
-    sem = sub.add_parser("semantics", help="semantic maps: nuScenes-lidarseg or GroundedSAM")
-    sem.add_argument("--provider", required=True, choices=["lidarseg", "grounded_sam"])
+    sem = sub.add_parser(
+        "semantics", help="semantic maps: nuScenes-lidarseg, GroundedSAM or GroundedSAM 2"
+    )
+    sem.add_argument(
+        "--provider", required=True, choices=["lidarseg", "grounded_sam", "grounded_sam2"]
+    )
     _add_dataset_arguments(sem)
-    gsam = sem.add_argument_group("--provider grounded_sam")
+    gsam = sem.add_argument_group("--provider grounded_sam and grounded_sam2")
     gsam.add_argument("--grounding-dino-config", help="GroundingDINO_SwinB_cfg.py")
     gsam.add_argument("--grounding-dino-weights", help="groundingdino_swinb_cogcoor.pth")
-    gsam.add_argument("--sam-weights", help="sam_vit_h_4b8939.pth")
-    gsam.add_argument("--sam-type", default="vit_h", help="vit_h | vit_l | vit_b")
+    gsam.add_argument("--sam-weights", help="grounded_sam: sam_vit_h_4b8939.pth")
+    gsam.add_argument("--sam-type", default="vit_h", help="grounded_sam: vit_h | vit_l | vit_b")
+    gsam.add_argument("--sam2-checkpoint", help="grounded_sam2: sam2.1_hiera_large.pt")
+    gsam.add_argument(
+        "--sam2-config",
+        default="configs/sam2.1/sam2.1_hiera_l.yaml",
+        help="grounded_sam2: the checkpoint's config name in the sam2 package",
+    )
+    gsam.add_argument(
+        "--sam2-override",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="grounded_sam2: a Hydra override of the SAM 2 config (repeatable)",
+    )
     gsam.add_argument("--device", default="auto", help="auto = cuda if available")
     sem.add_argument(
         "--min-range-m", type=float, default=1.0, help="lidarseg: drop ego-body returns"
@@ -208,6 +226,32 @@ def cmd_semantics(args: argparse.Namespace) -> dict[str, Any]:
             sel.nusc, sel.dataroot, args.scale, args.min_range_m
         )
         spec = ProductSpec("semantics", "lidarseg", LIDARSEG_VERSION, provider.parameters)
+    elif args.provider == "grounded_sam2":
+        from queryocc_pl.pseudolabels.grounded_sam2 import (
+            GROUNDED_SAM2_VERSION,
+            GroundedSam2Provider,
+            check_grounded_sam2,
+        )
+
+        # Check packages and files before the (slow) devkit load.
+        check_grounded_sam2(
+            args.grounding_dino_config,
+            args.grounding_dino_weights,
+            args.sam2_checkpoint,
+            args.sam2_config,
+        )
+        sel = _select(args)
+        provider = GroundedSam2Provider(
+            args.grounding_dino_config,
+            args.grounding_dino_weights,
+            args.sam2_checkpoint,
+            sel.dataroot,
+            sam2_config=args.sam2_config,
+            sam2_overrides=args.sam2_override,
+            scale=args.scale,
+            device=_device(args.device),
+        )
+        spec = ProductSpec("semantics", "grounded_sam2", GROUNDED_SAM2_VERSION, provider.parameters)
     else:
         from queryocc_pl.pseudolabels.grounded_sam import (
             GROUNDED_SAM_VERSION,

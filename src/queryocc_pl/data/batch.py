@@ -13,7 +13,8 @@ batch's ``bad_tokens``, and a batch of markers only becomes a :class:`SkippedBat
 evaluation steps record and otherwise ignore.
 
 Dimension names: ``b`` batch, ``n`` cameras, ``h w`` image pixels, ``hf wf`` feature-stride
-pixels, ``q`` queries, ``d`` VFM feature width, ``k`` RayIoU origins, ``x y z`` Occ3D voxels.
+pixels, ``q`` queries, ``d`` VFM feature width, ``k`` RayIoU origins, ``x y z`` Occ3D voxels,
+``lp`` the keyframe's lidar points of the lidar-segmentation evaluation.
 """
 
 from __future__ import annotations
@@ -42,9 +43,29 @@ _SAMPLE_SPEC: dict[str, tuple[torch.dtype, tuple[str, ...]]] = {
     "occ3d_semantics": (torch.uint8, ("200", "200", "16")),
     "mask_camera": (torch.bool, ("200", "200", "16")),
     "ray_origins": (torch.float64, ("k", "3")),  # float64 as SparseOcc, for ray-exact RayIoU
+    "render_rays": (torch.float32, ("rend", "8")),
+    "render_sem": (torch.int64, ("rend",)),
+    "render_vfm": (torch.float32, ("rend", "d")),
+    "render_vfm_mask": (torch.bool, ("rend",)),
+    "lidarseg_points": (torch.float32, ("lp", "3")),
+    "lidarseg_labels": (torch.int64, ("lp", "2")),  # ground truth, pseudo-labels
 }
-_OPTIONAL_KEYS = ("vfm", "vfm_mask", "occ3d_semantics", "mask_camera", "ray_origins")
-_EVAL_KEYS = ("occ3d_semantics", "mask_camera", "ray_origins")
+_LIDARSEG_KEYS = ("lidarseg_points", "lidarseg_labels")
+_RENDER_KEYS = ("render_rays", "render_sem")
+_OPTIONAL_KEYS = (
+    "vfm",
+    *_RENDER_KEYS,
+    "render_vfm",
+    "render_vfm_mask",
+    "vfm_mask",
+    "occ3d_semantics",
+    "mask_camera",
+    "ray_origins",
+    *_LIDARSEG_KEYS,
+)
+_EVAL_KEYS = ("occ3d_semantics", "mask_camera", "ray_origins", *_LIDARSEG_KEYS)
+#: keys whose size differs per sample: a batch holds them as lists of per-sample tensors
+_LIST_KEYS = ("ray_origins", *_LIDARSEG_KEYS)
 
 
 def _present_keys(record: Any) -> Iterator[tuple[str, Any]]:
@@ -85,6 +106,13 @@ def _check(key: str, value: Tensor, sizes: dict[str, int], leading: tuple[str, .
             )
 
 
+def _check_together(record: Any, keys: tuple[str, ...]) -> None:
+    """``keys`` are all present or all absent in ``record``."""
+    present = [getattr(record, key) is not None for key in keys]
+    if any(present) and not all(present):
+        raise ValueError(f"batch keys {', '.join(map(repr, keys))} must be given together")
+
+
 def _map_tensors(obj: Any, fn: Any) -> Any:
     """Apply ``fn`` to every tensor field (and tensors inside list fields) of a dataclass."""
     changes: dict[str, Any] = {}
@@ -114,6 +142,16 @@ class QueryOccSample:
         vfm, vfm_mask: ``(q, d)`` and ``(q,)`` distillation target and where it is valid.
         occ3d_semantics, mask_camera: ``(200, 200, 16)`` Occ3D GT (eval only).
         ray_origins: ``(k, 3)`` RayIoU origins in metres, ego t0 (eval only).
+        render_rays, render_sem: ``(r, 8)`` camera rays of the rendering supervision (origin xyz
+            m, unit direction xyz, time s, depth target m along the ray; 0 = none) and their
+            ``(r,)`` trained id (-1 none), :mod:`queryocc_pl.supervision.render_rays`.
+        render_vfm, render_vfm_mask: ``(r, d)`` and ``(r,)`` their VFM target and where valid.
+        lidarseg_points, lidarseg_labels: the lidar-segmentation evaluation (``lidarseg: true``
+            in the nuScenes datamodule): every point of the keyframe's LIDAR_TOP sweep in file
+            order, ``(lp, 3)`` metres in ego t0 (a non-finite point is 0, 0, 0 and not
+            evaluated), and ``(lp, 2)`` int64 trained ids: its nuScenes-lidarseg label (column 0)
+            and the pseudo-labels' id for it (column 1: projection into the keyframe's semantic
+            maps, as the lidar source labels points); -1 = not evaluated / none.
     """
 
     images: Tensor
@@ -126,11 +164,21 @@ class QueryOccSample:
     depth: Tensor
     dataset: str
     token: str
+    # distillation targets
     vfm: Tensor | None = None
     vfm_mask: Tensor | None = None
+    # evaluation: Occ3D mIoU and RayIoU
     occ3d_semantics: Tensor | None = None
     mask_camera: Tensor | None = None
     ray_origins: Tensor | None = None
+    # rendering supervision
+    render_rays: Tensor | None = None
+    render_sem: Tensor | None = None
+    render_vfm: Tensor | None = None
+    render_vfm_mask: Tensor | None = None
+    # evaluation: lidar segmentation
+    lidarseg_points: Tensor | None = None
+    lidarseg_labels: Tensor | None = None
 
     def __post_init__(self) -> None:
         sizes: dict[str, int] = {}
@@ -138,6 +186,9 @@ class QueryOccSample:
             _check(key, value, sizes)
         if (self.vfm is None) != (self.vfm_mask is None):
             raise ValueError("batch keys 'vfm' and 'vfm_mask' must be given together")
+        _check_together(self, _LIDARSEG_KEYS)
+        _check_together(self, _RENDER_KEYS)
+        _check_together(self, ("render_vfm", "render_vfm_mask"))
         for key in ("dataset", "token"):
             if not isinstance(getattr(self, key), str):
                 raise ValueError(
@@ -158,7 +209,8 @@ class QueryOccBatch:
 
     Cameras are padded to the batch's largest rig; ``camera_mask`` ``(b, n)`` marks real ones
     (padded cameras have zero images, identity extrinsics and intrinsics, zero depth targets).
-    ``ray_origins`` stays a list of ``(k_i, 3)`` tensors because ``k`` differs per sample.
+    ``ray_origins`` stays a list of ``(k_i, 3)`` tensors because ``k`` differs per sample, and
+    so do the ``lidarseg_*`` keys (a sweep's point count differs).
     ``bad_tokens`` lists the samples of this batch that could not be read and were dropped
     (evaluation with ``on_bad_sample: skip``; they are not among the ``b`` samples).
     """
@@ -183,20 +235,31 @@ class QueryOccBatch:
     occ3d_semantics: Tensor | None = None
     mask_camera: Tensor | None = None
     ray_origins: list[Tensor] | None = None
+    render_rays: Tensor | None = None
+    render_sem: Tensor | None = None
+    render_vfm: Tensor | None = None
+    render_vfm_mask: Tensor | None = None
+    lidarseg_points: list[Tensor] | None = None
+    lidarseg_labels: list[Tensor] | None = None
     bad_tokens: list[str] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         sizes: dict[str, int] = {}
+        per_sample: list[dict[str, int]] = []
         for key, value in _present_keys(self):
-            if key == "ray_origins":
+            if key in _LIST_KEYS:
                 if not isinstance(value, list) or len(value) != sizes["b"]:
                     raise ValueError(
-                        "batch key 'ray_origins': expected a list with one tensor per sample"
+                        f"batch key {key!r}: expected a list with one tensor per sample"
                     )
-                for origins in value:
-                    _check(key, origins, {})
+                per_sample = per_sample or [{} for _ in value]
+                for tensor, sample_sizes in zip(value, per_sample, strict=True):
+                    _check(key, tensor, sample_sizes)
                 continue
             _check(key, value, sizes, leading=("b",))
+        _check_together(self, _LIDARSEG_KEYS)
+        _check_together(self, _RENDER_KEYS)
+        _check_together(self, ("render_vfm", "render_vfm_mask"))
         if self.camera_mask.dtype != torch.bool or tuple(self.camera_mask.shape) != (
             sizes["b"],
             sizes["n"],
@@ -347,6 +410,7 @@ def collate_samples(
             ]
         )
 
+    render_fields = _collate_render_rays(samples)
     eval_fields: dict[str, Any] = {}
     for key in _EVAL_KEYS:
         present = [getattr(s, key) is not None for s in samples]
@@ -354,7 +418,7 @@ def collate_samples(
             raise ValueError(f"batch key {key!r}: present in some samples of the batch but not all")
         if all(present):
             values = [getattr(s, key) for s in samples]
-            eval_fields[key] = values if key == "ray_origins" else torch.stack(values)
+            eval_fields[key] = values if key in _LIST_KEYS else torch.stack(values)
 
     return QueryOccBatch(
         images=_pad_cameras([s.images for s in samples], n_max, 0.0),
@@ -371,5 +435,42 @@ def collate_samples(
         vfm=vfm,
         vfm_mask=vfm_mask,
         bad_tokens=bad_tokens,
+        **render_fields,
         **eval_fields,
     )
+
+
+def _collate_render_rays(samples: list[QueryOccSample]) -> dict[str, Tensor]:
+    """The stacked ``render_*`` keys (all samples or none; a sample without VFM targets gets
+    zeros and a false mask)."""
+    present = [s.render_rays is not None for s in samples]
+    if not any(present):
+        return {}
+    if not all(present):
+        raise ValueError(
+            "batch key 'render_rays': present in some samples of the batch but not all"
+        )
+    counts = {s.render_rays.shape[0] for s in samples if s.render_rays is not None}
+    if len(counts) > 1:
+        raise ValueError(
+            f"batch key 'render_rays': samples have different ray counts {sorted(counts)}"
+        )
+    fields = {
+        "render_rays": torch.stack([s.render_rays for s in samples]),  # type: ignore[misc]
+        "render_sem": torch.stack([s.render_sem for s in samples]),  # type: ignore[misc]
+    }
+    if any(s.render_vfm is not None for s in samples):
+        (r,) = counts
+        (width,) = {s.render_vfm.shape[1] for s in samples if s.render_vfm is not None}
+        fields["render_vfm"] = torch.stack(
+            [s.render_vfm if s.render_vfm is not None else torch.zeros(r, width) for s in samples]
+        )
+        fields["render_vfm_mask"] = torch.stack(
+            [
+                s.render_vfm_mask
+                if s.render_vfm_mask is not None
+                else torch.zeros(r, dtype=torch.bool)
+                for s in samples
+            ]
+        )
+    return fields

@@ -29,6 +29,7 @@ from queryocc_pl.pseudolabels.cache import PseudoLabelCache
 from queryocc_pl.supervision.builder import (
     FrameObservation,
     SupervisionConfig,
+    SupervisionTargets,
     build_supervision,
 )
 
@@ -140,6 +141,19 @@ def read_camera_image(path: Path, cam: Any, recorded: str, reduction: int = 1) -
                 size = f"about {stored_w}x{stored_h} ({size} at 1/{reduction})"
             raise ValueError(f"{path}: image is {size} but {recorded}")
     return image
+
+
+def render_fields(targets: SupervisionTargets) -> dict[str, Tensor | None]:
+    """The ``render_*`` sample keys of ``targets`` (none without render rays)."""
+    if targets.render is None:
+        return {}
+    render = targets.render
+    return {
+        "render_rays": render.rays,
+        "render_sem": render.sem,
+        "render_vfm": render.vfm,
+        "render_vfm_mask": render.vfm_mask,
+    }
 
 
 def sample_seed(seed: int, epoch: int, keyframe: int) -> int:
@@ -280,8 +294,9 @@ class KeyframeDataset(Dataset[QueryOccSample]):
         """Normalised, resized/cropped image ``(3, H, W)`` and its intrinsics ``(3, 3)``."""
         raise NotImplementedError
 
-    def _eval_fields(self, keyframe: int) -> dict[str, Tensor]:
-        """Evaluation keys of the sample (Occ3D GT, RayIoU origins); none by default."""
+    def _eval_fields(self, keyframe: int, current: FrameObservation) -> dict[str, Tensor]:
+        """Evaluation keys of the sample (Occ3D GT, RayIoU origins, lidar segmentation) from its
+        keyframe index and its frame (cameras and maps in ego t0); none by default."""
         return {}
 
     # ----------------------------------------------------------------------------- sample
@@ -386,7 +401,8 @@ class KeyframeDataset(Dataset[QueryOccSample]):
             depth=targets.depth,
             vfm=targets.vfm,
             vfm_mask=targets.vfm_mask,
+            **render_fields(targets),
             dataset=self.dataset_name,
             token=info.token,
-            **self._eval_fields(i),
+            **self._eval_fields(i, current),
         )

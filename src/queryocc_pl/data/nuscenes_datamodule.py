@@ -45,6 +45,12 @@ class NuScenesDataModule(KeyframeDataModule):
         version: ``v1.0-trainval``, ``v1.0-mini``, ``v1.0-simtown``...
         train_split, val_split, test_split: split names (see :func:`split_scenes`).
         occ3d_root: Occ3D ``gts`` folder (default ``<dataroot>/gts``).
+        lidarseg: also evaluate lidar segmentation (supplement "Lidar segmentation"): validation,
+            test and predict samples carry the keyframe's lidar points with their
+            nuScenes-lidarseg labels and pseudo-label ids; the module scores both
+            (``{stage}/lidarseg/*``, ``{stage}/lidarseg_pseudo/*``, ``test_metrics.json``'s
+            ``lidarseg``) and predict writes per-point ids for ``queryocc-eval lidarseg``. Needs
+            nuScenes-lidarseg in the dataroot (simtown writes it).
         dataset_name: provenance written into each sample.
         **kwargs: the shared arguments (image size, supervision — paper defaults if None —,
             pseudo-label cache, limits, ``on_bad_sample``, loader): see
@@ -59,6 +65,7 @@ class NuScenesDataModule(KeyframeDataModule):
         val_split: str = "val",
         test_split: str | None = None,
         occ3d_root: str | None = None,
+        lidarseg: bool = False,
         dataset_name: str = "nuscenes",
         **kwargs: Any,
     ) -> None:
@@ -67,6 +74,7 @@ class NuScenesDataModule(KeyframeDataModule):
         self.version = version
         self.splits = stage_table(train_split, val_split, test_split, test_split is not None)
         self.occ3d_root = occ3d_root
+        self.lidarseg = lidarseg
         self._nusc = None
 
     dataset_class = NuScenesDataset
@@ -80,6 +88,12 @@ class NuScenesDataModule(KeyframeDataModule):
             raise ValueError(
                 f"split {split!r} of {self.dataroot} ({self.version}) has no keyframes"
             )
+        if self.lidarseg and stage != "train" and index.lidarseg_train_ids is None:
+            raise ValueError(
+                f"data.init_args.lidarseg=true but {self.dataroot} ({self.version}) has no "
+                f"nuScenes-lidarseg: expected {self.dataroot / self.version / 'lidarseg.json'} "
+                "(with the lidarseg category.json) and lidarseg/<version>/*_lidarseg.bin"
+            )
         return index
 
     def _sample_config(self, role: str) -> NuScenesSampleConfig:
@@ -87,6 +101,7 @@ class NuScenesDataModule(KeyframeDataModule):
             **self._sample_options(self.dataroot, role),
             with_eval_targets=role in ("val", "test"),
             occ3d_root=self.occ3d_root,
+            with_lidarseg=self.lidarseg and role in ("val", "test", "predict"),
         )
 
     def setup(self, stage: str | None = None) -> None:

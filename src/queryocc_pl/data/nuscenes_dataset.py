@@ -10,25 +10,28 @@ origins of the scene.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 import torch
 from torch import Tensor
 
+from queryocc_pl.classes import UNKNOWN_TRAIN_ID
 from queryocc_pl.data.camera_info import CameraInfo
 from queryocc_pl.data.image_transform import ResizeCrop, normalise
 from queryocc_pl.data.keyframe_dataset import KeyframeDataset, SampleConfig, sensor_to_ego_t0
 from queryocc_pl.data.nuscenes_index import KeyframeInfo
+from queryocc_pl.lidarseg_labels import read_lidarseg_bin
 from queryocc_pl.occ3d import load_occ3d_labels, rayiou_origins_from_poses
-from queryocc_pl.supervision.builder import FrameObservation
+from queryocc_pl.supervision.builder import FrameObservation, lidar_cloud
 
 log = logging.getLogger(__name__)
 
 
-def read_nuscenes_lidar(path: Path) -> np.ndarray:
-    """``(p, 3)`` float32 points of a ``.pcd.bin`` (5 float32 per point) in the sensor frame.
+def read_nuscenes_sweep(path: Path) -> np.ndarray:
+    """``(p, 3)`` float32 points of a ``.pcd.bin`` (5 float32 per point) in the sensor frame,
+    every point in file order (non-finite ones included; nuScenes-lidarseg labels index them).
 
     Raises:
         FileNotFoundError: the file is missing.
@@ -43,8 +46,12 @@ def read_nuscenes_lidar(path: Path) -> np.ndarray:
             f"{path}: lidar file is {size_bytes} bytes; expected a positive multiple of 20 "
             "(5 float32 per point: x, y, z, intensity, ring) — empty or truncated"
         )
-    raw = np.fromfile(path, dtype=np.float32)
-    points = raw.reshape(-1, 5)[:, :3]
+    return np.fromfile(path, dtype=np.float32).reshape(-1, 5)[:, :3]
+
+
+def read_nuscenes_lidar(path: Path) -> np.ndarray:
+    """The finite points of :func:`read_nuscenes_sweep` (same errors)."""
+    points = read_nuscenes_sweep(path)
     return points[np.isfinite(points).all(axis=1)]
 
 
@@ -55,11 +62,14 @@ class NuScenesSampleConfig(SampleConfig):
     Attributes:
         with_eval_targets: add the Occ3D GT and the RayIoU origins (validation and test).
         occ3d_root: the Occ3D ``gts`` folder (default ``<dataroot>/gts``).
+        with_lidarseg: add the lidar-segmentation keys (``lidarseg_*``, see
+            :class:`~queryocc_pl.data.batch.QueryOccSample`); needs nuScenes-lidarseg.
         (the others: :class:`SampleConfig`)
     """
 
     with_eval_targets: bool = False
     occ3d_root: str | None = None
+    with_lidarseg: bool = False
 
 
 class NuScenesDataset(KeyframeDataset):
@@ -96,8 +106,45 @@ class NuScenesDataset(KeyframeDataset):
     def _reference_pose(self, info: KeyframeInfo) -> np.ndarray:
         return info.global_SE3_ego
 
-    def _eval_fields(self, keyframe: int) -> dict[str, Tensor]:
-        return self._eval_targets(keyframe) if self.config.with_eval_targets else {}
+    def _eval_fields(self, keyframe: int, current: FrameObservation) -> dict[str, Tensor]:
+        fields = self._eval_targets(keyframe) if self.config.with_eval_targets else {}
+        if self.config.with_lidarseg:
+            fields.update(self._lidarseg_fields(keyframe, current))
+        return fields
+
+    def _lidarseg_fields(self, i: int, current: FrameObservation) -> dict[str, Tensor]:
+        """The keyframe sweep's points in ego t0, their lidarseg labels as trained ids, and the
+        pseudo-labels' ids for them (:func:`~queryocc_pl.supervision.builder.lidar_cloud`: the
+        lidar source's projection into the keyframe's semantic maps; -1 without semantics)."""
+        info = self.index.keyframes[i]
+        table = self.index.lidarseg_train_ids
+        if table is None or info.lidarseg_filename is None:
+            raise ValueError(
+                f"sample {info.token}: no nuScenes-lidarseg labels for its LIDAR_TOP sweep "
+                f"(expected a lidarseg.json record in {self.root / self.index.version}); "
+                "lidarseg=true needs nuScenes-lidarseg in the dataroot"
+            )
+        raw = read_nuscenes_sweep(self.root / info.lidar_filename)
+        labels = torch.from_numpy(
+            table[read_lidarseg_bin(self.root / info.lidarseg_filename, len(raw))].astype(np.int64)
+        )
+        finite = torch.from_numpy(np.isfinite(raw).all(axis=1))
+        labels[~finite] = UNKNOWN_TRAIN_ID
+        ego_SE3_lidar = torch.from_numpy(info.ego_SE3_lidar).float()
+        points = torch.from_numpy(np.where(np.isfinite(raw), raw, 0.0)).float()
+        points = points @ ego_SE3_lidar[:3, :3].T + ego_SE3_lidar[:3, 3]
+        frame = replace(
+            current,
+            lidar_points=points,
+            lidar_origin=ego_SE3_lidar[:3, 3].clone(),
+            lidar_time_s=current.time_s,
+        )
+        config = replace(self.config.supervision, use_vfm=False)
+        pseudo = lidar_cloud(frame, config).sem.long() if config.use_semantics else None
+        if pseudo is None or pseudo.shape[0] != points.shape[0]:
+            pseudo = torch.full_like(labels, UNKNOWN_TRAIN_ID)
+        pseudo[~finite] = UNKNOWN_TRAIN_ID
+        return {"lidarseg_points": points, "lidarseg_labels": torch.stack([labels, pseudo], dim=1)}
 
     def _eval_targets(self, i: int) -> dict[str, Tensor]:
         info = self.index.keyframes[i]

@@ -16,6 +16,7 @@ import numpy as np
 
 from queryocc_pl.data.camera_info import CameraInfo, se3_from_translation_quaternion
 from queryocc_pl.data.sequences import step_in_sequence
+from queryocc_pl.lidarseg_labels import lidarseg_train_table
 
 NUSCENES_CAMERAS: Final[tuple[str, ...]] = (
     "CAM_FRONT",
@@ -51,6 +52,8 @@ class NuScenesIndex:
     version: str
     keyframes: list[KeyframeInfo] = field(default_factory=list)
     scenes: dict[str, list[int]] = field(default_factory=dict)  # scene name -> keyframe indices
+    #: ``(256,)`` lidarseg index -> trained id (-1 none) when the dataroot has nuScenes-lidarseg
+    lidarseg_train_ids: np.ndarray | None = None
 
     def neighbour(self, index: int, offset: int) -> int | None:
         """Index of the keyframe ``offset`` steps away in the same scene, or None."""
@@ -101,6 +104,8 @@ def build_nuscenes_index(
         )
     lidarseg = {rec["sample_data_token"]: rec["filename"] for rec in getattr(nusc, "lidarseg", [])}
     index = NuScenesIndex(dataroot=str(nusc.dataroot), version=str(nusc.version))
+    if lidarseg:
+        index.lidarseg_train_ids = lidarseg_train_table(nusc.lidarseg_idx2name_mapping)
     for name in scene_names:
         scene = by_name[name]
         token = scene["first_sample_token"]

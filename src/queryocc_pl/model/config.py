@@ -74,9 +74,12 @@ class LCSConfig:
         d_near_m, d_far_m, alpha, infinity_m: log-linear bin parameters (paper: 40, 100, 0.3, 180).
         d_max_m: last bin centre of the uniform layout.
         contraction: contract x, y (paper eq. 2) before splatting; off = linear map of
-            ``±range_m`` to the grid, farther points clamped to the border cells.
+            ``±range_m`` to the grid, farther points handled by ``out_of_range``.
         k_hr_m, beta: contraction parameters (paper: 40 m, 0.8).
         range_m: half extent covered by the grid when ``contraction`` is off.
+        out_of_range: points beyond the linear grid are ``clamp`` ed into its border cells (the
+            paper's long-range row without contraction) or ``drop`` ped (the original LSS and the
+            paper's short-range rows); the contracted grid has no such points.
         grid_size: BEV cells along x and along y (paper: 625 => 0.16 m cells inside ±40 m).
         z_range_m: points with ego z outside ``[lo, hi)`` are dropped before splatting.
         point_encoding: apply the learned point encoding P; off = LSS's raw ``p_d * eps``.
@@ -96,6 +99,7 @@ class LCSConfig:
     k_hr_m: float = 40.0
     beta: float = 0.8
     range_m: float = 40.0
+    out_of_range: Literal["clamp", "drop"] = "clamp"
     grid_size: int = 625
     z_range_m: tuple[float, float] = (-2.0, 8.0)
     point_encoding: bool = True
@@ -171,6 +175,10 @@ class NetworkConfig:
             raise ValueError(
                 f"network.lcs.depth_bins must be 'log_linear' or 'uniform', got "
                 f"{self.lcs.depth_bins!r}"
+            )
+        if self.lcs.out_of_range not in ("clamp", "drop"):
+            raise ValueError(
+                f"network.lcs.out_of_range must be 'clamp' or 'drop', got {self.lcs.out_of_range!r}"
             )
         if self.lcs.grid_size < 8:
             raise ValueError(f"network.lcs.grid_size must be >= 8, got {self.lcs.grid_size}")

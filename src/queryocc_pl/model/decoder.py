@@ -95,13 +95,17 @@ class QueryDecoder(nn.Module):
         return torch.cat([u, z, t], dim=-1)
 
     def forward(
-        self, bev: Float[Tensor, "b c x y"], queries: Float[Tensor, "b q 4"]
+        self,
+        bev: Float[Tensor, "b c x y"],
+        queries: Float[Tensor, "b q 4"],
+        with_features: bool = False,
     ) -> dict[str, Tensor]:
         """Decode all queries at once (see :meth:`QueryOccNetwork.decode` for chunking).
 
         Returns:
-            ``occ_logit`` (b, q), ``sem_logits`` (b, q, n_classes) and, if enabled, ``vfm``
-            (b, q, vfm_dim).
+            ``occ_logit`` (b, q), ``sem_logits`` (b, q, n_classes), if enabled ``vfm``
+            (b, q, vfm_dim) and, with ``with_features``, ``features`` (b, q, channels): the
+            hidden feature the heads read (rendered by :mod:`queryocc_pl.model.rendering`).
         """
         coords = self.query_code_inputs(queries.float())
         # Beyond the outermost cell centres the splat put everything into the border cell.
@@ -121,4 +125,6 @@ class QueryDecoder(nn.Module):
         out = {"occ_logit": self.occ_head(h).squeeze(-1), "sem_logits": self.sem_head(h)}
         if self.vfm_head is not None:
             out["vfm"] = self.vfm_head(h)
+        if with_features:
+            out["features"] = h
         return out

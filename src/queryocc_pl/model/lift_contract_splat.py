@@ -7,7 +7,8 @@ context feature ``eps``. Each pixel centre (``stride * (j + 0.5)`` px in the pin
 ego(t0) by ``ego_SE3_cam``, and carries either the point encoding ``P`` or LSS's raw
 ``p_d * eps``. Points of padded cameras or outside ``z_range_m`` are masked (bin centres are
 positive z-depths, so no lifted point lies behind its camera);
-x, y are contracted (or linearly mapped) onto the BEV grid and summed per cell
+x, y are contracted (or linearly mapped, farther points clamped to the border cells or dropped:
+``out_of_range``) onto the BEV grid and summed per cell
 (:mod:`queryocc_pl.model.splat`). Height is kept only through the point encoding (its ``z``
 input); the BEV itself is 2D.
 """
@@ -58,6 +59,7 @@ def grid_spec(config: LCSConfig) -> BEVGridSpec:
         k_hr_m=config.k_hr_m,
         beta=config.beta,
         range_m=config.range_m,
+        out_of_range=config.out_of_range,
     )
 
 

@@ -42,6 +42,12 @@ from queryocc_pl.classes import (
 from queryocc_pl.data.batch import QueryOccBatch, SkippedBatch
 from queryocc_pl.geometry import OCC3D_GRID
 from queryocc_pl.metrics import OccupancyIoU, RayIoU
+from queryocc_pl.metrics.lidarseg import (
+    LIDARSEG_KEYS,
+    LidarSegMetrics,
+    format_lidarseg,
+    ids_to_uint8,
+)
 from queryocc_pl.metrics.report import (
     build_metrics_report,
     format_report,
@@ -59,10 +65,15 @@ from queryocc_pl.metrics.threshold_sweep import (
 from queryocc_pl.model import config as network_config_module
 from queryocc_pl.model.config import NetworkConfig
 from queryocc_pl.model.network import QueryOccNetwork, SceneEncoding
+from queryocc_pl.model.rendering import RayRenderer, RenderingConfig
 from queryocc_pl.supervision import QueryOccLoss
-from queryocc_pl.supervision.losses import zero_with_graph
+from queryocc_pl.supervision.losses import LossOutput, combine_losses, zero_with_graph
+from queryocc_pl.supervision.rendering_loss import RenderingLoss
 
 log = logging.getLogger(__name__)
+
+#: ``QueryOccModule(supervision_mode=...)``: the losses a training step takes.
+SUPERVISION_MODES: Final[tuple[str, ...]] = ("query", "rendering", "query+rendering")
 
 # --- ops: weights_only checkpoint loading -------------------------------------------------------
 # The hyper-parameters saved in a checkpoint include the NetworkConfig dataclass tree; allowing
@@ -92,11 +103,16 @@ class OccupancyPrediction:
         labels: ``(b, 200, 200, 16)`` uint8 Occ3D labels (17 = free) of those samples, on the
             CPU, indexed ``[x, y, z]`` (:data:`queryocc_pl.geometry.OCC3D_GRID`).
         bad_tokens: samples of the batch that could not be read (no labels).
+        lidarseg, lidarseg_pseudo: with the lidar-segmentation keys in the batch, per sample the
+            ``(lp,)`` uint8 trained ids of the model and of the pseudo-labels at the keyframe
+            sweep's points, in file order (255 = none); else None.
     """
 
     tokens: list[str]
     labels: UInt8[Tensor, "b x y z"]
     bad_tokens: list[str] = field(default_factory=list)
+    lidarseg: list[Tensor] | None = None
+    lidarseg_pseudo: list[Tensor] | None = None
 
 
 @dataclass
@@ -107,10 +123,12 @@ class EvalTally:
         num_samples: samples evaluated (fed to the metrics) or, in predict, written.
         bad_tokens: samples left out because their files could not be read
             (``on_bad_sample: skip``; the collate lists them in ``bad_tokens``).
+        lidarseg_samples: samples scored by the lidar-segmentation metrics.
     """
 
     num_samples: int = 0
     bad_tokens: list[str] = field(default_factory=list)
+    lidarseg_samples: int = 0
 
 
 def gather_tallies(tally: EvalTally) -> EvalTally:
@@ -119,15 +137,16 @@ def gather_tallies(tally: EvalTally) -> EvalTally:
     One ``all_gather_object`` when ``torch.distributed`` runs more than one process, so a rank
     whose share was empty or all unreadable still takes part.
     """
-    local = (tally.num_samples, list(tally.bad_tokens))
+    local = (tally.num_samples, list(tally.bad_tokens), tally.lidarseg_samples)
     parts: list[Any] = [local]
     dist = torch.distributed
     if dist.is_available() and dist.is_initialized() and dist.get_world_size() > 1:
         parts = [None] * dist.get_world_size()
         dist.all_gather_object(parts, local)
     return EvalTally(
-        num_samples=sum(int(n) for n, _ in parts),
-        bad_tokens=sorted(t for _, tokens in parts for t in tokens),
+        num_samples=sum(int(n) for n, _, _ in parts),
+        bad_tokens=sorted(t for _, tokens, _ in parts for t in tokens),
+        lidarseg_samples=sum(int(n) for _, _, n in parts),
     )
 
 
@@ -160,6 +179,14 @@ class QueryOccModule(LightningModule):
         weight_decay: AdamW weight decay (paper 1e-4).
         warmup_steps: linear warm-up steps (paper 6k), then cosine decay to 0 at the last step.
         occ_threshold: occupancy probability above which a voxel is occupied.
+        supervision_mode: ``query`` (the paper's 4D query losses), ``rendering`` (the
+            supplement's image-space baseline: the decoder alpha-composited along the batch's
+            ``render_rays``, :mod:`queryocc_pl.model.rendering`, losses
+            :mod:`queryocc_pl.supervision.rendering_loss`) or ``query+rendering`` (both summed).
+            The depth-bin loss of the lift stays on in every mode. Rendering needs
+            ``data.init_args.supervision.render_rays > 0``.
+        rendering: ray sampling and the semantic MLP of the rendering modes (default
+            :class:`~queryocc_pl.model.rendering.RenderingConfig`).
         threshold_sweep: also score these thresholds at validation and test, in the same pass
             (``metrics.threshold_sweep``): logged as ``{stage}/threshold_<t>/<metric>`` and
             ``{stage}/best_threshold`` (highest RayIoU), printed as a table, and written into
@@ -188,6 +215,8 @@ class QueryOccModule(LightningModule):
         weight_decay: float = 1e-4,
         warmup_steps: int = 6000,
         occ_threshold: float = 0.5,
+        supervision_mode: Literal["query", "rendering", "query+rendering"] = "query",
+        rendering: RenderingConfig | None = None,
         threshold_sweep: list[float] | None = None,
         eval_protocol: Literal["self_supervised", "occ3d"] = "self_supervised",
         eval_chunk_size: int = 160_000,
@@ -201,6 +230,17 @@ class QueryOccModule(LightningModule):
         self.network_config = network if network is not None else NetworkConfig()
         self.network = QueryOccNetwork(self.network_config)
         self.loss = QueryOccLoss(lambda_occ, lambda_sem, lambda_vfm, lambda_depth, class_weights)
+        if supervision_mode not in SUPERVISION_MODES:
+            raise ValueError(
+                f"supervision_mode: expected one of {SUPERVISION_MODES}, got {supervision_mode!r}"
+            )
+        self.renderer = self.render_loss = None
+        if supervision_mode != "query":
+            render_config = rendering if rendering is not None else RenderingConfig()
+            self.renderer = RayRenderer(render_config, self.network_config.hidden_dim)
+            self.render_loss = RenderingLoss(
+                lambda_occ, lambda_sem, lambda_vfm, class_weights, render_config.far_m
+            )
         eval_classes = (
             list(SELF_SUPERVISED_EVAL_IDS) if eval_protocol == "self_supervised" else None
         )
@@ -209,6 +249,10 @@ class QueryOccModule(LightningModule):
         self.test_iou = OccupancyIoU(protocol=eval_protocol)
         self.test_rayiou = RayIoU(eval_classes=eval_classes)
         self.val_sweep = self.test_sweep = None
+        # lidar segmentation (scored when the batch carries lidarseg_* keys): the model's and the
+        # pseudo-labels' ids at the keyframe's lidar points
+        self.val_lidarseg, self.val_lidarseg_pseudo = LidarSegMetrics(), LidarSegMetrics()
+        self.test_lidarseg, self.test_lidarseg_pseudo = LidarSegMetrics(), LidarSegMetrics()
         if threshold_sweep:
             self.val_sweep = ThresholdSweep(threshold_sweep, eval_protocol, eval_classes)
             self.test_sweep = ThresholdSweep(threshold_sweep, eval_protocol, eval_classes)
@@ -254,23 +298,60 @@ class QueryOccModule(LightningModule):
         """``(b, 200, 200, 16)`` uint8 Occ3D labels (17 = free) from the voxel-centre queries."""
         return occupied_labels(*self.voxel_outputs(scene), self.hparams.occ_threshold)
 
+    @torch.no_grad()
+    def point_semantics(self, scene: SceneEncoding, points: list[Tensor]) -> list[Tensor]:
+        """The semantic argmax (trained ids, int64) of the decoder at each sample's ``(p_i, 3)``
+        points in ego t0, at t = 0 (occupancy is not asked: lidar points are surfaces)."""
+        p_max = max(p.shape[0] for p in points)
+        queries = torch.zeros(len(points), p_max, 4, device=scene.bev.device)
+        for i, p in enumerate(points):
+            queries[i, : p.shape[0], :3] = p.to(queries)
+        out = self.network.decode(scene, queries, chunk_size=self.hparams.eval_chunk_size)
+        ids = out["sem_logits"].argmax(dim=-1)
+        return [ids[i, : p.shape[0]] for i, p in enumerate(points)]
+
     # ------------------------------------------------------------------------------- training
-    def _loss(self, batch: QueryOccBatch, scene: SceneEncoding, outputs: dict[str, Tensor]):
-        return self.loss(
+    def _loss(self, batch: QueryOccBatch, scene: SceneEncoding) -> LossOutput:
+        """The supervision loss of ``supervision_mode``: the query losses on the batch's queries
+        (none in ``rendering``: an empty query set keeps every head on the graph) with the
+        depth-bin loss, plus the rendering losses of its rays."""
+        with_queries = self.hparams.supervision_mode != "rendering"
+        q = batch.queries.shape[1] if with_queries else 0
+        outputs = self.network.decode(scene, batch.queries[:, :q])
+        result = self.loss(
             outputs,
-            batch.occ,
-            batch.sem,
-            vfm=batch.vfm,
-            vfm_mask=batch.vfm_mask,
+            batch.occ[:, :q],
+            batch.sem[:, :q],
+            vfm=None if batch.vfm is None else batch.vfm[:, :q],
+            vfm_mask=None if batch.vfm_mask is None else batch.vfm_mask[:, :q],
             depth_logits=scene.depth_logits,
             depth_target_m=batch.depth,
             depth_bins_m=self.network.depth_bins_m,
             camera_mask=batch.camera_mask,
         )
+        if self.renderer is None or self.render_loss is None:
+            return result
+        if batch.render_rays is None:
+            raise ValueError(
+                f"supervision_mode={self.hparams.supervision_mode!r} renders the batch's rays, but "
+                "it has none: set data.init_args.supervision.render_rays to a positive count"
+            )
+        rendered = self.renderer(
+            lambda queries: self.network.decode(scene, queries, with_features=True),
+            batch.render_rays,
+        )
+        rendering = self.render_loss(
+            rendered,
+            batch.render_rays[..., 7],
+            batch.render_sem,
+            vfm=batch.render_vfm,
+            vfm_mask=batch.render_vfm_mask,
+        )
+        return combine_losses(result, rendering)
 
     def training_step(self, batch: QueryOccBatch, batch_idx: int) -> Tensor:
-        scene, outputs = self(batch)
-        result = self._loss(batch, scene, outputs)
+        scene = self.encode(batch)
+        result = self._loss(batch, scene)
         b = batch.batch_size
         finite = result.finite
         if self._trainer is not None and self.trainer.world_size > 1:
@@ -298,12 +379,8 @@ class QueryOccModule(LightningModule):
             # on_before_optimizer_step drops the gradients so that the optimiser skips the step
             # (no momentum, no weight decay)
             self._skip_optimizer_step = True
-            return zero_with_graph(
-                outputs.get("occ_logit"),
-                outputs.get("sem_logits"),
-                outputs.get("vfm"),
-                scene.depth_logits,
-            )
+            # an exact zero on every trainable parameter, whatever the mode's heads are
+            return zero_with_graph(*(p for p in self.parameters() if p.requires_grad))
         self._nonfinite_streak = 0
         self.log("train/loss", result.total.detach(), prog_bar=True, batch_size=b)
         for name, term in result.terms.items():
@@ -345,10 +422,12 @@ class QueryOccModule(LightningModule):
         tally.bad_tokens.extend(batch.bad_tokens)
         if isinstance(batch, SkippedBatch):
             return
-        scene, outputs = self(batch)
-        result = self._loss(batch, scene, outputs)
+        scene = self.encode(batch)
+        result = self._loss(batch, scene)
         if result.finite:
             getattr(self, f"{stage}_loss").update(result.total.detach(), batch.batch_size)
+        if batch.lidarseg_points is not None:
+            self._evaluate_lidarseg(batch, scene, stage)
         if not batch.has_eval_targets:
             return
         prob, labels = self.voxel_outputs(scene)
@@ -360,6 +439,33 @@ class QueryOccModule(LightningModule):
         if sweep is not None:
             sweep.update(prob, labels, gt, batch.mask_camera, batch.ray_origins)
         tally.num_samples += batch.batch_size
+
+    def _evaluate_lidarseg(self, batch: QueryOccBatch, scene: SceneEncoding, stage: str) -> None:
+        """Score the model and the pseudo-labels at the batch's lidar points."""
+        model_metric = getattr(self, f"{stage}_lidarseg")
+        pseudo_metric = getattr(self, f"{stage}_lidarseg_pseudo")
+        predictions = self.point_semantics(scene, batch.lidarseg_points)
+        for pred, labels in zip(predictions, batch.lidarseg_labels, strict=True):
+            model_metric.update(pred, labels[:, 0])
+            pseudo_metric.update(labels[:, 1], labels[:, 0])
+        self._tally(stage).lidarseg_samples += batch.batch_size
+
+    def _end_lidarseg(self, stage: str) -> dict[str, Any]:
+        """Compute, log (``{stage}/lidarseg/<key>``, ``{stage}/lidarseg_pseudo/<key>``), print
+        (rank 0, not in the sanity check) and reset the lidar-segmentation metrics; the report
+        entry ``{"model": scores, "pseudo_labels": scores}``."""
+        entry = {}
+        for source, suffix in (("model", ""), ("pseudo_labels", "_pseudo")):
+            metric = getattr(self, f"{stage}_lidarseg{suffix}")
+            scores = metric.compute()  # collective: every rank is here
+            metric.reset()
+            for key in LIDARSEG_KEYS:
+                if scores[key] is not None:
+                    self.log(f"{stage}/lidarseg{suffix}/{key}", scores[key])
+            entry[source] = scores
+        if self.trainer.is_global_zero and not self.trainer.sanity_checking:
+            print(f"{stage}: lidar segmentation (percent)\n{format_lidarseg(entry)}")
+        return entry
 
     def on_validation_epoch_start(self) -> None:
         self._reset_tally("val")  # an interrupted epoch may have left counts
@@ -410,6 +516,7 @@ class QueryOccModule(LightningModule):
         sample counts once.
         """
         tally = self._take_tally(stage)
+        lidarseg = self._end_lidarseg(stage) if tally.lidarseg_samples else None
         loss_metric = getattr(self, f"{stage}_loss")
         with warnings.catch_warnings():  # no finite loss anywhere: nan, not logged
             warnings.simplefilter("ignore")
@@ -436,6 +543,8 @@ class QueryOccModule(LightningModule):
         sweep = getattr(self, f"{stage}_sweep")
         if sweep is not None:
             report["threshold_sweep"] = self._end_sweep(sweep, stage)
+        if lidarseg is not None:
+            report["lidarseg"] = lidarseg
         return tally, report
 
     def _end_sweep(self, sweep: ThresholdSweep, stage: str) -> dict[str, Any]:
@@ -501,7 +610,17 @@ class QueryOccModule(LightningModule):
             return OccupancyPrediction(tokens=[], labels=empty, bad_tokens=bad_tokens)
         scene = self.encode(batch)
         labels = self.predict_voxels(scene).cpu()
-        return OccupancyPrediction(tokens=list(batch.token), labels=labels, bad_tokens=bad_tokens)
+        lidarseg = lidarseg_pseudo = None
+        if batch.lidarseg_points is not None and batch.lidarseg_labels is not None:
+            lidarseg = [ids_to_uint8(p) for p in self.point_semantics(scene, batch.lidarseg_points)]
+            lidarseg_pseudo = [ids_to_uint8(labels[:, 1]) for labels in batch.lidarseg_labels]
+        return OccupancyPrediction(
+            tokens=list(batch.token),
+            labels=labels,
+            bad_tokens=bad_tokens,
+            lidarseg=lidarseg,
+            lidarseg_pseudo=lidarseg_pseudo,
+        )
 
     # ------------------------------------------------------------------------------- checkpoints
     def on_before_optimizer_step(self, optimizer: torch.optim.Optimizer) -> None:

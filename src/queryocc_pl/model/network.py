@@ -83,9 +83,14 @@ class QueryOccNetwork(nn.Module):
         )
 
     def decode(
-        self, scene: SceneEncoding, queries: Float[Tensor, "b q 4"], chunk_size: int | None = None
+        self,
+        scene: SceneEncoding,
+        queries: Float[Tensor, "b q 4"],
+        chunk_size: int | None = None,
+        with_features: bool = False,
     ) -> dict[str, Tensor]:
-        """Stage D: ``occ_logit`` (b, q), ``sem_logits`` (b, q, 15), ``vfm`` (b, q, d) if enabled.
+        """Stage D: ``occ_logit`` (b, q), ``sem_logits`` (b, q, 15), ``vfm`` (b, q, d) if enabled,
+        and with ``with_features`` the decoder's hidden ``features`` (b, q, c).
 
         Args:
             scene: output of :meth:`encode_scene`.
@@ -98,10 +103,13 @@ class QueryOccNetwork(nn.Module):
                 f"queries: expected (b={scene.bev.shape[0]}, q, 4), got {tuple(queries.shape)}"
             )
         if chunk_size is None or queries.shape[1] <= chunk_size:
-            return self.decoder(scene.bev, queries)
+            return self.decoder(scene.bev, queries, with_features)
         if chunk_size < 1:
             raise ValueError(f"chunk_size must be positive, got {chunk_size}")
-        parts = [self.decoder(scene.bev, chunk) for chunk in queries.split(chunk_size, dim=1)]
+        parts = [
+            self.decoder(scene.bev, chunk, with_features)
+            for chunk in queries.split(chunk_size, dim=1)
+        ]
         return {key: torch.cat([part[key] for part in parts], dim=1) for key in parts[0]}
 
     def forward(

@@ -2,11 +2,18 @@
 
 Cell convention (shared by the splat, the BEV's dynamic convolutions and the query decoder):
 ego x, y in metres are mapped to unit coordinates ``u`` in [-1, 1] (contracted, paper eq. 2, or a
-linear map of ``±range_m`` with far points clamped to the border); the square [-1, 1]^2 is covered
+linear map of ``±range_m``); the square [-1, 1]^2 is covered
 by ``grid_size`` x ``grid_size`` equal cells, cell ``i`` spanning ``[-1 + 2i/n, -1 + 2(i+1)/n)`` with
 its centre at ``-1 + (2i + 1)/n``. That is exactly ``F.grid_sample(..., align_corners=False)``'s
 convention, so the decoder samples the BEV with ``align_corners=False``. BEV tensors are
 ``(b, c, x, y)``: ego x runs along dim -2 (grid_sample's "height"), ego y along dim -1.
+
+Points beyond the linear grid (``|x|`` or ``|y|`` outside ``[-range_m, range_m)``) are either
+clamped into the border cells (``out_of_range="clamp"``, the paper's long-range row without
+contraction: "far away features are mapped to the BEV boundary") or dropped (``"drop"``, the
+original LSS and the paper's short-range rows). The contraction maps every finite point strictly
+inside (-1, 1), so nothing is out of range there; height is not part of the grid (the lift drops
+points outside ``z_range_m`` before the splat either way).
 
 Splat (the LSS ``voxel_pooling`` sequence, without its Python-side bookkeeping):
 quantise (``cell_index``) -> mask (invalid points go to one extra "trash" row, so no boolean
@@ -27,6 +34,9 @@ from torch import Tensor
 
 from queryocc_pl.geometry import contract, contraction_scale
 
+#: what the splat does with points beyond a linear grid (``BEVGridSpec.out_of_range``)
+OUT_OF_RANGE: tuple[str, ...] = ("clamp", "drop")
+
 
 @dataclass(frozen=True)
 class BEVGridSpec:
@@ -37,6 +47,8 @@ class BEVGridSpec:
         contraction: use the paper's contraction; otherwise a linear map of ``±range_m``.
         k_hr_m, beta: contraction parameters.
         range_m: half extent of the linear map (contraction off).
+        out_of_range: ``clamp`` splats points beyond the grid into its border cells, ``drop``
+            leaves them out (:func:`splat_ranks`); only a linear grid has such points.
     """
 
     grid_size: int
@@ -44,6 +56,7 @@ class BEVGridSpec:
     k_hr_m: float = 40.0
     beta: float = 0.8
     range_m: float = 40.0
+    out_of_range: str = "clamp"
 
     def __post_init__(self) -> None:
         if self.grid_size < 1 or not self.range_m > 0:
@@ -51,12 +64,25 @@ class BEVGridSpec:
                 f"BEVGridSpec: need grid_size >= 1 and range_m > 0, got {self.grid_size}, "
                 f"{self.range_m}"
             )
+        if self.out_of_range not in OUT_OF_RANGE:
+            raise ValueError(
+                f"lcs.out_of_range must be one of {OUT_OF_RANGE}, got {self.out_of_range!r}"
+            )
 
     def to_unit(self, xy_m: Float[Tensor, "*batch"]) -> Float[Tensor, "*batch"]:
-        """Metres (elementwise, e.g. ``(..., 2)``) to unit grid coordinates in [-1, 1]."""
+        """Metres (elementwise, e.g. ``(..., 2)``) to unit grid coordinates in [-1, 1] (a linear
+        grid clamps farther coordinates to its border)."""
         if self.contraction:
             return contract(xy_m, self.k_hr_m, self.beta)
         return (xy_m / self.range_m).clamp(-1.0, 1.0)
+
+    def in_range(self, xy_m: Float[Tensor, "*batch"]) -> Bool[Tensor, "*batch"]:
+        """Elementwise: does the coordinate fall in a cell without clamping (``[-range_m,
+        range_m)`` of a linear grid, the cells' half-open convention; all finite ones when
+        contracted)?"""
+        if self.contraction:
+            return contract(xy_m, self.k_hr_m, self.beta).abs() < 1.0
+        return (xy_m >= -self.range_m) & (xy_m < self.range_m)
 
     def cell_index(self, u: Float[Tensor, "*batch"]) -> Int[Tensor, "*batch"]:
         """Cell index along one axis of unit coordinates; the border cells absorb ``|u| >= 1``."""
@@ -102,8 +128,11 @@ def splat_ranks(
 ) -> Int[Tensor, "b p"]:
     """Quantise, mask and rank: flat cell id ``batch * X * Y + ix * Y + iy`` of each point.
 
-    Invalid points get the trash rank ``b * X * Y``, one past the last cell.
+    Invalid points get the trash rank ``b * X * Y``, one past the last cell; so do points beyond
+    the grid with ``grid.out_of_range == "drop"`` (with ``clamp`` they go to the border cells).
     """
+    if grid.out_of_range == "drop":
+        valid = valid & grid.in_range(xy_m).all(dim=-1)
     u = grid.to_unit(xy_m)
     ix = grid.cell_index(u[..., 0])
     iy = grid.cell_index(u[..., 1])

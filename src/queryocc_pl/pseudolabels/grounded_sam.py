@@ -17,6 +17,10 @@ neither, and both would be unknown (255) for our 15 classes, so they are left ou
 Needs the ``groundingdino`` and ``segment_anything`` packages and three local files: the
 GroundingDINO config (``GroundingDINO_SwinB_cfg.py``) and weights (``groundingdino_swinb_cogcoor.pth``)
 and the SAM weights (``sam_vit_h_4b8939.pth``).
+
+The steps are methods of :class:`GroundedSamProvider` (:meth:`~GroundedSamProvider.detect`: boxes,
+scores and ids; :meth:`~GroundedSamProvider.segment`: one mask per box), so GroundedSAM 2
+(:mod:`queryocc_pl.pseudolabels.grounded_sam2`) replaces only the segmenter.
 """
 
 from __future__ import annotations
@@ -29,7 +33,7 @@ from typing import Any, Final
 import cv2
 import numpy as np
 import torch
-from jaxtyping import Bool, Float, Real, UInt8
+from jaxtyping import Bool, Float, Int, Real, UInt8
 
 from queryocc_pl.classes import GROUNDED_SAM_PROMPTS, TRAIN_CLASS_NAMES
 from queryocc_pl.pseudolabels.cache import UNKNOWN_SEMANTIC
@@ -91,10 +95,39 @@ def resolve_labels(
     return labels
 
 
-def _require_file(path: str | Path | None, what: str, hint: str) -> Path:
+def require_file(path: str | Path | None, what: str, hint: str) -> Path:
+    """``path`` as a :class:`Path` if it is a file, else a :class:`PrepError` with ``hint``."""
     if path is None or not Path(path).is_file():
         raise PrepError(f"{what} not found: {path!r}. {hint}")
     return Path(path)
+
+
+def check_grounding_dino_package(tool: str = "GroundedSAM") -> None:
+    """Raise a :class:`PrepError` saying how to install groundingdino when it is missing."""
+    if importlib.util.find_spec("groundingdino") is None:
+        raise PrepError(
+            f"{tool} needs the groundingdino package: "
+            "`pip install git+https://github.com/IDEA-Research/GroundingDINO.git`"
+        )
+
+
+def check_grounding_dino_files(
+    dino_config: str | Path | None, dino_weights: str | Path | None
+) -> tuple[Path, Path]:
+    """The GroundingDINO config and weights, or a :class:`PrepError` naming the flag."""
+    config = require_file(
+        dino_config,
+        "GroundingDINO config",
+        "Pass GroundingDINO_SwinB_cfg.py (groundingdino/config/ in the GroundingDINO repo) "
+        "with --grounding-dino-config FILE",
+    )
+    dino = require_file(
+        dino_weights,
+        "GroundingDINO weights",
+        "Download groundingdino_swinb_cogcoor.pth from https://huggingface.co/ShilongLiu/GroundingDINO "
+        "and pass it with --grounding-dino-weights FILE",
+    )
+    return config, dino
 
 
 def check_grounded_sam(
@@ -107,35 +140,27 @@ def check_grounded_sam(
     Raises:
         PrepError: naming the missing package (and how to install it) or file (and where from).
     """
-    if importlib.util.find_spec("groundingdino") is None:
-        raise PrepError(
-            "GroundedSAM needs the groundingdino package: "
-            "`pip install git+https://github.com/IDEA-Research/GroundingDINO.git`"
-        )
+    check_grounding_dino_package()
     if importlib.util.find_spec("segment_anything") is None:
         raise PrepError(
             "GroundedSAM needs the segment_anything package: "
             "`pip install git+https://github.com/facebookresearch/segment-anything.git`"
         )
-    config = _require_file(
-        dino_config,
-        "GroundingDINO config",
-        "Pass GroundingDINO_SwinB_cfg.py (groundingdino/config/ in the GroundingDINO repo) "
-        "with --grounding-dino-config FILE",
-    )
-    dino = _require_file(
-        dino_weights,
-        "GroundingDINO weights",
-        "Download groundingdino_swinb_cogcoor.pth from https://huggingface.co/ShilongLiu/GroundingDINO "
-        "and pass it with --grounding-dino-weights FILE",
-    )
-    sam = _require_file(
+    config, dino = check_grounding_dino_files(dino_config, dino_weights)
+    sam = require_file(
         sam_weights,
         "SAM weights",
         "Download sam_vit_h_4b8939.pth from https://dl.fbaipublicfiles.com/segment_anything/ "
         "and pass it with --sam-weights FILE",
     )
     return config, dino, sam
+
+
+def load_grounding_dino(config: Path, weights: Path, device: str) -> Any:
+    """The GroundingDINO model of ``config`` with ``weights`` (groundingdino's loader)."""
+    from groundingdino.util.inference import load_model
+
+    return load_model(str(config), str(weights), device=device)
 
 
 class GroundedSamProvider:
@@ -164,19 +189,30 @@ class GroundedSamProvider:
         config, dino, sam = check_grounded_sam(dino_config, dino_weights, sam_weights)
         if sam_type not in SAM_MODEL_TYPES:
             raise PrepError(f"unknown SAM type {sam_type!r}; expected one of {SAM_MODEL_TYPES}")
-        from groundingdino.util.inference import load_model
         from segment_anything import SamPredictor, sam_model_registry
 
-        self.dino = load_model(str(config), str(dino), device=device)
+        self._init_detector(config, dino, dataroot, scale, device, phrases)
         self.sam = SamPredictor(sam_model_registry[sam_type](checkpoint=str(sam)).to(device))
-        self.dataroot = Path(dataroot)
         self.sam_type = sam_type
-        self.scale = scale
-        self.device = device
+
+    def _init_detector(
+        self,
+        config: Path,
+        dino: Path,
+        dataroot: str | Path,
+        scale: float,
+        device: str,
+        phrases: Sequence[str] | None,
+    ) -> None:
+        """GroundingDINO, the prompt phrases and where the images are (shared with v2)."""
         self.phrases = [normalise_phrase(p) for p in (phrases or prompt_phrases())]
         unknown = [p for p in self.phrases if p not in PROMPT_TO_TRAIN_ID]
         if unknown:
             raise PrepError(f"prompt phrases outside the vocabulary: {unknown}")
+        self.dino = load_grounding_dino(config, dino, device)
+        self.dataroot = Path(dataroot)
+        self.scale = scale
+        self.device = device
 
     @property
     def parameters(self) -> dict[str, Any]:
@@ -189,7 +225,16 @@ class GroundedSamProvider:
         }
 
     @torch.no_grad()
-    def __call__(self, record: ImageRecord) -> UInt8[np.ndarray, "h w"]:
+    def detect(
+        self, record: ImageRecord
+    ) -> tuple[
+        UInt8[np.ndarray, "h w 3"],
+        Float[np.ndarray, "det 4"],
+        Float[np.ndarray, " det"],
+        Int[np.ndarray, " det"],
+    ]:
+        """The image (RGB) and GroundingDINO's detections of every prompt phrase: ``(k, 4)``
+        boxes ``x0, y0, x1, y1`` in pixels, ``(k,)`` scores (box logits) and trained ids."""
         from groundingdino.util import box_ops
         from groundingdino.util.inference import load_image, predict
 
@@ -210,16 +255,38 @@ class GroundedSamProvider:
                     boxes.append(box)
                     scores.append(float(logit))
                     ids.append(PROMPT_TO_TRAIN_ID[phrase])
-        out_hw = scaled_size(h, w, self.scale)
         if not boxes:
-            return np.full(out_hw, UNKNOWN_SEMANTIC, dtype=np.uint8)
+            return image_rgb, np.zeros((0, 4)), np.zeros(0), np.zeros(0, dtype=np.int64)
         boxes_xyxy = box_ops.box_cxcywh_to_xyxy(torch.stack(boxes)) * torch.tensor([w, h, w, h])
+        return (
+            image_rgb,
+            boxes_xyxy.double().numpy(),
+            np.array(scores, dtype=np.float64),
+            np.array(ids, dtype=np.int64),
+        )
+
+    @torch.no_grad()
+    def segment(
+        self, image_rgb: UInt8[np.ndarray, "h w 3"], boxes_xyxy: Float[np.ndarray, "det 4"]
+    ) -> Bool[np.ndarray, "det h w"]:
+        """SAM's mask of each box (pixels, ``x0, y0, x1, y1``) on the image."""
+        h, w = image_rgb.shape[:2]
         self.sam.set_image(image_rgb)
-        transformed = self.sam.transform.apply_boxes_torch(boxes_xyxy, (h, w)).to(self.device)
+        boxes = torch.as_tensor(boxes_xyxy, dtype=torch.float32)
+        transformed = self.sam.transform.apply_boxes_torch(boxes, (h, w)).to(self.device)
         masks, _, _ = self.sam.predict_torch(
             point_coords=None, point_labels=None, boxes=transformed, multimask_output=False
         )
-        labels = resolve_labels(masks[:, 0].cpu().numpy(), np.array(scores), np.array(ids))
+        return masks[:, 0].cpu().numpy().astype(bool)
+
+    def __call__(self, record: ImageRecord) -> UInt8[np.ndarray, "h w"]:
+        """The image's labels: detect, segment each box, resolve (the module's rule), resize."""
+        image_rgb, boxes_xyxy, scores, ids = self.detect(record)
+        h, w = image_rgb.shape[:2]
+        out_hw = scaled_size(h, w, self.scale)
+        if len(boxes_xyxy) == 0:
+            return np.full(out_hw, UNKNOWN_SEMANTIC, dtype=np.uint8)
+        labels = resolve_labels(self.segment(image_rgb, boxes_xyxy), scores, ids)
         if out_hw != (h, w):
             labels = cv2.resize(labels, (out_hw[1], out_hw[0]), interpolation=cv2.INTER_NEAREST)
         return labels

@@ -20,7 +20,7 @@ from typing import Any, Final
 import numpy as np
 from jaxtyping import UInt8
 
-from queryocc_pl.classes import LIDARSEG_TO_OCC3D, OCC3D_TO_TRAIN
+from queryocc_pl.lidarseg_labels import lidarseg_train_table, read_lidarseg_bin
 from queryocc_pl.pseudolabels.cache import UNKNOWN_SEMANTIC
 from queryocc_pl.pseudolabels.images import ImageRecord, PrepError, scaled_intrinsics, scaled_size
 from queryocc_pl.pseudolabels.lidar_depth import (
@@ -36,26 +36,16 @@ LIDARSEG_VERSION: Final[str] = "1"
 
 def lidarseg_lookup(idx2name: dict[int, str]) -> UInt8[np.ndarray, " 256"]:
     """``(256,)`` uint8 table: lidarseg index -> trained id (255 = unknown)."""
-    table = np.full(256, UNKNOWN_SEMANTIC, dtype=np.uint8)
-    for index, name in idx2name.items():
-        occ3d = LIDARSEG_TO_OCC3D.get(name)
-        train = OCC3D_TO_TRAIN[occ3d] if occ3d is not None else -1
-        if train >= 0:
-            table[int(index)] = train
-    return table
+    table = lidarseg_train_table(idx2name)
+    return np.where(table >= 0, table, UNKNOWN_SEMANTIC).astype(np.uint8)
 
 
 def read_lidarseg_labels(path: Path, num_points: int) -> UInt8[np.ndarray, " p"]:
     """``(p,)`` uint8 labels of one sweep; the count must match the sweep's points."""
-    if not path.is_file():
-        raise PrepError(
-            f"lidarseg labels are missing: {path} (install nuScenes-lidarseg into the dataroot: "
-            f"lidarseg/<version>/*.bin and its lidarseg.json in the version folder)"
-        )
-    labels = np.fromfile(path, dtype=np.uint8)
-    if labels.size != num_points:
-        raise PrepError(f"{path}: {labels.size} labels for {num_points} lidar points")
-    return labels
+    try:
+        return read_lidarseg_bin(path, num_points)
+    except (OSError, ValueError) as error:
+        raise PrepError(str(error)) from error
 
 
 class LidarsegSemanticsProvider:

@@ -11,6 +11,7 @@ one place is what makes mixed datasets behave identically.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
@@ -38,6 +39,7 @@ from queryocc_pl.supervision.image_sampling import (
     sample_nearest,
     semantic_ids,
 )
+from queryocc_pl.supervision.label_noise import PseudoLabelNoise
 from queryocc_pl.supervision.lidar_source import (
     DEFAULT_MIN_DEPTH_MARGIN_M,
     DEFAULT_NEIGHBOURHOOD_PX,
@@ -48,6 +50,7 @@ from queryocc_pl.supervision.pixel_draw import (
     normalised_coords,
     select_parts,
 )
+from queryocc_pl.supervision.render_rays import RenderRays, draw_render_rays
 from queryocc_pl.supervision.subsample import weighted_indices
 
 SupervisionSource = Literal["pseudo", "lidar", "union"]
@@ -68,7 +71,11 @@ class SupervisionConfig:
             ``dynamic_factor``) or ``voxel`` (uniform over 0.4 m voxels).
         n_queries: queries per sample (half free, half occupied).
         delta_m: length of the occupied buffer behind each point.
-        max_range_m: drop points beyond this |x|/|y| (the "short supervision range" ablation).
+        max_range_m: no query beyond this |x| or |y| (the paper's short-range LCS rows: "far
+            away queries are excluded"): negatives fall only on the part of each ray inside the
+            square, positives only on the part of each buffer inside it, so far points still
+            give their near free space; the count stays ``n_queries`` (free-space rays keep
+            their pixel share of the negatives). Depth targets are not affected.
         min_depth_margin_m, neighbourhood_px: the lidar min-depth filter.
         max_depth_m: the supervised range along a ray: pseudo depth beyond it (the sky, where a
             metric-depth model returns its far limit) is no surface.
@@ -87,6 +94,14 @@ class SupervisionConfig:
         use_vfm: take VFM features from the cache when it has them.
         depth_stride: input pixels per depth-target cell; must equal the network's
             ``encoder.feature_stride`` (16, or 8 for a denser frustum at small inputs).
+        render_rays: camera rays per sample for the rendering supervision
+            (``model.init_args.supervision_mode: rendering``), drawn from the pseudo points
+            (:mod:`.render_rays`); 0 = none (the query modes do not use them).
+        inverse_depth_noise_std: std (1/m) of Gaussian noise added to the pseudo depth's inverse
+            at load time (the supplement's pseudo-label noise ablation: 1e-3, 5e-3, 1e-2); 0 =
+            off. Queries and depth targets both see it (:mod:`.label_noise`).
+        label_flip_fraction: share of the known semantic pixels flipped at load time to another
+            trained class (the ablation: 0.05, 0.1, 0.2); 0 = off.
     """
 
     source: SupervisionSource = "pseudo"
@@ -107,8 +122,16 @@ class SupervisionConfig:
     use_semantics: bool = True
     use_vfm: bool = False
     depth_stride: int = 16
+    render_rays: int = 0
+    inverse_depth_noise_std: float = 0.0
+    label_flip_fraction: float = 0.0
 
     def __post_init__(self) -> None:
+        if self.render_rays < 0 or (self.render_rays and self.source == "lidar"):
+            raise ValueError(
+                f"supervision.render_rays={self.render_rays}: must be >= 0, and the rays are "
+                "camera pixels, drawn from pseudo points (source 'pseudo' or 'union')"
+            )
         if self.source not in ("pseudo", "lidar", "union"):
             raise ValueError(
                 f"supervision.source must be pseudo, lidar or union, got {self.source!r}"
@@ -123,6 +146,17 @@ class SupervisionConfig:
             raise ValueError(
                 f"supervision.depth_stride must be {' or '.join(map(str, FEATURE_STRIDES))} (the "
                 f"encoder's feature_stride), got {self.depth_stride}"
+            )
+        if self.max_range_m is not None and not self.max_range_m > 0:
+            raise ValueError(f"supervision.max_range_m must be > 0 or null, got {self.max_range_m}")
+        if not self.inverse_depth_noise_std >= 0:
+            raise ValueError(
+                "supervision.inverse_depth_noise_std must be >= 0 (1/m), got "
+                f"{self.inverse_depth_noise_std}"
+            )
+        if not 0 <= self.label_flip_fraction <= 1:
+            raise ValueError(
+                f"supervision.label_flip_fraction must be in [0, 1], got {self.label_flip_fraction}"
             )
 
     @property
@@ -178,6 +212,7 @@ class SupervisionTargets:
     vfm: Tensor | None
     vfm_mask: Tensor | None
     num_points: int
+    render: RenderRays | None = None  # with ``render_rays``
 
 
 #: reads only the depth maps of a frame
@@ -390,7 +425,9 @@ def _input_depth_targets(
     )
 
 
-def _lidar_cloud(frame: FrameObservation, config: SupervisionConfig) -> PointCloud:
+def lidar_cloud(frame: FrameObservation, config: SupervisionConfig) -> PointCloud:
+    """``frame``'s lidar points (``lidar_points``, ``lidar_origin``, ``lidar_time_s``) labelled by
+    projection into its cameras' semantic / VFM maps (as ``config`` uses them), or empty."""
     if frame.lidar_points is None or frame.lidar_points.shape[0] == 0:
         return PointCloud.empty()
     semantics = None
@@ -424,6 +461,31 @@ def _lidar_cloud(frame: FrameObservation, config: SupervisionConfig) -> PointClo
     )
 
 
+def _with_label_noise(
+    frames: list[FrameObservation], config: SupervisionConfig, generator: torch.Generator
+) -> list[FrameObservation]:
+    """``frames`` with ``config``'s pseudo-label noise on their depth and semantic maps, keyed by
+    the generator's seed (read, not drawn from: the pixels drawn are the noiseless ones)."""
+    if config.inverse_depth_noise_std <= 0 and config.label_flip_fraction <= 0:
+        return frames
+    noise = PseudoLabelNoise(
+        config.inverse_depth_noise_std, config.label_flip_fraction, generator.initial_seed()
+    )
+    noisy = []
+    for f, frame in enumerate(frames):
+        frame = copy.copy(frame)  # a shallow copy: the caller's frame keeps its maps
+        frame.depth_m = [
+            noise.depth(_as_pixel_map(f"FrameObservation.depth_m[{c}]", m), f, c)
+            for c, m in enumerate(frame.depth_m)
+        ]  # type: ignore[misc]
+        frame.semantics = [
+            noise.labels(_as_pixel_map(f"FrameObservation.semantics[{c}]", m), f, c)
+            for c, m in enumerate(frame.semantics)
+        ]  # type: ignore[misc]
+        noisy.append(frame)
+    return noisy
+
+
 def build_supervision(
     frames: list[FrameObservation],
     current: int,
@@ -446,7 +508,9 @@ def build_supervision(
     Raises:
         ValueError: when the window yields no supervision point at all.
     """
+    frames = _with_label_noise(frames, config, generator)
     per_frame: list[PointCloud] = []
+    pseudo_surfaces: list[PointCloud] = []  # the render rays' pixels
     free_rays: list[PointCloud] = []
     surface_px = far_px = 0.0
     lidar_depth: PointCloud | None = None
@@ -454,12 +518,13 @@ def build_supervision(
         if config.uses_pseudo:
             pseudo = pseudo_points(frame, config, generator)
             per_frame.append(pseudo.surface)
+            pseudo_surfaces.append(pseudo.surface)
             surface_px += pseudo.surface_px
             far_px += pseudo.far_px
             if len(pseudo.free):
                 free_rays.append(pseudo.free)
         if config.uses_lidar:
-            lidar = _lidar_cloud(frame, config)
+            lidar = lidar_cloud(frame, config)
             if f == current:
                 lidar_depth = lidar
             if len(lidar):
@@ -494,7 +559,11 @@ def build_supervision(
         if n_free > 0:
             queries = queries.clone()
             queries[:n_free] = free_space_queries(
-                PointCloud.concat(free_rays), n_free, generator, config.negative_sampling
+                PointCloud.concat(free_rays),
+                n_free,
+                generator,
+                config.negative_sampling,
+                config.max_range_m,
             )
     n_cams = input_ego_SE3_cam.shape[0]
     stride = config.depth_stride
@@ -509,7 +578,11 @@ def build_supervision(
     else:
         far = None if config.far_depth_targets else config.max_depth_m
         depth = _input_depth_targets(frames[current], input_intrinsics, input_hw, stride, far)
+    render = None
+    if config.render_rays:
+        render = draw_render_rays(PointCloud.concat(pseudo_surfaces), config.render_rays, generator)
     return SupervisionTargets(
+        render=render,
         queries=queries,
         occ=targets.occ,
         sem=targets.sem,

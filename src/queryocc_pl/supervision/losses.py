@@ -222,25 +222,39 @@ class QueryOccLoss(nn.Module):
                     ce_depth.detach(), sample_of_cell[valid], torch.ones_like(ce_depth), b
                 )
 
-        weighted = {name: self.lambdas[name] * terms[name] for name in TERMS}
-        stacked = torch.stack(list(weighted.values()))
-        finite = bool(torch.isfinite(stacked).all())  # one host sync for all terms
-        # Not finite: an empty slice's sum is an exact 0 with a grad_fn and zero gradients, even
-        # when the logits themselves are NaN (0 * NaN would be NaN).
         heads = [occ_logit, sem_logits, outputs.get("vfm"), depth_logits]
-        total = stacked.sum() if finite else sum(zero_with_graph(h) for h in heads if h is not None)
-        sample_total = sum(self.lambdas[name] * per_sample[name].detach() for name in TERMS)
-        return LossOutput(
-            total=total,
-            terms=weighted,
-            present=present,
-            per_sample=torch.as_tensor(sample_total).expand(b).clone(),
-            finite=finite,
-        )
+        return weighted_loss(terms, present, per_sample, self.lambdas, heads, b)
 
     def extra_repr(self) -> str:
         lambdas = ", ".join(f"lambda_{k}={v}" for k, v in self.lambdas.items())
         return f"{lambdas}, class_weights={self.class_weighting!r}"
+
+
+def weighted_loss(
+    terms: dict[str, Tensor],
+    present: dict[str, bool],
+    per_sample: dict[str, Tensor],
+    lambdas: dict[str, float],
+    heads: list[Tensor | None],
+    b: int,
+) -> LossOutput:
+    """The :class:`LossOutput` of unweighted ``terms`` (and their ``(b,)`` ``per_sample``
+    values) weighted by ``lambdas``; when a term is not finite, ``total`` is an exact zero on
+    every head of ``heads``."""
+    weighted = {name: lambdas[name] * terms[name] for name in lambdas}
+    stacked = torch.stack(list(weighted.values()))
+    finite = bool(torch.isfinite(stacked).all())  # one host sync for all terms
+    # Not finite: an empty slice's sum is an exact 0 with a grad_fn and zero gradients, even
+    # when the logits themselves are NaN (0 * NaN would be NaN).
+    total = stacked.sum() if finite else sum(zero_with_graph(h) for h in heads if h is not None)
+    sample_total = sum(lambdas[name] * per_sample[name].detach().float() for name in lambdas)
+    return LossOutput(
+        total=total,
+        terms=weighted,
+        present=present,
+        per_sample=torch.as_tensor(sample_total).expand(b).clone(),
+        finite=finite,
+    )
 
 
 def _require(outputs: dict[str, Tensor], key: str, why: str = "the loss needs it") -> Tensor:
@@ -262,3 +276,21 @@ def zero_with_graph(*heads: Tensor | None) -> Tensor:
     if not parts:
         raise ValueError("zero_with_graph: no tensor given")
     return torch.stack(parts).sum()
+
+
+def combine_losses(first: LossOutput, second: LossOutput) -> LossOutput:
+    """The sum of two losses of one batch (their terms side by side). Not finite when either is:
+    then ``total`` is an exact zero on both graphs (the finite one scaled by 0, the other is
+    already such a zero)."""
+    finite = first.finite and second.finite
+    if finite:
+        total = first.total + second.total
+    else:
+        total = sum(r.total if not r.finite else r.total * 0.0 for r in (first, second))
+    return LossOutput(
+        total=total,
+        terms={**first.terms, **second.terms},
+        present={**first.present, **second.present},
+        per_sample=first.per_sample + second.per_sample,
+        finite=finite,
+    )

@@ -15,6 +15,16 @@ Default ``delta`` = 0.2 m (the paper does not state it): half an Occ3D voxel (0.
 stay within the voxel the surface is in or its neighbour behind; thin structures (poles, sign
 boards) are rarely thicker. Configurable.
 
+Short range (``max_range_m``, the paper's short-range LCS rows: "far away queries (beyond 40 m
+range) are excluded"): no query lies outside the square ``|x|, |y| <= max_range_m`` of ego t0
+(the square the short-range grid covers linearly, and Occ3D's evaluated ±40 m). The queries are
+drawn from the same distribution as without the range, *conditioned* on lying inside it, and
+the count stays ``Q``: a negative picks a point with probability proportional to the in-range
+share of its ray (the probability mass of ``r`` on the segment inside the square, one interval as
+the square is convex) and ``r`` within that interval; a positive likewise within the in-range
+part of its buffer. A far point thus still gives the free space of its ray's near part, and a
+point whose ray never enters the square gives nothing (:func:`range_interval`).
+
 Randomness: one 62-bit integer per query gives both draws. Its top 24 bits ``k`` give
 ``r = (k + 0.5) / 2**24`` (exact in float32, so ``r`` is never 0 or 1: the open interval); the
 integer modulo the number of points picks the point (bias and dependence on ``k`` are of order
@@ -52,8 +62,8 @@ class QueryTargets:
         sem: ``(q,)`` int64 trained id of positives (-1 unknown), -1 for negatives.
         vfm: ``(q, d)`` float32 feature of positives, zeros elsewhere; ``None`` without VFM.
         vfm_mask: ``(q,)`` bool, positives whose point has a feature; ``None`` without VFM.
-        point_index: ``(q,)`` int64 index of the generating point in the (range-filtered) input
-            cloud, for tests and debugging.
+        point_index: ``(q,)`` int64 index of the generating point in the input cloud, for tests
+            and debugging.
         ray_r: ``(q,)`` float32 the sampled ``r``: ray fraction (negatives) or metres behind the
             point (positives).
     """
@@ -108,14 +118,89 @@ def _draw(
     return bits.remainder_(n_points), r
 
 
-def range_filter(cloud: PointCloud, max_range_m: float | None) -> PointCloud:
-    """Drop points whose ``|x|`` or ``|y|`` exceeds ``max_range_m`` (short-range ablation)."""
-    if max_range_m is None:
-        return cloud
+def range_interval(
+    start: Float[Tensor, "p 3"], step: Float[Tensor, "p 3"], max_range_m: float
+) -> tuple[Float[Tensor, " p"], Float[Tensor, " p"]]:
+    """``[lo, hi]`` (float64) of the ``s`` in [0, 1] with ``start + s * step`` inside the square
+    ``|x|, |y| <= max_range_m`` (slab clipping); empty where ``hi <= lo``."""
+    xy0, dxy = start[:, :2].double(), step[:, :2].double()
+    inside = xy0.abs() <= max_range_m
+    moving = dxy != 0
+    safe = torch.where(moving, dxy, torch.ones_like(dxy))
+    t1, t2 = (-max_range_m - xy0) / safe, (max_range_m - xy0) / safe
+    inf = torch.full_like(xy0, torch.inf)
+    lo = torch.where(moving, torch.minimum(t1, t2), torch.where(inside, -inf, inf))
+    hi = torch.where(moving, torch.maximum(t1, t2), torch.where(inside, inf, -inf))
+    return lo.amax(dim=1).clamp(0.0, 1.0), hi.amin(dim=1).clamp(0.0, 1.0)
+
+
+def _open_uniform(n: int, generator: torch.Generator | None) -> Float[Tensor, "p 2"]:
+    """``(n, 2)`` float64 uniforms in the open interval (0, 1)."""
+    bits = torch.randint(0, 2**53, (n, 2), generator=generator, dtype=torch.int64)
+    return (bits.double() + 0.5) * 2.0**-53
+
+
+def _cdf(r: Float[Tensor, " p"], sampling: NegativeSampling) -> Float[Tensor, " p"]:
+    """The distribution function of :func:`negative_fraction`'s ``r``: ``r`` or ``r^3``."""
+    if sampling == "ray":
+        return r
+    if sampling == "volume":
+        return r.pow(3)
+    raise ValueError(f"negative_sampling must be 'ray' or 'volume', got {sampling!r}")
+
+
+def _draw_in_range(
+    n: int,
+    lo: Float[Tensor, " p"],
+    hi: Float[Tensor, " p"],
+    cdf: NegativeSampling,
+    generator: torch.Generator | None,
+    what: str,
+) -> tuple[Int[Tensor, " q"], Float[Tensor, " q"]]:
+    """``n`` (point, ``s``) pairs: points with probability proportional to the mass of ``s`` in
+    ``[lo, hi]`` under ``cdf`` (``ray``: uniform; ``volume``: ``s^3``), ``s`` from that mass."""
+    f_lo = _cdf(lo, cdf)
+    mass = (_cdf(hi.maximum(lo), cdf) - f_lo).clamp_min(0.0)
+    cumulative = mass.cumsum(0)
+    total = float(cumulative[-1]) if len(cumulative) else 0.0
+    if not total > 0:
+        raise ValueError(f"max_range_m: no {what} lies within the range")
+    u = _open_uniform(n, generator)
+    pick = torch.searchsorted(cumulative, u[:, 0] * total, right=True).clamp_max(len(mass) - 1)
+    v = f_lo[pick] + u[:, 1] * mass[pick]
+    s = v if cdf == "ray" else v.pow(1.0 / 3.0)
+    s = torch.minimum(torch.maximum(s, lo[pick]), hi[pick])  # round-off
+    return pick, s.float()
+
+
+def _ranged_draws(
+    cloud: PointCloud,
+    ray: Float[Tensor, "p 3"],
+    usable: Bool[Tensor, " p"],
+    n_queries: int,
+    delta_m: float,
+    max_range_m: float,
+    negative_sampling: NegativeSampling,
+    generator: torch.Generator | None,
+) -> tuple[Int[Tensor, " q"], Float[Tensor, " q"]]:
+    """Point index and ``r`` of every query, conditioned on the query lying within range."""
     if not max_range_m > 0:
         raise ValueError(f"generate_queries: max_range_m must be > 0, got {max_range_m}")
-    xy = cloud.points_ego[:, :2].abs()
-    return cloud.select((xy <= max_range_m).all(dim=1))
+    n_neg = n_queries // 2
+    ray_cpu, usable_cpu = ray.cpu(), usable.cpu()
+    # negatives o + r (p - o), r in (0, 1); positives p + s delta (p - o) / |p - o|, s in (0, 1)
+    lo, hi = range_interval(cloud.origins_ego.cpu(), ray_cpu, max_range_m)
+    hi = torch.where(usable_cpu, hi, lo)
+    neg_index, neg_r = _draw_in_range(
+        n_neg, lo, hi, negative_sampling, generator, "point's ray (no negative)"
+    )
+    buffer = ray_cpu * (delta_m / ray_cpu.norm(dim=1).clamp_min(MIN_RAY_LENGTH_M)).unsqueeze(1)
+    lo, hi = range_interval(cloud.points_ego.cpu(), buffer, max_range_m)
+    hi = torch.where(usable_cpu, hi, lo)
+    pos_index, pos_s = _draw_in_range(
+        n_queries - n_neg, lo, hi, "ray", generator, "point's buffer (no positive)"
+    )
+    return torch.cat([neg_index, pos_index]), torch.cat([neg_r, pos_s * delta_m])
 
 
 def generate_queries(
@@ -133,36 +218,48 @@ def generate_queries(
         n_queries: total ``Q`` (``Q // 2`` negatives, the rest positives), >= 2.
         delta_m: length of the occupied buffer behind each point, metres.
         generator: CPU generator; the same seed gives the same queries.
-        max_range_m: if given, points with ``|x|`` or ``|y|`` beyond it are dropped first.
+        max_range_m: if given, no query has ``|x|`` or ``|y|`` beyond it: the queries are drawn
+            conditioned on lying within it (see the module), near parts of far rays included.
         negative_sampling: where on the ray negatives fall (:func:`negative_fraction`): ``ray``
             (the paper, r uniform) or ``volume`` (uniform in the volume the rays sweep).
 
     Raises:
         ValueError: on ``n_queries < 2``, ``delta_m <= 0``, or no usable point left (empty cloud,
-            all beyond range, or all at their own origin).
+            all at their own origin, or no ray / buffer within ``max_range_m``).
     """
     if n_queries < 2:
         raise ValueError(f"generate_queries: n_queries must be >= 2, got {n_queries}")
     if not delta_m > 0:
         raise ValueError(f"generate_queries: delta_m must be > 0, got {delta_m}")
-    cloud = range_filter(cloud, max_range_m)
     ray = cloud.points_ego - cloud.origins_ego
     length = ray.norm(dim=-1)
     usable = (length >= MIN_RAY_LENGTH_M).nonzero().squeeze(1)
     if usable.numel() == 0:
         raise ValueError(
-            f"generate_queries: no usable point in a cloud of {len(cloud)} (after max_range_m="
-            f"{max_range_m} and dropping points within {MIN_RAY_LENGTH_M} m of their origin)"
+            f"generate_queries: no usable point in a cloud of {len(cloud)} (all within "
+            f"{MIN_RAY_LENGTH_M} m of their origin)"
         )
     device = cloud.points_ego.device
     n_neg = n_queries // 2
-    pick, r = _draw(n_queries, usable.numel(), generator)
-    # Negatives: [:n_neg], positives: [n_neg:]; usually every point is usable.
-    point_index = pick if usable.numel() == len(cloud) else gather_rows(usable.cpu(), pick)
+    if max_range_m is None:
+        pick, r = _draw(n_queries, usable.numel(), generator)
+        # Negatives: [:n_neg], positives: [n_neg:]; usually every point is usable.
+        point_index = pick if usable.numel() == len(cloud) else gather_rows(usable.cpu(), pick)
+        r[:n_neg] = negative_fraction(r[:n_neg], negative_sampling)
+        r[n_neg:] *= delta_m
+    else:
+        point_index, r = _ranged_draws(
+            cloud,
+            ray,
+            length >= MIN_RAY_LENGTH_M,
+            n_queries,
+            delta_m,
+            max_range_m,
+            negative_sampling,
+            generator,
+        )
     point_index = point_index.to(device)
     r = r.to(device)
-    r[:n_neg] = negative_fraction(r[:n_neg], negative_sampling)
-    r[n_neg:] *= delta_m
     # Per point, packed so a query costs two 4-float gathers, the first straight into the output:
     # [p | t] and [p - o | 1 / ||p - o||].
     inv_length = length.clamp_min(MIN_RAY_LENGTH_M).reciprocal().unsqueeze(1)
@@ -210,22 +307,31 @@ def free_space_queries(
     n_queries: int,
     generator: torch.Generator | None = None,
     negative_sampling: NegativeSampling = "ray",
+    max_range_m: float | None = None,
 ) -> Float[Tensor, "q 4"]:
     """Negative (free) queries ``o + r (p - o)``, r in (0, 1), along rays that hit nothing.
 
     A pixel whose pseudo depth lies beyond the supervised range (the sky, where a metric-depth
     model returns its far limit) observed free space all along its ray but no surface; ``rays``
     holds such rays truncated at the range limit (``points_ego`` = the truncated end). They give
-    negatives only, never positives.
+    negatives only, never positives. With ``max_range_m``, only the in-range part of the rays
+    (as :func:`generate_queries`).
 
     Returns:
         ``(n_queries, 4)`` x, y, z (the cloud's frame) and t.
     """
     if len(rays) == 0:
         raise ValueError("free_space_queries: no free-space ray")
-    pick, r = _draw(n_queries, len(rays), generator)
+    if max_range_m is None:
+        pick, r = _draw(n_queries, len(rays), generator)
+        r = negative_fraction(r, negative_sampling)
+    else:
+        lo, hi = range_interval(
+            rays.origins_ego.cpu(), (rays.points_ego - rays.origins_ego).cpu(), max_range_m
+        )
+        pick, r = _draw_in_range(n_queries, lo, hi, negative_sampling, generator, "free-space ray")
     pick = pick.to(rays.points_ego.device)
-    r = negative_fraction(r.to(rays.points_ego.device), negative_sampling)
+    r = r.to(rays.points_ego.device)
     origins = gather_rows(rays.origins_ego, pick)
     ends = gather_rows(rays.points_ego, pick)
     xyz = origins + r.unsqueeze(1) * (ends - origins)

@@ -1,0 +1,15 @@
+# Supplement, Table "Pseudo-label noise" (tab:supmat:pseudo-label-noise)
+# row: depth 1e-2, semantics -
+# paper: RayIoU sem / dyn / occ: 20.8 / 19.4 / 41.5
+# changes: Gaussian noise of std 1e-2 1/m on the pseudo depth's inverse
+#   (supervision.inverse_depth_noise_std)
+# note: applied at load time to the pseudo-label cache (supervision/label_noise.py): per pixel,
+#   keyed by the sample's seed, so drawn anew each sample and epoch; a flip goes to one of the 14
+#   other trained classes uniformly, unknown (255) stays unknown; a perturbed inverse depth at or
+#   below 1e-4 1/m leaves the pixel without depth
+# run: queryocc-cli fit --config configs/queryocc.yaml \
+#        --config configs/ablations/noise-depth1e-2.yaml
+data:
+  init_args:
+    supervision:
+      inverse_depth_noise_std: 1.0e-2

@@ -1,0 +1,15 @@
+# Supplement, Table "Pseudo-label noise" (tab:supmat:pseudo-label-noise)
+# row: depth 5e-3, semantics -
+# paper: RayIoU sem / dyn / occ: 22.4 / 20.3 / 43.1
+# changes: Gaussian noise of std 5e-3 1/m on the pseudo depth's inverse
+#   (supervision.inverse_depth_noise_std)
+# note: applied at load time to the pseudo-label cache (supervision/label_noise.py): per pixel,
+#   keyed by the sample's seed, so drawn anew each sample and epoch; a flip goes to one of the 14
+#   other trained classes uniformly, unknown (255) stays unknown; a perturbed inverse depth at or
+#   below 1e-4 1/m leaves the pixel without depth
+# run: queryocc-cli fit --config configs/queryocc.yaml \
+#        --config configs/ablations/noise-depth5e-3.yaml
+data:
+  init_args:
+    supervision:
+      inverse_depth_noise_std: 5.0e-3

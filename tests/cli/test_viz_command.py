@@ -1,0 +1,111 @@
+"""``queryocc-viz`` with a config: frustums from the samples' calibration, the supervision the
+config's datamodule builds, the prediction of a checkpoint on the Occ3D grid and on a finer one
+at another time; and its argument checks."""
+
+from __future__ import annotations
+
+import base64
+import json
+import re
+from pathlib import Path
+
+import lightning
+import numpy as np
+import pytest
+import torch
+
+from queryocc_pl.cli.viz import main
+from queryocc_pl.cli.viz_inputs import fine_grid, select_keyframes
+from queryocc_pl.viz.scene_page import DRAWN_CLASSES
+
+DEMO = str(Path(__file__).parents[2] / "configs" / "demo.yaml")
+
+
+def _overrides(root: Path) -> list[str]:
+    args = [
+        f"data.init_args.dataroot={root}",
+        "data.init_args.prepare_simtown=null",
+        "data.init_args.supervision.n_queries=4096",
+        "data.init_args.supervision.points_per_frame=2000",
+    ]
+    return [a for pair in zip(["--set"] * len(args), args, strict=True) for a in pair]
+
+
+def _scene_data(html: Path) -> dict:
+    text = html.read_text()
+    match = re.search(r'<script type="application/json" id="queryocc-scene">(.*?)</script>', text)
+    assert match
+    return json.loads(match.group(1))
+
+
+@pytest.fixture(scope="module")
+def checkpoint(simtown_root: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A Lightning checkpoint of the demo config's (untrained) model."""
+    from queryocc_pl.cli.main import cli_main
+    from queryocc_pl.model.pretrained import skip_pretrained_weights
+
+    with skip_pretrained_weights():
+        module = cli_main([f"--config={DEMO}", "--trainer.logger=false"], run=False).model
+    path = tmp_path_factory.mktemp("ckpt") / "demo.ckpt"
+    torch.save(
+        {
+            "state_dict": module.state_dict(),
+            "hyper_parameters": dict(module.hparams),
+            "pytorch-lightning_version": lightning.__version__,
+        },
+        path,
+    )
+    return path
+
+
+def test_config_supervision_and_a_fine_field_at_another_time(
+    simtown_root: Path, checkpoint: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "scene.html"
+    argv = ["--config", DEMO, *_overrides(simtown_root), "--gt-root", str(simtown_root / "gts")]
+    argv += ["--ckpt", str(checkpoint), "--fine-factor", "2", "--time-s", "0.5"]
+    argv += ["--supervision", "--keyframes", "1", "--out", str(out)]
+    assert main(argv) == 0
+    assert "scene-0000, 1 keyframe(s), panels gt+pred+supervision" in capsys.readouterr().out
+    data = _scene_data(out)
+    assert len(data["frames"]) == 1
+    frame = data["frames"][0]["traces"]
+    # the prediction: the continuous field queried at 0.2 m voxels, at t = 0.5 s
+    assert data["grids"]["pred"] == {"lower": [-40.0, -40.0, -1.0], "size": 0.2,
+                                     "shape": [400, 400, 32]}  # fmt: skip
+    assert "prediction at t = 0.5 s, voxels 0.2 m" in data["frames"][0]["title"]
+    pred_faces = frame[len(DRAWN_CLASSES) + 2 : 2 * len(DRAWN_CLASSES) + 2]
+    assert {f["quads"]["grid"] for f in pred_faces} == {"pred"}
+    names = [t["name"] for t in data["traces"]]
+    # the frustums of the first panel: 6 cameras x 8 segments, 3 points per segment
+    frustums = frame[names.index("camera frustums")]
+    assert len(frustums["x"]) == 6 * 8 * 3
+    # the supervision panel: both kinds of queries, pseudo points (the demo's source), origins
+    sup = len(DRAWN_CLASSES) * 2 + 4
+    groups = [t["legendgroup"] for t in data["traces"][sup : sup + 5]]
+    assert groups == ["positives", "negatives", "pseudo_points", "lidar_points", "origins"]
+    positives, negatives, pseudo, lidar, origins = frame[sup : sup + 5]
+    assert positives["x"]["bdata"]
+    assert negatives["x"]["bdata"]
+    assert pseudo["x"]["bdata"]
+    assert lidar["x"]["bdata"] == ""  # the demo trains on pseudo points only
+    n_origins = len(base64.b64decode(origins["x"]["bdata"])) // 4  # float32
+    assert n_origins == 3 * 6  # the 6 cameras of each of the 3 frames (offsets -1, 0, 1)
+
+
+def test_argument_errors_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = ["--out", str(tmp_path / "x.html")]
+    for argv, message in [
+        (out, "nothing to show"),
+        (["--supervision", *out], "need --config"),
+        (["--gt-root", str(tmp_path), "--time-s", "1", *out], "need --ckpt"),
+        (["--config", str(tmp_path / "none.yaml"), "--supervision", *out], "none.yaml: file not"),
+    ]:
+        assert main(argv) == 2
+        assert message in capsys.readouterr().err
+    assert select_keyframes("1:", 3) == [1, 2]
+    assert select_keyframes("0,2", 3) == [0, 2]
+    with pytest.raises(ValueError, match=r"positions in 0\.\.2"):
+        select_keyframes("5", 3)
+    assert fine_grid(2).shape == (400, 400, 32)
+    assert np.isclose(fine_grid(2).voxel_size_m, 0.2)
