@@ -207,3 +207,20 @@ def test_query_mode_has_no_renderer_and_rendering_needs_rays(make_tiny_config, m
     )
     with pytest.raises(ValueError, match=r"supervision\.render_rays"):
         rendering._loss(without, rendering.encode(without))
+
+
+def test_rendering_mode_reads_semantics_through_its_mlp(make_tiny_config, make_rig) -> None:
+    """``rendering`` trains no semantic head: its 3D semantics are the MLP on point features."""
+    torch.manual_seed(1)
+    module = QueryOccModule(network=make_tiny_config(), supervision_mode="rendering").eval()
+    batch = _batch(make_rig, _rays(n=4))
+    scene = module.encode(batch)
+    queries = batch.queries[:, :20]
+    prob, ids = module.field_outputs(scene, queries)
+    out = module.network.decode(scene, queries, with_features=True)
+    torch.testing.assert_close(prob, torch.sigmoid(out["occ_logit"]))
+    assert torch.equal(ids, module.renderer.sem_mlp(out["features"]).argmax(dim=-1))
+    both = QueryOccModule(network=make_tiny_config(), supervision_mode="query+rendering").eval()
+    scene = both.encode(batch)
+    head = both.network.decode(scene, queries)["sem_logits"].argmax(dim=-1)
+    assert torch.equal(both.field_outputs(scene, queries)[1], head)  # the query-trained head

@@ -275,9 +275,9 @@ def predict_sample(
         return model.predict_voxels(scene)[0].cpu().numpy().astype(np.uint8)
     centres = grid.centres(device=device).reshape(-1, 3)
     queries = torch.cat([centres, torch.full_like(centres[:, :1], time_s)], dim=1)
-    out = model.network.decode(scene, queries[None], chunk_size=model.hparams.eval_chunk_size)
-    prob = torch.sigmoid(out["occ_logit"].float()).reshape(1, *grid.shape)
-    labels = model.train_to_occ3d[out["sem_logits"].argmax(dim=-1)].reshape(1, *grid.shape)
+    prob, ids = model.field_outputs(scene, queries[None])
+    prob = prob.reshape(1, *grid.shape)
+    labels = model.train_to_occ3d[ids].reshape(1, *grid.shape)
     occupied = occupied_labels(prob, labels, float(model.hparams.occ_threshold))
     return occupied[0].cpu().numpy().astype(np.uint8)
 

@@ -283,14 +283,31 @@ class QueryOccModule(LightningModule):
         return scene, self.network.decode(scene, batch.queries)
 
     @torch.no_grad()
+    def field_outputs(self, scene: SceneEncoding, queries: Tensor) -> tuple[Tensor, Tensor]:
+        """Occupancy probability (float32) and semantic argmax (trained ids, int64) at
+        ``(b, q, 4)`` queries, ``(b, q)`` each, decoded ``eval_chunk_size`` at a time.
+
+        Semantics come from the decoder's head, or in ``supervision_mode: rendering`` (which
+        trains no semantic head) from the rendering's semantic MLP applied to the decoder's
+        feature at each point, the same map it learns on rendered features."""
+        if self.hparams.supervision_mode != "rendering" or self.renderer is None:
+            out = self.network.decode(scene, queries, chunk_size=self.hparams.eval_chunk_size)
+            return torch.sigmoid(out["occ_logit"].float()), out["sem_logits"].argmax(dim=-1)
+        probs, ids = [], []
+        for chunk in queries.split(self.hparams.eval_chunk_size, dim=1):
+            out = self.network.decode(scene, chunk, with_features=True)
+            probs.append(torch.sigmoid(out["occ_logit"].float()))
+            ids.append(self.renderer.sem_mlp(out["features"]).argmax(dim=-1))
+        return torch.cat(probs, dim=1), torch.cat(ids, dim=1)
+
+    @torch.no_grad()
     def voxel_outputs(self, scene: SceneEncoding) -> tuple[Tensor, Tensor]:
         """Occupancy probability (float32) and the semantic argmax as Occ3D ids (uint8) at the
         voxel centres, both ``(b, 200, 200, 16)``."""
         b = scene.bev.shape[0]
         queries = self.voxel_queries.unsqueeze(0).expand(b, -1, -1)
-        out = self.network.decode(scene, queries, chunk_size=self.hparams.eval_chunk_size)
-        prob = torch.sigmoid(out["occ_logit"].float())
-        labels = self.train_to_occ3d[out["sem_logits"].argmax(dim=-1)]
+        prob, ids = self.field_outputs(scene, queries)
+        labels = self.train_to_occ3d[ids]
         return prob.reshape(b, *OCC3D_GRID.shape), labels.reshape(b, *OCC3D_GRID.shape)
 
     @torch.no_grad()
@@ -306,8 +323,7 @@ class QueryOccModule(LightningModule):
         queries = torch.zeros(len(points), p_max, 4, device=scene.bev.device)
         for i, p in enumerate(points):
             queries[i, : p.shape[0], :3] = p.to(queries)
-        out = self.network.decode(scene, queries, chunk_size=self.hparams.eval_chunk_size)
-        ids = out["sem_logits"].argmax(dim=-1)
+        ids = self.field_outputs(scene, queries)[1]
         return [ids[i, : p.shape[0]] for i, p in enumerate(points)]
 
     # ------------------------------------------------------------------------------- training
