@@ -54,6 +54,8 @@ def test_queryocc_bench() -> None:
     proc = _run("queryocc-bench", "queries", "--repeats", "two")
     _assert_handled_failure(proc, "argument --repeats: invalid int value: 'two'")
     assert proc.returncode == 2
+    proc = _run("queryocc-bench", "rayiou", "--samples", "0")
+    _assert_handled_failure(proc, "--samples must be >= 1, got 0")
 
 
 def test_queryocc_eval(tmp_path: Path) -> None:

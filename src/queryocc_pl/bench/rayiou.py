@@ -54,6 +54,9 @@ def make_scene(generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
+    for flag in ("samples", "origins"):
+        if getattr(args, flag) < 1:
+            raise ValueError(f"--{flag} must be >= 1, got {getattr(args, flag)}")
     if args.threads > 0:
         torch.set_num_threads(args.threads)
     device = torch.device(args.device)
