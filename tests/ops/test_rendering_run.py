@@ -28,6 +28,26 @@ def test_fast_dev_run_of_the_demo_config_exits_0(
     assert result.returncode == 0, tail(result)
 
 
+def test_rendering_under_two_process_ddp_exits_0(simtown_root: Path, tmp_path: Path) -> None:
+    """The paper's recipe runs DDP without ``find_unused_parameters``: in rendering mode the
+    decoder's semantic head answers no query, and it must still take part in every reduction
+    (an unused parameter would make the second step fail on every rank)."""
+    result = run_cli(
+        [
+            "fit",
+            "--config",
+            str(CONFIGS / "demo.yaml"),
+            "--model.init_args.supervision_mode=rendering",
+            "--trainer.fast_dev_run=2",
+            "--trainer.strategy=ddp",
+            "--trainer.devices=2",
+            *demo_overrides(simtown_root, tmp_path),
+        ]
+    )
+    assert result.returncode == 0, tail(result)
+    assert "max_steps=2` reached" in result.stderr + result.stdout
+
+
 def test_rendering_losses_are_logged(simtown_root: Path, tmp_path: Path) -> None:
     """Two logged steps of the rendering mode: its three terms, no query term."""
     result = run_cli(
