@@ -143,6 +143,14 @@ class QueryOccDataModule(LightningDataModule):
             )
         rank, world_size = self._rank_and_world_size()
         train = stage == "train"
+        if not train and len(dataset) < world_size:  # type: ignore[arg-type]
+            # a rank without a batch would skip the loop and leave the others waiting in the
+            # metrics' all-gather: fail on every rank alike instead of hanging
+            raise ValueError(
+                f"{type(self).__name__}: the {stage} set has {len(dataset)} sample(s) for "  # type: ignore[arg-type]
+                f"{world_size} processes; every rank needs at least one under DDP: evaluate "
+                "more samples (e.g. data.init_args.max_val_samples) or on fewer devices"
+            )
         sampler = EpochIndexSampler(
             len(dataset),  # type: ignore[arg-type]
             shuffle=shuffle,
