@@ -6,7 +6,9 @@ last improvement, and a run whose last validation did not improve never saves it
 This callback is a ``ModelCheckpoint`` that keeps no top-k files and writes only ``last.ckpt``:
 
 * every ``every_n_train_steps`` optimiser steps (and at the end of training), independent of
-  validation and of any monitor, so a kill at any moment loses at most N steps;
+  validation and of any monitor, so a kill at any moment loses at most N steps; when the last
+  step's validation ran after its write, the end of training writes it again, so the final
+  ``last.ckpt`` records the best checkpoint that validation kept;
 * atomically when the trainer's checkpoint IO is :class:`~queryocc_pl.callbacks.AtomicCheckpointIO`
   (the shipped configs set it): a kill during the write leaves the previous ``last.ckpt``.
 
@@ -42,18 +44,27 @@ class LastCheckpoint(ModelCheckpoint):
             save_on_train_epoch_end=False,
             enable_version_counter=False,
         )
+        self._stale_step: int | None = None  # a step written, then validated
 
     @property
     def state_key(self) -> str:
         return self._generate_state_key(every_n_train_steps=self._every_n_train_steps, last=True)
 
     def on_validation_end(self, trainer: Trainer, pl_module: LightningModule) -> None:
-        """Nothing: writes depend on the step count only."""
+        """Nothing is written: writes depend on the step count only. A validation right after a
+        write (the same step) changes the other callbacks' states (a new best, the old one
+        deleted) after ``last.ckpt`` saved them, so the end of training writes it again."""
+        if not trainer.sanity_checking and trainer.global_step == self._last_global_step_saved:
+            self._stale_step = trainer.global_step
 
     def on_train_epoch_end(self, trainer: Trainer, pl_module: LightningModule) -> None:
         """Nothing: writes depend on the step count only."""
 
     def on_train_end(self, trainer: Trainer, pl_module: LightningModule) -> None:
-        """The final weights, unless the last step was just written."""
-        if not self._should_skip_saving_checkpoint(trainer):
+        """The final weights, unless the last step was just written and no validation followed."""
+        step = trainer.global_step
+        rewrite = self._stale_step == step == self._last_global_step_saved
+        if (rewrite and not trainer.fast_dev_run) or not self._should_skip_saving_checkpoint(
+            trainer
+        ):
             self._save_last_checkpoint(trainer, self._monitor_candidates(trainer))

@@ -8,13 +8,16 @@ next ``version_<n>``), so Lightning's own ``ckpt_path="last"`` looks into a new,
 :func:`find_last_checkpoint` looks at every run of the config's output folder instead (and at the
 ``dirpath`` of every configured ``ModelCheckpoint``) and returns the newest ``last*.ckpt`` with the
 logger version that wrote it, so the resumed run continues in the same folder and, under wandb,
-the same run id. :func:`best_checkpoint` reads which checkpoint a run's ``ModelCheckpoint`` kept
-as best from its newest ``last.ckpt``, so ``test --ckpt_path best`` works in a new process too.
+the same run id. :func:`best_checkpoint` finds which checkpoint a run's ``ModelCheckpoint`` kept
+as best (from its newest ``last.ckpt`` and the checkpoints beside it), so ``test --ckpt_path best``
+works in a new process too.
 """
 
 from __future__ import annotations
 
 import contextlib
+import math
+import pickle
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -128,21 +131,71 @@ def version_of_checkpoint(path: Path, folders: RunFolders) -> str | None:
     return None
 
 
-def best_checkpoint(last: Path) -> Path | None:
-    """The best checkpoint recorded in ``last`` by a monitoring ``ModelCheckpoint``.
+def _monitor_states(path: Path) -> dict[str, dict[str, Any]]:
+    """The monitoring ``ModelCheckpoint`` states saved in checkpoint ``path``, by state key."""
+    checkpoint = torch.load(path, map_location="cpu", mmap=True, weights_only=True)
+    return {
+        key: state
+        for key, state in (checkpoint.get("callbacks") or {}).items()
+        if isinstance(state, dict) and state.get("monitor")
+    }
 
-    The callback state saved in ``last`` names ``best_model_path``; a path that no longer
-    exists (a moved run folder) is looked up by name beside ``last``. None when no monitored
-    best was saved (no validation ran).
+
+def best_checkpoint(last: Path) -> Path | None:
+    """The best checkpoint of the run whose newest ``last.ckpt`` is ``last``.
+
+    A monitoring ``ModelCheckpoint``'s state names ``best_model_path`` and its score; a path that
+    no longer exists (a moved run folder) is looked up by name beside ``last``. ``last`` is
+    written at a step's end, before that step's validation, so its record can be one validation
+    old: the best it names may since have been replaced (and deleted, with ``save_top_k: 1``) by
+    a better one, which recorded itself when it was written. So every checkpoint beside ``last``
+    (and beside the recorded best) that records itself as best of the same callback is a
+    candidate too, and the best score wins (ties: the later one). None when no monitored best
+    was saved (no validation ran).
     """
-    checkpoint = torch.load(last, map_location="cpu", mmap=True, weights_only=True)
-    for state in (checkpoint.get("callbacks") or {}).values():
-        if not isinstance(state, dict) or not state.get("monitor"):
-            continue
+    states = _monitor_states(last)
+    candidates: list[tuple[float, int, Path]] = []
+    modes: dict[str, str] = {}
+    folders = {last.parent}
+    for key, state in states.items():
         recorded = state.get("best_model_path")
         if not recorded:
             continue
+        modes[key] = _mode_of(key)
+        folders.add(Path(recorded).parent)
         for candidate in (Path(recorded), last.parent / Path(recorded).name):
             if candidate.is_file():
-                return candidate
-    return None
+                candidates.append((_score(state, modes[key]), -1, candidate))
+                break
+    if not modes:
+        return None
+    for folder in sorted(folders):
+        for path in sorted(folder.glob("*.ckpt")) if folder.is_dir() else []:
+            if path == last:
+                continue
+            try:
+                others = _monitor_states(path)
+            except (OSError, RuntimeError, EOFError, ValueError, pickle.UnpicklingError):
+                continue  # an unreadable file is no candidate
+            for key, mode in modes.items():
+                state = others.get(key)
+                if state and Path(str(state.get("best_model_path", ""))).name == path.name:
+                    candidates.append((_score(state, mode), path.stat().st_mtime_ns, path))
+    if not candidates:
+        return None
+    return max(candidates, key=lambda c: (c[0], c[1]))[2]
+
+
+def _mode_of(state_key: str) -> str:
+    """``max`` or ``min``: Lightning keeps a ``ModelCheckpoint``'s mode in its state key only
+    (``ModelCheckpoint{'monitor': ..., 'mode': 'max', ...}``); ``min`` is its default."""
+    return "max" if "'mode': 'max'" in state_key else "min"
+
+
+def _score(state: dict[str, Any], mode: str) -> float:
+    """A recorded ``best_model_score`` as a value to maximise (``mode: min`` negated)."""
+    raw = state.get("best_model_score")
+    score = float(raw) if raw is not None else float("nan")
+    if math.isnan(score):  # never the best
+        return float("-inf")
+    return score if mode == "max" else -score
