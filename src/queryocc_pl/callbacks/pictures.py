@@ -31,6 +31,7 @@ from lightning.pytorch import Callback, LightningModule, Trainer
 from lightning.pytorch.loggers import TensorBoardLogger, WandbLogger
 
 from queryocc_pl.data.batch import QueryOccBatch
+from queryocc_pl.model.network import SceneEncoding
 from queryocc_pl.viz import (
     pca_picture,
     query_targets_top_view,
@@ -103,16 +104,8 @@ class OccupancyPictures(Callback):
     def setup(self, trainer: Trainer, pl_module: LightningModule, stage: str) -> None:
         self._png_dir = picture_root(trainer)  # every rank joins this broadcast
 
-    @torch.no_grad()
     def _draw(self, pl_module: LightningModule, batch: QueryOccBatch, with_gt: bool) -> np.ndarray:
-        was_training = pl_module.training
-        pl_module.eval()
-        try:
-            first = _first_sample(batch)
-            scene = pl_module.encode(first)
-            pred = pl_module.predict_voxels(scene)[0].cpu().numpy()
-        finally:
-            pl_module.train(was_training)
+        first, scene, pred = predict_first_sample(pl_module, batch)
         if with_gt:
             target = semantic_top_view(
                 first.occ3d_semantics[0].cpu().numpy(), first.mask_camera[0].cpu().numpy()
@@ -166,6 +159,24 @@ class OccupancyPictures(Callback):
         ):
             return
         self._emit(trainer, "pictures/val", self._draw(pl_module, batch, with_gt=True))
+
+
+@torch.no_grad()
+def predict_first_sample(
+    pl_module: LightningModule, batch: QueryOccBatch
+) -> tuple[QueryOccBatch, SceneEncoding, np.ndarray]:
+    """The batch's first sample, its scene encoding and its predicted ``(200, 200, 16)`` Occ3D
+    labels, computed in eval mode under ``no_grad`` with the training mode restored (what the
+    picture and 3D callbacks show, without changing the training)."""
+    was_training = pl_module.training
+    pl_module.eval()
+    try:
+        first = _first_sample(batch)
+        scene = pl_module.encode(first)
+        pred = pl_module.predict_voxels(scene)[0].cpu().numpy()
+    finally:
+        pl_module.train(was_training)
+    return first, scene, pred
 
 
 def _first_sample(batch: QueryOccBatch) -> QueryOccBatch:

@@ -20,14 +20,12 @@ import logging
 from typing import Any, Final
 
 import numpy as np
-import torch
 from jaxtyping import Bool, Float32, UInt8
 from lightning.pytorch import Callback, LightningModule, Trainer
 from lightning.pytorch.loggers import WandbLogger
 
-from queryocc_pl.callbacks.pictures import _first_sample
+from queryocc_pl.callbacks.pictures import predict_first_sample
 from queryocc_pl.classes import OCC3D_CLASS_NAMES, OCC3D_FREE_ID
-from queryocc_pl.data.batch import QueryOccBatch
 from queryocc_pl.geometry.voxel_grid import OCC3D_GRID
 from queryocc_pl.viz.palette import OCC3D_PALETTE
 from queryocc_pl.viz.rig_view import ego_box_corners
@@ -95,21 +93,6 @@ class VolumeObject3D(Callback):
         if not trainer.sanity_checking:
             self._validations += 1
 
-    @torch.no_grad()
-    def _volumes(
-        self, pl_module: LightningModule, batch: QueryOccBatch
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        was_training = pl_module.training
-        pl_module.eval()
-        try:
-            first = _first_sample(batch)
-            pred = pl_module.predict_voxels(pl_module.encode(first))[0].cpu().numpy()
-        finally:
-            pl_module.train(was_training)
-        gt = first.occ3d_semantics[0].cpu().numpy()
-        mask = first.mask_camera[0].cpu().numpy()
-        return pred, gt, mask
-
     def on_validation_batch_end(
         self,
         trainer: Trainer,
@@ -133,7 +116,9 @@ class VolumeObject3D(Callback):
             return
         import wandb
 
-        pred, gt, mask = self._volumes(pl_module, batch)
+        first, _, pred = predict_first_sample(pl_module, batch)
+        gt = first.occ3d_semantics[0].cpu().numpy()
+        mask = first.mask_camera[0].cpu().numpy()
         step = int(trainer.global_step)
         box = ego_box()
         for name, labels in (("pred", pred), ("gt", gt)):
