@@ -18,14 +18,14 @@ Inputs:
   through the devkit. Simtown worlds carry it.
 
 Prints the table and, with ``--out FILE``, writes ``{"lidarseg": {"model": ..., "pseudo_labels":
-...}, "num_samples": n, "source": {...}}`` (JSON, atomically). Exit status: 0 on success, 2 with a
-one-line error on stderr for a missing or malformed input or an output that cannot be written.
+...}, "num_samples": n, "source": {...}}`` (strict JSON, atomically, by the writer of
+``test_metrics.json``). Exit status: 0 on success, 2 with a one-line error on stderr for a
+missing or malformed input or an output that cannot be written.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 from typing import Any
@@ -34,12 +34,12 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from queryocc_pl.atomic_io import atomic_write_text
 from queryocc_pl.cli.evaluate import EvaluationInputError, index_predictions
 from queryocc_pl.console import add_common_arguments, configure_console_logging
 from queryocc_pl.data.nuscenes_dataset import read_nuscenes_sweep
 from queryocc_pl.lidarseg_labels import lidarseg_train_table, read_lidarseg_bin
 from queryocc_pl.metrics.lidarseg import LidarSegMetrics, format_lidarseg, ids_from_uint8
+from queryocc_pl.metrics.report import write_metrics_report
 
 #: npz key -> report name of the scored sources
 SOURCES: dict[str, str] = {"lidarseg": "model", "lidarseg_pseudo": "pseudo_labels"}
@@ -130,7 +130,7 @@ def evaluate_lidarseg(args: argparse.Namespace) -> dict[str, Any]:
     print(format_lidarseg(scores))
     if args.out is not None:
         try:
-            atomic_write_text(Path(args.out), json.dumps(report, indent=2))
+            write_metrics_report(report, args.out)
         except OSError as error:
             raise EvaluationInputError(f"--out {args.out}: cannot write ({error})") from error
         print(f"metrics written to {args.out}")
