@@ -110,7 +110,30 @@ def flipped_labels(
     return out
 
 
-class NoisyDepthMap:
+class _NoisyPixelMap:
+    """A :class:`PixelMap` read through :meth:`_noise` of the values and their raster indices:
+    the same pixel has the same value whether a window or a whole-map read reaches it."""
+
+    base: PixelMap
+
+    @property
+    def hw(self) -> tuple[int, int]:
+        return self.base.hw
+
+    def take(self, start: int, count: int) -> tuple[np.ndarray, np.ndarray]:
+        index, values = self.base.take(start, count)
+        return index, self._noise(values, index)
+
+    def full(self) -> np.ndarray:
+        values = self.base.full()
+        index = np.arange(values.size, dtype=np.int64).reshape(values.shape)
+        return self._noise(values, index)
+
+    def _noise(self, values: np.ndarray, index: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+
+class NoisyDepthMap(_NoisyPixelMap):
     """A depth :class:`PixelMap` read with inverse-depth noise (see the module)."""
 
     def __init__(self, base: PixelMap, std_inv_m: float, key: int) -> None:
@@ -118,21 +141,11 @@ class NoisyDepthMap:
             raise ValueError(f"NoisyDepthMap: std_inv_m must be >= 0, got {std_inv_m}")
         self.base, self.std_inv_m, self.key = base, std_inv_m, key
 
-    @property
-    def hw(self) -> tuple[int, int]:
-        return self.base.hw
-
-    def take(self, start: int, count: int) -> tuple[np.ndarray, np.ndarray]:
-        index, values = self.base.take(start, count)
-        return index, noisy_inverse_depth(values, index, self.std_inv_m, self.key)
-
-    def full(self) -> np.ndarray:
-        values = self.base.full()
-        index = np.arange(values.size, dtype=np.int64).reshape(values.shape)
+    def _noise(self, values: np.ndarray, index: np.ndarray) -> np.ndarray:
         return noisy_inverse_depth(values, index, self.std_inv_m, self.key)
 
 
-class FlippedLabelMap:
+class FlippedLabelMap(_NoisyPixelMap):
     """A semantic :class:`PixelMap` read with a ``fraction`` of its known labels flipped."""
 
     def __init__(self, base: PixelMap, fraction: float, key: int) -> None:
@@ -140,17 +153,7 @@ class FlippedLabelMap:
             raise ValueError(f"FlippedLabelMap: fraction must be in [0, 1], got {fraction}")
         self.base, self.fraction, self.key = base, fraction, key
 
-    @property
-    def hw(self) -> tuple[int, int]:
-        return self.base.hw
-
-    def take(self, start: int, count: int) -> tuple[np.ndarray, np.ndarray]:
-        index, values = self.base.take(start, count)
-        return index, flipped_labels(values, index, self.fraction, self.key)
-
-    def full(self) -> np.ndarray:
-        values = self.base.full()
-        index = np.arange(values.size, dtype=np.int64).reshape(values.shape)
+    def _noise(self, values: np.ndarray, index: np.ndarray) -> np.ndarray:
         return flipped_labels(values, index, self.fraction, self.key)
 
 
