@@ -3,6 +3,8 @@ loss, gradients through the whole network, and the switch."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import pytest
 import torch
 
@@ -195,15 +197,8 @@ def test_query_mode_has_no_renderer_and_rendering_needs_rays(make_tiny_config, m
     assert not any("renderer" in k for k in query.state_dict())
     rendering = QueryOccModule(network=make_tiny_config(), supervision_mode="rendering")
     batch = _batch(make_rig, _rays(n=4))
-    without = QueryOccBatch(
-        **{k: getattr(batch, k) for k in ("images", "camera_mask", "intrinsics", "ego_SE3_cam")},
-        cam_time_s=batch.cam_time_s,
-        depth=batch.depth,
-        queries=batch.queries,
-        occ=batch.occ,
-        sem=batch.sem,
-        dataset=batch.dataset,
-        token=batch.token,
+    without = replace(
+        batch, render_rays=None, render_sem=None, render_vfm=None, render_vfm_mask=None
     )
     with pytest.raises(ValueError, match=r"supervision\.render_rays"):
         rendering._loss(without, rendering.encode(without))
