@@ -36,8 +36,8 @@ from tqdm import tqdm
 
 from queryocc_pl.cli.evaluate import EvaluationInputError, index_predictions
 from queryocc_pl.console import add_common_arguments, configure_console_logging
-from queryocc_pl.data.nuscenes_dataset import read_nuscenes_sweep
-from queryocc_pl.lidarseg_labels import lidarseg_train_table, read_lidarseg_bin
+from queryocc_pl.data.nuscenes_dataset import read_lidarseg_sweep
+from queryocc_pl.lidarseg_labels import lidarseg_train_table
 from queryocc_pl.metrics.lidarseg import LidarSegMetrics, format_lidarseg, ids_from_uint8
 from queryocc_pl.metrics.report import write_metrics_report
 
@@ -59,7 +59,7 @@ class LidarsegGroundTruth:
             )
         self.root = Path(dataroot)
         self.nusc = NuScenes(version=version, dataroot=dataroot, verbose=False)
-        self.table = torch.from_numpy(lidarseg_train_table(self.nusc.lidarseg_idx2name_mapping))
+        self.table = lidarseg_train_table(self.nusc.lidarseg_idx2name_mapping)
         self.files = {r["sample_data_token"]: r["filename"] for r in self.nusc.lidarseg}
 
     def labels(self, token: str) -> torch.Tensor:
@@ -73,11 +73,8 @@ class LidarsegGroundTruth:
         sd_token = sample["data"]["LIDAR_TOP"]
         if sd_token not in self.files:
             raise EvaluationInputError(f"sample {token}: no lidarseg record for {sd_token}")
-        sweep = read_nuscenes_sweep(self.root / self.nusc.get("sample_data", sd_token)["filename"])
-        raw = read_lidarseg_bin(self.root / self.files[sd_token], len(sweep))
-        labels = self.table[torch.from_numpy(raw.astype(np.int64))].long()
-        labels[~torch.from_numpy(np.isfinite(sweep).all(axis=1))] = -1
-        return labels
+        sweep = self.root / self.nusc.get("sample_data", sd_token)["filename"]
+        return read_lidarseg_sweep(sweep, self.root / self.files[sd_token], self.table)[1]
 
 
 def load_point_predictions(path: Path) -> dict[str, np.ndarray]:

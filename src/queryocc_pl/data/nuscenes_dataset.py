@@ -49,6 +49,19 @@ def read_nuscenes_sweep(path: Path) -> np.ndarray:
     return np.fromfile(path, dtype=np.float32).reshape(-1, 5)[:, :3]
 
 
+def read_lidarseg_sweep(
+    sweep_path: Path, labels_path: Path, train_table: np.ndarray
+) -> tuple[np.ndarray, Tensor]:
+    """A LIDAR_TOP sweep in file order (:func:`read_nuscenes_sweep`) and its nuScenes-lidarseg
+    labels as ``(p,)`` int64 trained ids through ``train_table`` (lidarseg index -> trained id),
+    -1 where not evaluated (no trained class, or a non-finite point)."""
+    raw = read_nuscenes_sweep(sweep_path)
+    indices = read_lidarseg_bin(labels_path, len(raw)).astype(np.int64)
+    labels = torch.from_numpy(train_table[indices].astype(np.int64))
+    labels[~torch.from_numpy(np.isfinite(raw).all(axis=1))] = UNKNOWN_TRAIN_ID
+    return raw, labels
+
+
 def read_nuscenes_lidar(path: Path) -> np.ndarray:
     """The finite points of :func:`read_nuscenes_sweep` (same errors)."""
     points = read_nuscenes_sweep(path)
@@ -124,12 +137,10 @@ class NuScenesDataset(KeyframeDataset):
                 f"(expected a lidarseg.json record in {self.root / self.index.version}); "
                 "lidarseg=true needs nuScenes-lidarseg in the dataroot"
             )
-        raw = read_nuscenes_sweep(self.root / info.lidar_filename)
-        labels = torch.from_numpy(
-            table[read_lidarseg_bin(self.root / info.lidarseg_filename, len(raw))].astype(np.int64)
+        raw, labels = read_lidarseg_sweep(
+            self.root / info.lidar_filename, self.root / info.lidarseg_filename, table
         )
         finite = torch.from_numpy(np.isfinite(raw).all(axis=1))
-        labels[~finite] = UNKNOWN_TRAIN_ID
         ego_SE3_lidar = torch.from_numpy(info.ego_SE3_lidar).float()
         points = torch.from_numpy(np.where(np.isfinite(raw), raw, 0.0)).float()
         points = points @ ego_SE3_lidar[:3, :3].T + ego_SE3_lidar[:3, 3]
