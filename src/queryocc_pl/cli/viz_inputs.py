@@ -25,6 +25,7 @@ from typing import Any, Final
 import numpy as np
 import torch
 
+from queryocc_pl.cli.evaluate import index_ground_truth
 from queryocc_pl.data.batch import QueryOccSample, collate_samples
 from queryocc_pl.geometry.voxel_grid import OCC3D_GRID, VoxelGrid
 from queryocc_pl.metrics.threshold_sweep import occupied_labels
@@ -44,20 +45,15 @@ def _listing(names: Sequence[str]) -> str:
 
 
 def index_gt_scenes(gt_root: Path) -> dict[str, dict[str, Path]]:
-    """scene -> {token -> labels.npz} from ``gt_root/<scene>/<token>/labels.npz``.
+    """scene -> {token -> labels.npz}: ``queryocc-eval``'s index of ``gt_root/<scene>/<token>/
+    labels.npz`` grouped by scene.
 
     Raises:
-        VizInputError: not a folder, or no labels file in it.
+        EvaluationInputError: not a folder, or no labels file in it.
     """
-    if not gt_root.is_dir():
-        raise VizInputError(f"--gt-root {gt_root}: not a folder")
     scenes: dict[str, dict[str, Path]] = {}
-    for path in sorted(gt_root.glob("*/*/labels.npz")):
-        scenes.setdefault(path.parent.parent.name, {})[path.parent.name] = path
-    if not scenes:
-        raise VizInputError(
-            f"--gt-root {gt_root}: no <scene>/<sample_token>/labels.npz files found"
-        )
+    for token, path in index_ground_truth(gt_root).items():
+        scenes.setdefault(path.parent.parent.name, {})[token] = path
     return scenes
 
 
