@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import os
 import stat
+import subprocess
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -15,6 +17,7 @@ from queryocc_pl.atomic_io import (
     atomic_write_bytes,
     atomic_write_text,
     folder_write_problem,
+    remove_stale_temps,
 )
 
 SAMPLE_ROOT = Path(__file__).resolve().parent / "data" / "nuscenes-mini-1sample"
@@ -124,6 +127,36 @@ def test_temp_files_are_hidden_beside_the_target_and_unique(tmp_path):
             seen.append(tmp.name)
     assert len(set(seen)) == 3
     assert sorted(p.name for p in tmp_path.iterdir()) == ["log.db"]
+
+
+def test_a_killed_manifest_write_leaves_a_temp_that_the_next_write_removes(tmp_path):
+    """SIGKILL-like death inside an atomic write of the cache manifest (a prep shard killed while
+    recording) leaves its temp file; the manifest's next writer removes it, not other temps."""
+    from queryocc_pl.pseudolabels.cache import PseudoLabelCache
+
+    cache = PseudoLabelCache(tmp_path)
+    cache.record("depth", "test", {"seed": 1}, 0)
+    killed = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            "import os, sys\n"
+            "from queryocc_pl.atomic_io import atomic_path\n"
+            "with atomic_path(sys.argv[1]) as tmp:\n"
+            "    tmp.write_bytes(b'{')\n"
+            "    os._exit(9)\n",
+            str(cache.manifest_path),
+        ],
+        timeout=60,
+    )
+    assert killed.returncode == 9
+    assert len(list(tmp_path.glob(".manifest.json.*.tmp"))) == 1  # the killed write's temp
+    other = tmp_path / ".depth.npy.0123abcd.tmp"  # another file's write: not the manifest's
+    other.write_bytes(b"")
+    cache.record("depth", "test", {"seed": 1}, 1)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [other.name, "manifest.json"]
+    assert cache.manifest()["products"]["depth"]["count"] == 1
+    assert remove_stale_temps(cache.manifest_path) == []
 
 
 def test_errors_name_the_target_not_the_temp_file(tmp_path):

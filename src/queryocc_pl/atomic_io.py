@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import glob
 import os
 import secrets
 import tempfile
@@ -55,6 +56,21 @@ def _create_temp(path: Path, suffix: str) -> tuple[int, Path]:
     raise FileExistsError(
         f"{path}: could not create a temp file beside it in {_NAME_ATTEMPTS} attempts"
     )
+
+
+def remove_stale_temps(path: str | os.PathLike[str], suffix: str = TEMP_SUFFIX) -> list[Path]:
+    """Remove the temp files that atomic writes of ``path`` leave when their writer is killed
+    mid-write (``.<name>.<8 hex digits><suffix>`` beside it); returns the removed paths.
+
+    Only where no other writer of ``path`` can be running (e.g. under the lock that serialises
+    its writers): a live writer's temp file would go too.
+    """
+    path = Path(path)
+    removed = []
+    for tmp in path.parent.glob(f".{glob.escape(path.name)}.{'[0-9a-f]' * 8}{suffix}"):
+        _remove_quietly(tmp)
+        removed.append(tmp)
+    return removed
 
 
 def _fsync_path(path: Path) -> None:

@@ -46,6 +46,7 @@ import numpy as np
 
 # Re-exported (``as``): the pseudo-label providers import the atomic writer from here.
 from queryocc_pl.atomic_io import atomic_write_bytes as atomic_write_bytes
+from queryocc_pl.atomic_io import remove_stale_temps
 from queryocc_pl.classes import NUM_TRAIN_CLASSES
 from queryocc_pl.pixel_maps import (
     SHUFFLED_SUFFIX,
@@ -299,9 +300,7 @@ class PseudoLabelCache:
             "parameters": parameters,
             "count": int(count),
         }
-        atomic_write_bytes(
-            self.manifest_path, json.dumps(manifest, indent=2, sort_keys=True).encode()
-        )
+        self._write_manifest(manifest)
 
     def set_layout(self, layout: str) -> None:
         """Record (atomically) that every depth and semantics entry is now stored in ``layout``
@@ -312,6 +311,13 @@ class PseudoLabelCache:
         manifest = self.manifest()
         manifest["version"] = CACHE_VERSION
         manifest["layout"] = layout
+        self._write_manifest(manifest)
+
+    def _write_manifest(self, manifest: dict[str, Any]) -> None:
+        """Write the manifest atomically. Its writers are serialised (one process, or
+        :meth:`locked` for shards), so a temp file of an earlier manifest write found now is a
+        killed writer's leftover and goes first."""
+        remove_stale_temps(self.manifest_path)
         atomic_write_bytes(
             self.manifest_path, json.dumps(manifest, indent=2, sort_keys=True).encode()
         )
