@@ -23,7 +23,7 @@ WHEELS := build/wheels
 UV_VERSION := 0.13.15
 LOCK_TOOLS := build/lock-tools
 
-.PHONY: install test lint format demo bench-gpu docker-build docker-train lock clean
+.PHONY: install test test-all lock-check lint format demo bench-gpu docker-build docker-train lock clean
 
 $(WHEELS)/av2.stamp: docker/av2_headless.py
 	mkdir -p $(WHEELS) && rm -f $(WHEELS)/av2-*.whl
@@ -37,10 +37,24 @@ $(BIN)/queryocc-cli: pyproject.toml $(WHEELS)/av2.stamp
 
 install: $(BIN)/queryocc-cli  ## create .venv and install the project editable with dev extras
 
-test: install  ## lint and run the test suite
+# `make test`: what a contributor runs (a few minutes on 2 cores); the end-to-end runs that take
+# minutes (marker `slow`: kill -9 and resume, torchrun DDP, the shipped configs end to end) only in
+# `make test-all`, which CI runs and which also requires Debian's chromium for the browser tests
+# (`make test` skips them with one summary line when it is missing).
+PYTEST := $(BIN)/python -m pytest -q -n 2 --dist loadfile
+
+test: install  ## lint and run the test suite without the end-to-end runs (marker slow)
 	$(BIN)/ruff check src tests
 	$(BIN)/ruff format --check src tests
-	$(BIN)/python -m pytest -q -n 2 --dist loadfile
+	$(PYTEST) -m "not slow"
+
+test-all: install  ## lint and run the whole suite: end-to-end runs, browser tests required (CI)
+	$(BIN)/ruff check src tests
+	$(BIN)/ruff format --check src tests
+	$(PYTEST) --require-browser
+
+lock-check: install  ## install docker/requirements.lock in a fresh build/lock-venv beside .venv's torch: pip check, image_check, queryocc-cli
+	$(BIN)/python docker/lock_check.py
 
 lint: install
 	$(BIN)/ruff check src tests

@@ -6,10 +6,16 @@ docker/base-image.txt; a CUDA build of any local variant, e.g. ``2.9.1+cu128``).
 ``python docker/image_check.py installed``: after installing the lock, torch is still the base
 image's CUDA build, exactly one OpenCV distribution is installed, and cv2, av2 and the nuScenes
 devkit import.
+
+Either check takes ``--torch VERSION`` and/or ``--torchvision VERSION``: the torch/torchvision the
+environment is meant to hold, in place of docker/base-image.txt's pins (still a CUDA build, and
+every other check unchanged). docker/lock_check.sh installs the lock beside this machine's torch
+and passes them; the Dockerfile passes none, so the image is held to docker/base-image.txt.
 """
 
 from __future__ import annotations
 
+import argparse
 import importlib
 import sys
 from importlib.metadata import distributions, version
@@ -17,6 +23,8 @@ from pathlib import Path
 
 BASE_IMAGE_PINS = Path(__file__).resolve().parent / "base-image.txt"
 PYTHON = (3, 11)
+#: the options that replace a pin of docker/base-image.txt, by distribution
+PIN_OPTIONS = {"--torch": "torch", "--torchvision": "torchvision"}
 
 
 def _pins() -> dict[str, str]:
@@ -28,16 +36,20 @@ def _pins() -> dict[str, str]:
     return pins
 
 
-def check_base() -> list[str]:
+def check_base(expected: dict[str, str] | None = None) -> list[str]:
+    """``expected``: versions that replace docker/base-image.txt's pins (``--torch`` ...)."""
+    expected = expected or {}
     errors = []
     if sys.version_info[:2] != PYTHON:
         errors.append(
             f"Python {sys.version_info[0]}.{sys.version_info[1]}, but the lock is for "
             f"{PYTHON[0]}.{PYTHON[1]}: `make lock` for this base image (docker/lock.py)"
         )
-    for name, pinned in _pins().items():
+    for name, pinned in {**_pins(), **expected}.items():
         found = version(name).split("+")[0]
-        if found != pinned:
+        if found != pinned and name in expected:
+            errors.append(f"the environment has {name} {found}, --{name} {pinned} was asked for")
+        elif found != pinned:
             errors.append(
                 f"the base image has {name} {found}, docker/base-image.txt pins {pinned}: "
                 "edit docker/base-image.txt, then `make lock`"
@@ -49,8 +61,8 @@ def check_base() -> list[str]:
     return errors
 
 
-def check_installed() -> list[str]:
-    errors = check_base()
+def check_installed(expected: dict[str, str] | None = None) -> list[str]:
+    errors = check_base(expected)
     opencv = sorted(
         d.metadata["Name"]
         for d in distributions()
@@ -68,16 +80,26 @@ def check_installed() -> list[str]:
 
 def main(argv: list[str]) -> int:
     checks = {"base": check_base, "installed": check_installed}
-    if len(argv) != 1 or argv[0] not in checks:
-        print("usage: python docker/image_check.py base|installed", file=sys.stderr)
-        return 2
-    errors = checks[argv[0]]()
+    parser = argparse.ArgumentParser(
+        prog="python docker/image_check.py", description=__doc__.split("\n\n")[0]
+    )
+    parser.add_argument("check", choices=checks)
+    for option, name in PIN_OPTIONS.items():
+        parser.add_argument(
+            option,
+            metavar="VERSION",
+            help=f"the {name} the environment is meant to hold (default: docker/base-image.txt's)",
+        )
+    args = parser.parse_args(argv)  # exits 2 on a bad command line
+    check = args.check
+    expected = {name: getattr(args, name) for name in PIN_OPTIONS.values() if getattr(args, name)}
+    errors = checks[check](expected)
     for error in errors:
         print(f"image check failed: {error}", file=sys.stderr)
     if not errors:
         import torch
 
-        print(f"image check ({argv[0]}): torch {torch.__version__}, CUDA {torch.version.cuda}")
+        print(f"image check ({check}): torch {torch.__version__}, CUDA {torch.version.cuda}")
     return 1 if errors else 0
 
 

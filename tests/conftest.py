@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -17,6 +18,43 @@ torch.set_num_threads(1)
 
 import pytest  # noqa: E402
 import yaml  # noqa: E402
+
+#: the folder whose ``sitecustomize`` installs the shape checks in the suite's subprocesses
+TYPECHECK_SITE = Path(__file__).parent / "typecheck"
+#: the bytecode cache of the suite's processes (theirs alone: see below)
+TYPECHECK_PYCACHE = Path(__file__).resolve().parents[1] / "build" / "pycache-typecheck"
+
+# jaxtyping's import hook (pyproject's addopts) gives every module imported while a hooked
+# ``queryocc_pl`` module runs, torch and Lightning included, a bytecode cache name of its own, and
+# ``python -m`` under the hook (runpy) caches instrumented ``queryocc_pl`` bytecode under the
+# ordinary name, which a process without the hook cannot run. So the suite's processes (and the
+# subprocesses it starts, through PYTHONPYCACHEPREFIX) keep their bytecode in a tree of their own,
+# written even where PYTHONDONTWRITEBYTECODE=1: without a cache each test process compiles ~4000
+# modules from source (~40 s of CPU); cached, later starts cost nothing.
+sys.pycache_prefix = str(TYPECHECK_PYCACHE)
+sys.dont_write_bytecode = False
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Subprocesses started by the suite (console scripts, torchrun workers) check shapes as the
+    test processes do: they inherit pyproject's ``--jaxtyping-packages`` through the environment
+    and ``tests/typecheck/sitecustomize.py`` installs the hook."""
+    spec = config.getoption("jaxtyping_packages", default=None)
+    if spec:
+        os.environ["QUERYOCC_TEST_JAXTYPING"] = spec
+        os.environ["PYTHONPYCACHEPREFIX"] = str(TYPECHECK_PYCACHE)
+        paths = [str(TYPECHECK_SITE), *filter(None, [os.environ.get("PYTHONPATH")])]
+        os.environ["PYTHONPATH"] = os.pathsep.join(paths)
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    parser.addoption(
+        "--require-browser",
+        action="store_true",
+        help="fail, instead of skipping, the browser tests when Debian's chromium is missing "
+        "(make test-all and .ci/run pass it)",
+    )
+
 
 MIXED_CONFIG = Path(__file__).parents[1] / "configs" / "demo-mixed.yaml"
 MIXED_CONFIG_ROOT = "data/simtown-mixed"
@@ -47,6 +85,17 @@ def simtown_root(tmp_path_factory: pytest.TempPathFactory):
     config = SimConfig(scenes=2, frames=4, seed=3, val_scenes=1, image_width=160, image_height=90)
     write_world(config, root, progress=False)
     return root
+
+
+@pytest.fixture(scope="session")
+def demo_checkpoint(simtown_root: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One step of ``configs/demo.yaml`` on the session simtown (``queryocc-cli fit`` in-process,
+    CSV logger), made once per worker; tests read it, never write it."""
+    sys.path.insert(0, str(Path(__file__).parent / "ops"))
+    from shipped_runs import fit_one_step
+
+    checkpoint = fit_one_step(simtown_root, tmp_path_factory.mktemp("demo-checkpoint"))
+    return checkpoint
 
 
 def _shrunk_mixed_data_block(root: Path) -> dict[str, Any]:

@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import ast
+import os
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import jaxtyping
@@ -115,9 +118,32 @@ def test_the_docstring_table_lists_exactly_the_vocabulary() -> None:
 
 
 def test_the_suite_checks_shapes() -> None:
-    """pyproject's ``--jaxtyping-packages`` hooked ``queryocc_pl``: a clashing dimension raises."""
-    if not hasattr(se3_apply, "__wrapped__") or jaxtyping.config.jaxtyping_disable:
-        pytest.skip("the jaxtyping hook is off (addopts overridden or JAXTYPING_DISABLE=1)")
+    """pyproject's ``--jaxtyping-packages`` hooked ``queryocc_pl``: a clashing dimension raises.
+    A run without the hook (addopts overridden, the plugin missing, ``JAXTYPING_DISABLE=1``) fails
+    here: the suite's shape checks are part of what it tests."""
+    assert not jaxtyping.config.jaxtyping_disable, "JAXTYPING_DISABLE is set: no shape checks"
+    assert hasattr(se3_apply, "__wrapped__"), (
+        "queryocc_pl is not under jaxtyping's import hook (pyproject's --jaxtyping-packages)"
+    )
     assert se3_apply(torch.eye(4), torch.ones(5, 3)).shape == (5, 3)
     with pytest.raises(jaxtyping.TypeCheckError, match="points_src"):
         se3_apply(torch.eye(4), torch.ones(5, 2))
+
+
+def test_the_suites_subprocesses_check_shapes() -> None:
+    """A console script or torchrun worker started by the suite inherits the hook
+    (``tests/typecheck/sitecustomize.py``): the same clash raises there."""
+    code = (
+        "import torch\n"
+        "from jaxtyping import TypeCheckError\n"
+        "from queryocc_pl.geometry.se3 import se3_apply\n"
+        "try:\n"
+        "    se3_apply(torch.eye(4), torch.ones(5, 2))\n"
+        "except TypeCheckError as error:\n"
+        "    print('checked', 'points_src' in str(error))\n"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=os.environ
+    )
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert result.stdout.strip() == "checked True", result.stdout + result.stderr[-2000:]

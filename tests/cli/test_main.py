@@ -1,18 +1,16 @@
-import subprocess
 import sys
+from unittest import mock
 
 import pytest
 
 from queryocc_pl.cli.main import cli_main, model_override_keys
 
 
-def test_help_lists_the_four_subcommands() -> None:
-    out = subprocess.run(
-        [sys.executable, "-c", "from queryocc_pl.cli.main import cli_main; cli_main()", "--help"],
-        capture_output=True,
-        text=True,
-        check=True,
-    ).stdout
+def test_help_lists_the_four_subcommands(capsys: pytest.CaptureFixture[str]) -> None:
+    with mock.patch.object(sys, "argv", ["queryocc-cli"]), pytest.raises(SystemExit) as exit_info:
+        cli_main(["--help"])
+    assert exit_info.value.code in (0, None)
+    out = capsys.readouterr().out
     for sub in ("fit", "validate", "test", "predict"):
         assert sub in out
 

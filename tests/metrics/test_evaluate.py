@@ -4,9 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shutil
-import subprocess
 import sys
 from pathlib import Path
 
@@ -155,17 +153,15 @@ def _eval_script() -> str:
     ],
     ids=["z-first", "float"],
 )
-def test_installed_script_refuses_a_wrong_prediction_array(tmp_path, array, expected):
+def test_the_script_refuses_a_wrong_prediction_array(tmp_path, array, expected, capsys):
+    """In-process ``main`` (the console script's exit status: ``tests/cli/test_exit_status.py``)."""
     pred_dir, _ = _make_inputs(tmp_path, array)
     out = tmp_path / "metrics.json"
     argv = ["--pred-dir", str(pred_dir), "--gt-root", str(GT_ROOT), "--out", str(out)]
-    env = {**os.environ, "WANDB_MODE": "offline", "HF_HUB_OFFLINE": "1"}
-    proc = subprocess.run(
-        [_eval_script(), *argv], capture_output=True, text=True, timeout=120, env=env
-    )
-    assert proc.returncode == 2
-    lines = proc.stderr.strip().splitlines()
-    assert "Traceback" not in proc.stderr
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert "Traceback" not in err
     assert lines[-1].startswith("queryocc-eval: error: ")
     assert str(pred_dir / f"{TOKEN}.npz") in lines[-1]
     assert "key 'pred'" in lines[-1]

@@ -7,7 +7,10 @@ under torchrun can use it: the DDP test puts this folder on ``PYTHONPATH``.
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
+from typing import Any
 
+import lightning.pytorch as pl
 import torch
 from torch.utils.data import Dataset
 
@@ -124,3 +127,62 @@ class NonFiniteOnRankOne(QueryOccModule):
 
     def on_train_end(self) -> None:
         print(f"rank {self.global_rank}: global_step {self.global_step}", flush=True)
+
+
+class TrainingRecord(pl.Callback):
+    """Records this rank's training, step by step: the tokens of each training batch, the loss
+    that ``training_step`` returned (a step skipped for a non-finite loss returns an exact 0)
+    and whether ``train/nonfinite_steps`` has been logged, plus the trainable parameters before
+    the first step and after the last one.
+
+    With ``dirpath`` (a subprocess run: torchrun, the console script) the record is also saved
+    at the end of training, to ``dirpath/training_rank{R}.pt``: a dict of ``tokens``,
+    ``losses``, ``nonfinite_logged``, ``initial`` and ``final`` (name -> tensor).
+    """
+
+    def __init__(self, dirpath: str | None = None) -> None:
+        self.dirpath = dirpath
+        self.tokens: list[list[str]] = []
+        self.losses: list[float] = []
+        self.nonfinite_logged: list[bool] = []
+        self.initial: dict[str, torch.Tensor] = {}
+        self.final: dict[str, torch.Tensor] = {}
+
+    @staticmethod
+    def _parameters(pl_module: pl.LightningModule) -> dict[str, torch.Tensor]:
+        return {
+            name: p.detach().clone() for name, p in pl_module.named_parameters() if p.requires_grad
+        }
+
+    def on_train_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        self.initial = self._parameters(pl_module)
+
+    def on_train_batch_start(
+        self, trainer: pl.Trainer, pl_module: pl.LightningModule, batch: Any, batch_idx: int
+    ) -> None:
+        self.tokens.append(list(batch.token))
+
+    def on_train_batch_end(
+        self,
+        trainer: pl.Trainer,
+        pl_module: pl.LightningModule,
+        outputs: Any,
+        batch: Any,
+        batch_idx: int,
+    ) -> None:
+        self.losses.append(float(outputs["loss"]))
+        self.nonfinite_logged.append("train/nonfinite_steps" in trainer.callback_metrics)
+
+    def on_train_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        self.final = self._parameters(pl_module)
+        if self.dirpath is not None:
+            path = Path(self.dirpath) / f"training_rank{trainer.global_rank}.pt"
+            path.parent.mkdir(parents=True, exist_ok=True)
+            record = {
+                "tokens": self.tokens,
+                "losses": self.losses,
+                "nonfinite_logged": self.nonfinite_logged,
+                "initial": self.initial,
+                "final": self.final,
+            }
+            torch.save(record, path)

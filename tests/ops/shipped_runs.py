@@ -1,4 +1,7 @@
-"""Running the shipped configs through the installed ``queryocc-cli`` in a subprocess.
+"""Running the shipped configs through ``queryocc-cli``: the installed console script in a
+subprocess where the process itself is the point (exit status, signals, torchrun), otherwise its
+``cli_main`` in the test's process (the same parser, config files and callbacks, without ~7 s of
+imports per run).
 
 Only sizes and paths are overridden (the tiny session simtown, small query counts, outputs in a
 tmp folder); callbacks, loggers, plugins and the trainer settings are the config's own.
@@ -6,10 +9,14 @@ tmp folder); callbacks, loggers, plugins and the trainer settings are the config
 
 from __future__ import annotations
 
+import contextlib
+import io
 import os
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
+from unittest import mock
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIGS = REPO / "configs"
@@ -77,9 +84,22 @@ def demo_csv_args(data_root: Path, out: Path) -> list[str]:
     ]
 
 
+def cli_in_process(args: list[str]) -> tuple[Any, str]:
+    """``queryocc-cli ARGS`` in this process (``cli_main``, what the console script calls): the
+    CLI object and what the run printed to stdout."""
+    from queryocc_pl.cli.main import cli_main
+
+    out = io.StringIO()
+    # sys.argv as the console script sees it (LightningCLI warns about pytest's own arguments)
+    with mock.patch.object(sys, "argv", ["queryocc-cli"]), contextlib.redirect_stdout(out):
+        cli = cli_main(args)
+    return cli, out.getvalue()
+
+
 def fit_one_step(data_root: Path, out: Path) -> Path:
-    """``queryocc-cli fit`` of the demo config for one step (no sanity check); its checkpoint."""
-    fit = run_cli(
+    """``queryocc-cli fit`` of the demo config for one step (no sanity check), in-process; its
+    checkpoint (the suite shares one: the ``demo_checkpoint`` session fixture)."""
+    cli_in_process(
         [
             "fit",
             *demo_csv_args(data_root, out),
@@ -87,7 +107,6 @@ def fit_one_step(data_root: Path, out: Path) -> Path:
             "--trainer.num_sanity_val_steps=0",
         ]
     )
-    assert fit.returncode == 0, tail(fit)
     (checkpoint,) = out.rglob("last*.ckpt")
     return checkpoint
 

@@ -152,6 +152,7 @@ def test_a_test_set_of_only_unreadable_samples_reports_the_counts(tmp_path: Path
     assert "per_class" not in report
 
 
+@pytest.mark.slow
 def test_two_ranks_with_uneven_shards_skip_and_list_the_bad_sample(tmp_path: Path) -> None:
     """3 samples over 2 ranks, the one of rank 1 unreadable: no deadlock (the predict folder is
     resolved once per rank), the report counts and lists over ranks, and the metrics equal a

@@ -1,8 +1,8 @@
 """A demo run killed with SIGKILL after a checkpoint and resumed with ``--ckpt_path last`` ends with
 exactly the weights of an uninterrupted run (every tensor: parameters, buffers, optimiser state),
 in the same run folder and the same wandb run, through the installed ``queryocc-cli`` and the
-shipped ``configs/demo.yaml`` (a second LastCheckpoint, every 2 steps, its sizes shrunk).
-And ``AtomicCheckpointIO``: a process killed while writing leaves the previous checkpoint."""
+shipped ``configs/demo.yaml`` (a second LastCheckpoint, every 2 steps, its sizes shrunk; ``slow``,
+in ``make test-all``). And ``AtomicCheckpointIO``: a process killed while writing leaves the previous checkpoint."""
 
 from __future__ import annotations
 
@@ -16,7 +16,15 @@ from pathlib import Path
 
 import pytest
 import torch
-from shipped_runs import CONFIGS, DEFAULT_TIMEOUT_S, console_script, demo_overrides, run_cli, tail
+from shipped_runs import (
+    CONFIGS,
+    DEFAULT_TIMEOUT_S,
+    cli_in_process,
+    console_script,
+    demo_overrides,
+    run_cli,
+    tail,
+)
 
 MAX_STEPS = 8
 
@@ -68,6 +76,7 @@ def _kill_after_first_checkpoint(args: list[str], out: Path) -> int:
     return int(_load(last)["global_step"])
 
 
+@pytest.mark.slow
 def test_sigkill_then_resume_ends_equal_to_an_uninterrupted_run(
     simtown_root: Path, tmp_path: Path
 ) -> None:
@@ -122,9 +131,11 @@ def test_sigkill_then_resume_ends_equal_to_an_uninterrupted_run(
     assert f"test: best checkpoint {run / 'checkpoints' / best[-1]}" in test.stderr
 
 
-def test_resume_without_a_previous_run_starts_a_new_one(simtown_root: Path, tmp_path: Path) -> None:
+def test_resume_without_a_previous_run_starts_a_new_one(
+    simtown_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     out = tmp_path / "fresh"
-    result = run_cli(
+    cli_in_process(
         [
             "fit",
             "--config",
@@ -136,9 +147,9 @@ def test_resume_without_a_previous_run_starts_a_new_one(simtown_root: Path, tmp_
             "last",
         ]
     )
-    assert result.returncode == 0, tail(result)
-    assert "no last*.ckpt under" in result.stderr
-    assert "starting a new run" in result.stderr
+    err = capsys.readouterr().err
+    assert "no last*.ckpt under" in err
+    assert "starting a new run" in err
     (run,) = _runs(out)
     # LastCheckpoint also writes at the end of training (step 1 is no multiple of 100)
     assert _load(run / "checkpoints" / "last.ckpt")["global_step"] == 1

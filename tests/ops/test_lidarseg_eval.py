@@ -1,10 +1,12 @@
 """Lidar-segmentation evaluation through the shipped demo config and the console scripts.
 
-One checkpoint of ``configs/demo.yaml`` on a tiny simtown (which writes nuScenes-lidarseg):
-``queryocc-cli test --data.init_args.lidarseg=true`` scores the model and the pseudo-labels at the
-keyframes' lidar points into ``test_metrics.json``; ``queryocc-cli predict`` with the same option
-writes per-point ids; ``queryocc-eval lidarseg`` scores those files against the label files read
-through the devkit and must agree with the test run.
+The suite's checkpoint of ``configs/demo.yaml`` on a tiny simtown (which writes
+nuScenes-lidarseg): ``queryocc-cli test --data.init_args.lidarseg=true`` scores the model and the
+pseudo-labels at the keyframes' lidar points into ``test_metrics.json``; ``queryocc-cli predict``
+with the same option writes per-point ids; ``queryocc-eval lidarseg`` scores those files against
+the label files read through the devkit and must agree with the test run. ``test``, ``predict``
+and the scoring run in-process (``cli_main``, ``queryocc-eval``'s ``main``); the console script
+``queryocc-eval lidarseg`` runs once, for its exit status and one-line error.
 """
 
 from __future__ import annotations
@@ -15,33 +17,38 @@ from pathlib import Path
 import numpy as np
 import pytest
 from nuscenes.nuscenes import NuScenes
-from shipped_runs import demo_csv_args, fit_one_step, run_cli, tail
+from shipped_runs import cli_in_process, demo_csv_args, run_cli
 
+from queryocc_pl.cli.evaluate import main as eval_main
 from queryocc_pl.lidarseg_labels import lidarseg_train_table, read_lidarseg_bin
 
 
 @pytest.fixture(scope="module")
-def runs(simtown_root: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+def runs(
+    simtown_root: Path, demo_checkpoint: Path, tmp_path_factory: pytest.TempPathFactory
+) -> dict[str, Path]:
     out = tmp_path_factory.mktemp("lidarseg")
-    checkpoint = fit_one_step(simtown_root, out / "fit")
     option = "--data.init_args.lidarseg=true"
-    test = run_cli(
-        ["test", *demo_csv_args(simtown_root, out / "test"), f"--ckpt_path={checkpoint}", option]
+    _, test_stdout = cli_in_process(
+        [
+            "test",
+            *demo_csv_args(simtown_root, out / "test"),
+            f"--ckpt_path={demo_checkpoint}",
+            option,
+        ]
     )
-    assert test.returncode == 0, tail(test)
     pred_dir = out / "pred"
-    predict = run_cli(
+    cli_in_process(
         [
             "predict",
             *demo_csv_args(simtown_root, out / "predict"),
-            f"--ckpt_path={checkpoint}",
+            f"--ckpt_path={demo_checkpoint}",
             option,
             f"--trainer.callbacks.output_dir={pred_dir}",
         ]
     )
-    assert predict.returncode == 0, tail(predict)
     (report,) = (out / "test").rglob("test_metrics.json")
-    return {"report": report, "pred_dir": pred_dir, "out": out, "test_stdout": test.stdout}
+    return {"report": report, "pred_dir": pred_dir, "out": out, "test_stdout": test_stdout}
 
 
 def test_test_run_reports_model_and_pseudo_label_scores(runs: dict[str, Path]) -> None:
@@ -78,20 +85,21 @@ def test_predict_writes_per_point_ids_aligned_with_the_sweep(
         assert (pseudo[seen & (labels >= 0)] == labels[seen & (labels >= 0)]).mean() > 0.9
 
 
-def test_eval_lidarseg_agrees_with_the_test_run(runs: dict[str, Path], simtown_root: Path) -> None:
+def test_eval_lidarseg_agrees_with_the_test_run(
+    runs: dict[str, Path], simtown_root: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     out = runs["out"] / "eval.json"
-    result = run_cli(
+    code = eval_main(
         [
             "lidarseg",
             f"--pred-dir={runs['pred_dir']}",
             f"--nuscenes-dataroot={simtown_root}",
             "--nuscenes-version=v1.0-simtown",
             f"--out={out}",
-        ],
-        script="queryocc-eval",
+        ]
     )
-    assert result.returncode == 0, tail(result)
-    assert "per-class IoU" in result.stdout
+    assert code == 0, capsys.readouterr().err
+    assert "per-class IoU" in capsys.readouterr().out
     evaluated = json.loads(out.read_text())["lidarseg"]
     tested = json.loads(runs["report"].read_text())["lidarseg"]
     for source in ("model", "pseudo_labels"):
@@ -99,10 +107,13 @@ def test_eval_lidarseg_agrees_with_the_test_run(runs: dict[str, Path], simtown_r
         assert evaluated[source]["IoU"] == pytest.approx(tested[source]["IoU"])
 
 
-def test_eval_lidarseg_errors_name_the_file(runs: dict[str, Path], tmp_path: Path) -> None:
-    help_run = run_cli(["lidarseg", "--help"], script="queryocc-eval")
-    assert help_run.returncode == 0
-    assert "--nuscenes-dataroot" in help_run.stdout
+def test_eval_lidarseg_errors_name_the_file(
+    runs: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(SystemExit) as help_exit:
+        eval_main(["lidarseg", "--help"])
+    assert help_exit.value.code == 0
+    assert "--nuscenes-dataroot" in capsys.readouterr().out
     bad = tmp_path / "pred"
     bad.mkdir()
     np.savez(bad / "sometoken.npz", pred=np.zeros((200, 200, 16), np.uint8))

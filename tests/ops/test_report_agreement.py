@@ -1,7 +1,8 @@
-"""One checkpoint scored two ways through the installed console scripts: ``queryocc-cli test``
-(``test_metrics.json``) and ``queryocc-cli predict`` (the config's prediction writer, no extra
-flag) followed by ``queryocc-eval --out`` give the same report keys and the same numbers, with the
-one NaN policy: an undefined value is null in both files and not logged."""
+"""One checkpoint scored two ways through the console scripts' entry functions (in-process):
+``queryocc-cli test`` (``test_metrics.json``) and ``queryocc-cli predict`` (the config's
+prediction writer, no extra flag) followed by ``queryocc-eval --out`` give the same report keys
+and the same numbers, with the one NaN policy: an undefined value is null in both files and not
+logged."""
 
 from __future__ import annotations
 
@@ -10,8 +11,9 @@ import json
 from pathlib import Path
 
 import pytest
-from shipped_runs import demo_csv_args, fit_one_step, run_cli, tail
+from shipped_runs import cli_in_process, demo_csv_args
 
+from queryocc_pl.cli.evaluate import main as eval_main
 from queryocc_pl.metrics.report import SCALAR_KEYS
 
 _csv_overrides = demo_csv_args
@@ -31,11 +33,10 @@ def _logged(metrics_csv: Path) -> dict[str, str]:
 
 
 def test_test_and_predict_then_eval_report_the_same_metrics(
-    simtown_root: Path, tmp_path: Path
+    simtown_root: Path, demo_checkpoint: Path, tmp_path: Path
 ) -> None:
-    checkpoint = fit_one_step(simtown_root, tmp_path / "fit")
-
-    test = run_cli(
+    checkpoint = demo_checkpoint
+    cli_in_process(
         [
             "test",
             *_csv_overrides(simtown_root, tmp_path / "test"),
@@ -43,11 +44,10 @@ def test_test_and_predict_then_eval_report_the_same_metrics(
             *SCORING,
         ]
     )
-    assert test.returncode == 0, tail(test)
     (test_json,) = (tmp_path / "test").rglob("test_metrics.json")
     from_test = json.loads(test_json.read_text())
 
-    predict = run_cli(
+    cli_in_process(
         [
             "predict",
             *_csv_overrides(simtown_root, tmp_path / "pred"),
@@ -55,7 +55,6 @@ def test_test_and_predict_then_eval_report_the_same_metrics(
             *SCORING,
         ]
     )
-    assert predict.returncode == 0, tail(predict)
     (predict_report,) = (tmp_path / "pred").rglob("predict_report.json")
     pred_dir = predict_report.parent
     assert pred_dir.name == "predictions"  # <log dir>/predictions: the writer's default
@@ -64,7 +63,7 @@ def test_test_and_predict_then_eval_report_the_same_metrics(
     assert len(list(pred_dir.glob("*.npz"))) == from_test["num_samples"] == 4
 
     eval_json = tmp_path / "eval.json"
-    evaluation = run_cli(
+    code = eval_main(
         [
             "--pred-dir",
             str(pred_dir),
@@ -78,11 +77,9 @@ def test_test_and_predict_then_eval_report_the_same_metrics(
             from_test["protocol"],
             "--out",
             str(eval_json),
-        ],
-        script="queryocc-eval",
-        timeout_s=300,
+        ]
     )
-    assert evaluation.returncode == 0, tail(evaluation)
+    assert code == 0
     from_eval = json.loads(eval_json.read_text())
 
     # the same schema ...

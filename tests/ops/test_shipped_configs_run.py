@@ -1,7 +1,9 @@
 """The shipped configs through the installed ``queryocc-cli``, as a user runs them: exit status 0
 on success (``fit && test`` and SLURM see success), non-zero on failure, and 2-process DDP (gloo
 on CPU) of ``demo.yaml`` and ``demo-mixed.yaml`` with the configs' own callbacks, every run under a
-timeout so that a collective joined by one rank only fails the test instead of hanging CI."""
+timeout so that a collective joined by one rank only fails the test instead of hanging CI. The
+runs that train (minutes on 2 cores) are ``slow`` (``make test-all``); the refusals before any
+model is built are in ``make test``."""
 
 from __future__ import annotations
 
@@ -9,11 +11,13 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import pytest
 from shipped_runs import CONFIGS, demo_overrides, run_cli, tail
 
 DDP = ["--trainer.strategy=ddp", "--trainer.devices=2"]
 
 
+@pytest.mark.slow
 def test_demo_fast_dev_run_exits_0_alone_and_under_two_process_ddp(
     simtown_root: Path, tmp_path: Path
 ) -> None:
@@ -43,6 +47,7 @@ def test_demo_fast_dev_run_exits_0_alone_and_under_two_process_ddp(
     assert "max_steps=1` reached" in ddp.stderr + ddp.stdout
 
 
+@pytest.mark.slow
 def test_demo_mixed_fast_dev_run_exits_0_alone_and_under_two_process_ddp(
     tmp_path: Path, mixed_data_yaml: Callable[[Path], Path]
 ) -> None:
@@ -62,6 +67,7 @@ def test_demo_mixed_fast_dev_run_exits_0_alone_and_under_two_process_ddp(
     assert ddp.returncode == 0, tail(ddp)
 
 
+@pytest.mark.slow
 def test_ddp_with_a_csv_logger_and_pictures_at_every_step(
     simtown_root: Path, tmp_path: Path
 ) -> None:
@@ -94,6 +100,7 @@ def test_ddp_with_a_csv_logger_and_pictures_at_every_step(
     assert metrics.parent.name == "version_0"
 
 
+@pytest.mark.slow
 def test_a_bad_config_key_and_a_missing_dataroot_exit_non_zero(tmp_path: Path) -> None:
     typo = run_cli(["fit", "--config", str(CONFIGS / "demo.yaml"), "--trainer.max_stepz=3"])
     assert typo.returncode == 2, tail(typo)
@@ -135,6 +142,7 @@ def test_paper_config_without_weights_stops_with_the_weights_message(tmp_path: P
     assert not (tmp_path / "outputs").exists()  # stopped before the trainer made its folders
 
 
+@pytest.mark.slow
 def test_random_init_at_the_paper_encoder_lr_needs_an_opt_in(tmp_path: Path) -> None:
     base = [
         "fit",

@@ -1,5 +1,5 @@
-"""``--model.init_args.threshold_sweep`` through the installed ``queryocc-cli`` with the shipped
-demo config: test writes the sweep into ``test_metrics.json`` (the row at ``occ_threshold``
+"""``--model.init_args.threshold_sweep`` through ``queryocc-cli`` (its ``cli_main``, in-process)
+with the shipped demo config: test writes the sweep into ``test_metrics.json`` (the row at ``occ_threshold``
 equal to the main metrics) and logs the best threshold; validate prints the table."""
 
 from __future__ import annotations
@@ -9,23 +9,27 @@ import json
 from pathlib import Path
 
 import pytest
-from shipped_runs import demo_csv_args, fit_one_step, run_cli, tail
+from shipped_runs import cli_in_process, demo_csv_args
 
 _args = demo_csv_args
 
 
-def test_threshold_sweep_in_test_and_validate(simtown_root: Path, tmp_path: Path) -> None:
-    checkpoint = fit_one_step(simtown_root, tmp_path / "fit")
+def test_threshold_sweep_in_test_and_validate(
+    simtown_root: Path, demo_checkpoint: Path, tmp_path: Path
+) -> None:
+    checkpoint = demo_checkpoint
     # after one step nearly everything is free at 0.5: low thresholds give non-trivial numbers
     sweep = [
         "--model.init_args.occ_threshold=0.02",
         "--model.init_args.threshold_sweep=[0.5,0.02,0.01]",
+        # two of the four val keyframes: what is compared is one pass against itself
+        "--trainer.limit_test_batches=2",
+        "--trainer.limit_val_batches=2",
     ]
-    test = run_cli(
+    _, test_stdout = cli_in_process(
         ["test", *_args(simtown_root, tmp_path / "test"), f"--ckpt_path={checkpoint}", *sweep]
     )
-    assert test.returncode == 0, tail(test)
-    assert "test: occupancy threshold sweep (percent)" in test.stdout
+    assert "test: occupancy threshold sweep (percent)" in test_stdout
     (report_path,) = (tmp_path / "test").rglob("test_metrics.json")
     report = json.loads(report_path.read_text())
     entry = report["threshold_sweep"]
@@ -44,9 +48,8 @@ def test_threshold_sweep_in_test_and_validate(simtown_root: Path, tmp_path: Path
         rows[0.01]["RayIoU"], rel=1e-6
     )
 
-    validate = run_cli(
+    _, validate_stdout = cli_in_process(
         ["validate", *_args(simtown_root, tmp_path / "val"), f"--ckpt_path={checkpoint}", *sweep]
     )
-    assert validate.returncode == 0, tail(validate)
-    assert "val: occupancy threshold sweep (percent)" in validate.stdout
-    assert "<- best RayIoU" in validate.stdout
+    assert "val: occupancy threshold sweep (percent)" in validate_stdout
+    assert "<- best RayIoU" in validate_stdout

@@ -112,6 +112,7 @@ def test_cli_vfm_end_to_end_with_a_tiny_local_vit(tmp_path, capsys) -> None:
     assert "pca.npz was fitted with" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_vfm_shards_run_concurrently_and_equal_one_unsharded_run(tmp_path) -> None:
     """Two concurrent `queryocc-prep vfm --shard K/2`: one fits the PCA (the same subset as an
     unsharded run), both write their features; the cache equals the unsharded one byte for byte."""

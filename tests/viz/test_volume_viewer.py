@@ -1,6 +1,7 @@
 """``queryocc-viz`` as a person sees it: the page it writes for a tiny simtown world, opened in
-headless Chromium (Debian's ``chromium``; a missing browser fails, it is never skipped), with
-assertions on the screenshot, plus the command's exit status and messages."""
+headless Chromium (Debian's ``chromium``; without it the browser test is skipped with one line in
+the summary, and ``make test-all`` / ``.ci/run`` make that a failure), with assertions on the
+screenshot, plus the command's exit status and messages."""
 
 from __future__ import annotations
 
@@ -23,25 +24,38 @@ sys.path.insert(0, str(Path(__file__).parents[1] / "ops"))
 from shipped_runs import run_cli, tail
 
 CAR = OCC3D_CLASS_NAMES.index("car")
+#: classes of distinct hues for the slab that the prediction adds: the one the scene's GT holds
+#: fewest voxels of is used (simtown's GT holds every saturated class somewhere)
+SLAB_CANDIDATES = tuple(
+    OCC3D_CLASS_NAMES.index(name)
+    for name in ("construction_vehicle", "bus", "pedestrian", "truck", "trailer")
+)
 VIEWER_TIMEOUT_S = 120
 
 
-def _make_predictions(gt_root: Path, out: Path) -> Path:
-    """A prediction folder for the first scene: its GT with a car slab added at z index 5, so
-    prediction and GT differ where a person can see it."""
+def _make_predictions(gt_root: Path, out: Path) -> tuple[Path, int]:
+    """A prediction folder for the first scene: its GT with a 80 x 20 voxel slab added at z index
+    5, of the class that the scene's GT holds least of, so that the prediction panel can be told
+    from the GT panel (and from a copy of it) in the picture; the folder and the slab's class."""
     scene = sorted(p for p in gt_root.iterdir() if p.is_dir())[0]
-    for labels_path in sorted(scene.glob("*/labels.npz")):
-        pred = load_occ3d_labels(labels_path)["semantics"].copy()
-        pred[60:140, 90:110, 5] = CAR
+    paths = sorted(scene.glob("*/labels.npz"))
+    gts = [load_occ3d_labels(path)["semantics"] for path in paths]
+    voxels = {c: sum(int((gt == c).sum()) for gt in gts) for c in SLAB_CANDIDATES}
+    slab = min(SLAB_CANDIDATES, key=lambda c: voxels[c])
+    assert voxels[slab] < 400, {OCC3D_CLASS_NAMES[c]: n for c, n in voxels.items()}
+    for labels_path, gt in zip(paths, gts, strict=True):
+        pred = gt.copy()
+        pred[60:140, 90:110, 5] = slab
         write_prediction_file(out / f"{labels_path.parent.name}.npz", pred)
-    return out
+    return out, slab
 
 
 @pytest.fixture(scope="module")
-def viewer_page(simtown_root: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """``queryocc-viz`` of GT and predictions of the tiny world's first scene, side by side."""
+def viewer_page(simtown_root: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, int]:
+    """``queryocc-viz`` of GT and predictions of the tiny world's first scene, side by side; the
+    page and the class only the prediction holds."""
     tmp = tmp_path_factory.mktemp("viewer")
-    pred_dir = _make_predictions(simtown_root / "gts", tmp / "pred")
+    pred_dir, slab = _make_predictions(simtown_root / "gts", tmp / "pred")
     out = tmp / "scene.html"
     result = run_cli(
         ["--gt-root", str(simtown_root / "gts"), "--pred-dir", str(pred_dir), "--out", str(out)],
@@ -50,11 +64,11 @@ def viewer_page(simtown_root: Path, tmp_path_factory: pytest.TempPathFactory) ->
     )
     assert result.returncode == 0, tail(result)
     assert re.search(r"scene-0000, 4 keyframe\(s\), panels gt\+pred", result.stdout), tail(result)
-    return out
+    return out, slab
 
 
-def test_the_page_needs_no_network(viewer_page: Path) -> None:
-    html = viewer_page.read_text()
+def test_the_page_needs_no_network(viewer_page: tuple[Path, int]) -> None:
+    html = viewer_page[0].read_text()
     tags = re.findall(r"<(?:script|link|img|iframe)\b[^>]*>", html, flags=re.IGNORECASE)
     remote = [t for t in tags if re.search(r"\b(?:src|href)\s*=\s*[\"']?\s*(?:https?:)?//", t)]
     assert tags
@@ -62,18 +76,37 @@ def test_the_page_needs_no_network(viewer_page: Path) -> None:
     assert "plotly.js v" in html  # the library itself is inlined
 
 
+def _names(seen: dict[int, int]) -> dict[str, int]:
+    return {OCC3D_CLASS_NAMES[c]: n for c, n in seen.items()}
+
+
+@pytest.mark.usefixtures("needs_chromium")
 def test_chromium_shows_voxels_in_the_palette_and_the_slider_moves_them(
-    viewer_page: Path, tmp_path: Path
+    viewer_page: tuple[Path, int], tmp_path: Path
 ) -> None:
+    page_path, slab = viewer_page
     with browser_page(900, 480) as page:
-        open_viewer(page, viewer_page)
+        open_viewer(page, page_path)
         first = screenshot(page, tmp_path / "keyframe0.png")
         # not blank: a large part of the picture differs from the page's background
         background = first[-2, -2].astype(np.int64)
         assert (np.abs(first.astype(np.int64) - background).sum(axis=2) > 60).mean() > 0.15
         seen = palette_classes_seen(first, OCC3D_PALETTE)
-        assert len(seen) >= 3, {OCC3D_CLASS_NAMES[c]: n for c, n in seen.items()}
-        assert CAR in seen  # the predicted slab
+        assert len(seen) >= 3, _names(seen)
+        # side by side, GT left and prediction right: each panel draws its own volume (a blank
+        # or GT-copy prediction panel fails), the prediction's slab on the right only
+        half = first.shape[1] // 2
+        gt_seen = palette_classes_seen(first[:, :half], OCC3D_PALETTE)
+        pred_seen = palette_classes_seen(first[:, half:], OCC3D_PALETTE)
+        assert len(gt_seen) >= 3, _names(gt_seen)
+        assert len(pred_seen) >= 3, _names(pred_seen)
+        assert CAR in gt_seen, _names(gt_seen)
+        assert CAR in pred_seen, _names(pred_seen)
+        assert pred_seen.get(slab, 0) > 3 * gt_seen.get(slab, 0), (
+            OCC3D_CLASS_NAMES[slab],
+            _names(gt_seen),
+            _names(pred_seen),
+        )
 
         # a person moves the slider with the keyboard: the next keyframe is drawn
         page.focus("#queryocc-keyframe")

@@ -193,8 +193,8 @@ class FrameObservation:
     intrinsics: Tensor
     image_hw: list[tuple[int, int]]
     cam_time_s: Tensor
-    depth_m: list[np.ndarray | None] = field(default_factory=list)
-    semantics: list[np.ndarray | None] = field(default_factory=list)
+    depth_m: list[np.ndarray | PixelMap | None] = field(default_factory=list)
+    semantics: list[np.ndarray | PixelMap | None] = field(default_factory=list)
     vfm: list[np.ndarray | None] = field(default_factory=list)
     lidar_points: Tensor | None = None
     lidar_origin: Tensor | None = None
