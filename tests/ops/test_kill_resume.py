@@ -177,6 +177,7 @@ _WRITER = textwrap.dedent(
 )
 
 
+@pytest.mark.slow
 def test_a_kill_during_the_checkpoint_write_leaves_the_previous_checkpoint(
     tmp_path: Path,
 ) -> None:

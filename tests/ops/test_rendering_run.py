@@ -7,8 +7,8 @@ so an exit status alone proves nothing).
   --model.init_args.supervision_mode=rendering --trainer.fast_dev_run=true``, and the same in
   ``query+rendering`` mode, through the console script's ``cli_main`` in-process (one training
   and one validation step each).
-* Two logged steps of ``rendering`` (CSV) through the installed console script itself (one
-  subprocess: ~7 s of imports).
+* Two logged steps of ``rendering`` (CSV) through the installed console script itself (``slow``:
+  the in-process runs above check the same terms).
 * Two steps of 2-process DDP through the console script (``slow``: Lightning starts a second
   interpreter for rank 1).
 
@@ -101,10 +101,13 @@ def test_fast_dev_run_of_the_demo_config(
     terms = ["train/loss", "train/loss_render_depth", "train/loss_render_sem"]
     if mode == "query+rendering":
         terms.append("train/loss_occ")
+    else:
+        assert "train/loss_occ" not in metrics  # no query loss in this mode
     for key in terms:
         assert math.isfinite(float(metrics[key])), key
 
 
+@pytest.mark.slow
 def test_rendering_losses_are_logged(simtown_root: Path, tmp_path: Path) -> None:
     """Two logged steps of the rendering mode through the console script: its three terms, no
     query term, a finite loss logged at every step."""

@@ -81,6 +81,7 @@ def test_shard_auto_reads_torchrun_and_slurm(monkeypatch: pytest.MonkeyPatch) ->
     assert Shard.parse("auto") == Shard(2, 4)  # torchrun first
 
 
+@pytest.mark.slow
 def test_three_concurrent_shards_and_a_kill_equal_one_unsharded_run(tmp_path: Path) -> None:
     reference = tmp_path / "unsharded"
     assert _driver(reference, "-", 0.0).wait(timeout=120) == 0
