@@ -37,7 +37,8 @@ CHROMIUM_ARGS: Final[tuple[str, ...]] = (
 
 
 def chromium_path() -> str:
-    """The system Chromium; an error (not a skip) when it is missing, so CI notices."""
+    """The system Chromium, or FileNotFoundError (the `needs_chromium` fixture of conftest.py
+    turns it into a skip, or under --require-browser a failure)."""
     path = shutil.which("chromium") or (CHROMIUM if Path(CHROMIUM).exists() else None)
     if path is None:
         raise FileNotFoundError(
