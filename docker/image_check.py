@@ -9,7 +9,7 @@ devkit import.
 
 Either check takes ``--torch VERSION`` and/or ``--torchvision VERSION``: the torch/torchvision the
 environment is meant to hold, in place of docker/base-image.txt's pins (still a CUDA build, and
-every other check unchanged). docker/lock_check.sh installs the lock beside this machine's torch
+every other check unchanged). docker/lock_check.py installs the lock beside this machine's torch
 and passes them; the Dockerfile passes none, so the image is held to docker/base-image.txt.
 """
 

@@ -19,6 +19,9 @@ torch.set_num_threads(1)
 import pytest  # noqa: E402
 import yaml  # noqa: E402
 
+# the shipped-config runners (``tests/ops/shipped_runs.py``) for every test folder
+sys.path.insert(0, str(Path(__file__).parent / "ops"))
+
 #: the folder whose ``sitecustomize`` installs the shape checks in the suite's subprocesses
 TYPECHECK_SITE = Path(__file__).parent / "typecheck"
 #: the bytecode cache of the suite's processes (theirs alone: see below)
@@ -91,7 +94,6 @@ def simtown_root(tmp_path_factory: pytest.TempPathFactory):
 def demo_checkpoint(simtown_root: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """One step of ``configs/demo.yaml`` on the session simtown (``queryocc-cli fit`` in-process,
     CSV logger), made once per worker; tests read it, never write it."""
-    sys.path.insert(0, str(Path(__file__).parent / "ops"))
     from shipped_runs import fit_one_step
 
     checkpoint = fit_one_step(simtown_root, tmp_path_factory.mktemp("demo-checkpoint"))

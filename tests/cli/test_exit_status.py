@@ -63,13 +63,6 @@ def _assert_success(result: tuple[int, str, str]) -> None:
     assert "Traceback" not in err
 
 
-def _assert_failure(result: tuple[int, str, str], message: str) -> None:
-    code, out, err = result
-    assert code == 2, err
-    assert "Traceback" not in out + err
-    assert message in err.strip().splitlines()[-1]
-
-
 def test_queryocc_bench(capsys: pytest.CaptureFixture[str]) -> None:
     tiny = ["--frames", "1", "--points-per-frame", "200", "--queries", "200", "--repeats", "1"]
     result = _call(bench_main, ["queries", *tiny, "--map-size", "64", "36"], capsys)

@@ -11,28 +11,18 @@ from pathlib import Path
 
 import pytest
 import torch
+from shipped_runs import demo_csv_args
 
 from queryocc_pl.cli.main import cli_main
 
-CONFIG = str(Path(__file__).parents[2] / "configs" / "demo.yaml")
 PAPER_ENCODER_LR = 1e-6
 
 
 def _args(root: Path, out: Path) -> list[str]:
+    """One training step of the demo config on ``root`` at the paper's encoder learning rate."""
     return [
         "fit",
-        "--config",
-        CONFIG,
-        f"--data.init_args.dataroot={root}",
-        "--data.init_args.prepare_simtown=null",
-        "--data.init_args.num_workers=0",
-        "--data.init_args.supervision.n_queries=1024",
-        "--data.init_args.supervision.points_per_frame=1000",
-        f"--trainer.default_root_dir={out}",
-        "--trainer.logger=lightning.pytorch.loggers.CSVLogger",
-        f"--trainer.logger.init_args.save_dir={out}",
-        "--trainer.enable_progress_bar=false",
-        "--trainer.enable_model_summary=false",
+        *demo_csv_args(root, out),
         "--trainer.max_steps=1",
         "--trainer.limit_val_batches=0",
         "--trainer.num_sanity_val_steps=0",
