@@ -1,5 +1,5 @@
-"""OccupancyPictures and Throughput through a real Trainer on synthetic samples, and the demo
-config end to end writing an offline wandb run with the pictures."""
+"""OccupancyPictures and Throughput through a real Trainer on synthetic samples (the demo config
+writing its pictures into an offline wandb run: tests/cli/test_demo_config.py)."""
 
 from __future__ import annotations
 
@@ -13,8 +13,6 @@ from PIL import Image
 
 from queryocc_pl.callbacks import OccupancyPictures, Throughput
 from queryocc_pl.model.lightning_module import QueryOccModule
-
-DEMO = str(Path(__file__).parents[2] / "configs" / "demo.yaml")
 
 
 def _make_trainer(tmp_path: Path, logger: pl.loggers.Logger, callbacks: list) -> pl.Trainer:
@@ -72,38 +70,3 @@ def test_pictures_go_to_tensorboard(tmp_path: Path) -> None:
 def test_bad_arguments_are_clear_errors() -> None:
     with pytest.raises(ValueError, match="every_n_steps must be >= 0"):
         OccupancyPictures(every_n_steps=-1)
-
-
-def test_demo_config_writes_an_offline_wandb_run_with_pictures(
-    simtown_root: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    from queryocc_pl.cli.main import cli_main
-
-    monkeypatch.setenv("WANDB_MODE", "offline")
-    fit = cli_main(
-        [
-            "fit",
-            "--config",
-            DEMO,
-            f"--data.init_args.dataroot={simtown_root}",
-            "--data.init_args.prepare_simtown=null",
-            "--data.init_args.num_workers=0",
-            "--data.init_args.supervision.n_queries=2048",
-            "--data.init_args.supervision.points_per_frame=1000",
-            f"--trainer.default_root_dir={tmp_path}",
-            f"--trainer.logger.init_args.save_dir={tmp_path}",
-            "--trainer.enable_progress_bar=false",
-            "--trainer.max_steps=2",
-            "--trainer.val_check_interval=2",
-            "--trainer.limit_val_batches=1",
-            "--trainer.num_sanity_val_steps=0",
-        ]
-    )
-    logger = fit.trainer.logger
-    assert isinstance(logger, pl.loggers.WandbLogger)
-    run_dir = Path(logger.experiment.dir).parent
-    logger.experiment.finish()
-    assert run_dir.name.startswith("offline-run-")
-    images = sorted((run_dir / "files" / "media" / "images" / "pictures").glob("val_*.png"))
-    assert len(images) == 1
-    assert np.asarray(Image.open(images[0])).shape == (200, 4 * 200 + 3 * 4, 3)

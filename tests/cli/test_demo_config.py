@@ -1,4 +1,6 @@
-"""configs/demo.yaml through queryocc-cli on a tiny generated simtown: fit, test, predict."""
+"""configs/demo.yaml through queryocc-cli on a tiny generated simtown: fit (an offline wandb run
+with the validation pictures), test, predict (of a checkpoint from before the prediction writer,
+into the writer's folder)."""
 
 from __future__ import annotations
 
@@ -8,6 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from lightning.pytorch.loggers import WandbLogger
+from PIL import Image
 
 from queryocc_pl.cli.main import cli_main
 from queryocc_pl.model.lightning_module import run_report_dir
@@ -28,7 +32,7 @@ def _overrides(root: Path, out: Path) -> list[str]:
     ]
 
 
-def test_demo_config_fits_and_tests(simtown_root: Path, tmp_path: Path) -> None:
+def test_demo_config_fits_tests_and_predicts(simtown_root: Path, tmp_path: Path) -> None:
     fit = cli_main(
         [
             "fit",
@@ -38,6 +42,7 @@ def test_demo_config_fits_and_tests(simtown_root: Path, tmp_path: Path) -> None:
             "--trainer.max_steps=2",
             "--trainer.val_check_interval=2",
             "--trainer.limit_val_batches=1",
+            "--trainer.num_sanity_val_steps=0",
         ]
     )
     assert fit.trainer.global_step == 2
@@ -46,6 +51,15 @@ def test_demo_config_fits_and_tests(simtown_root: Path, tmp_path: Path) -> None:
     (last_callback,) = [c for c in fit.trainer.checkpoint_callbacks if c.save_last]
     last = Path(last_callback.last_model_path)  # LastCheckpoint wrote the final step
     assert last.is_file()
+    # the config's logger: an offline wandb run with the OccupancyPictures strip of the validation
+    logger = fit.trainer.logger
+    assert isinstance(logger, WandbLogger)
+    run_dir = Path(logger.experiment.dir).parent
+    logger.experiment.finish()
+    assert run_dir.name.startswith("offline-run-")
+    images = sorted((run_dir / "files" / "media" / "images" / "pictures").glob("val_*.png"))
+    assert len(images) == 1
+    assert np.asarray(Image.open(images[0])).shape == (200, 4 * 200 + 3 * 4, 3)
 
     test = cli_main(
         [
@@ -88,26 +102,12 @@ def test_demo_config_fits_and_tests(simtown_root: Path, tmp_path: Path) -> None:
                 f"--trainer.callbacks.output_dir={out}",
             ]
         )
-    assert len(list(out.glob("*.npz"))) == 1
     assert not (tmp_path / "ignored").exists()
-
-
-def test_predict_writes_occ3d_submission_files(simtown_root: Path, tmp_path: Path) -> None:
-    out = tmp_path / "pred"
-    cli_main(
-        [
-            "predict",
-            "--config",
-            CONFIG,
-            *_overrides(simtown_root, tmp_path),
-            f"--trainer.callbacks.output_dir={out}",  # the config's last callback: the writer
-            "--trainer.limit_predict_batches=1",
-        ]
-    )
+    # the Occ3D submission files of the config's writer (its output_dir from the command line)
     files = sorted(out.glob("*.npz"))
     assert len(files) == 1
     report = json.loads((out / "predict_report.json").read_text())
-    assert report == {"num_samples": 1, "bad_samples": 0, "bad_tokens": []}
+    assert (report["num_samples"], report["bad_samples"], report["bad_tokens"]) == (1, 0, [])
     pred = np.load(files[0])["pred"]
     assert pred.shape == (200, 200, 16)
     assert pred.dtype == np.uint8

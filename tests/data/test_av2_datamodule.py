@@ -296,6 +296,32 @@ def test_clear_errors(av2_root: Path, tmp_path: Path) -> None:
         AV2Dataset(index, _config())[0]
 
 
+@pytest.mark.parametrize(
+    ("file", "row", "column", "name_column", "norm"),
+    [
+        # ring_front_center's qw 0.50 zeroed: norm 0.865, named by the sensor
+        ("calibration/egovehicle_SE3_sensor.feather", 0, "qw", "sensor_name", "0.865"),
+        # a pose's yaw component qz -0.24 zeroed: norm 0.970, named by its timestamp
+        ("city_SE3_egovehicle.feather", 3, "qz", "timestamp_ns", "0.970"),
+    ],
+    ids=["calibration", "poses"],
+)
+def test_a_quaternion_with_a_zeroed_component_is_refused(
+    av2_root: Path, tmp_path: Path, file: str, row: int, column: str, name_column: str, norm: str
+) -> None:
+    broken = tmp_path / "broken"
+    shutil.copytree(av2_root, broken)
+    path = broken / "val" / LOG / file
+    table = read_feather(path)
+    table.loc[row, column] = 0.0
+    table.to_feather(path)
+    name = table[name_column].tolist()[row]  # a Python int or str, as the error lists it
+    # before: any norm in (0.5, 1.5) was normalised into a wrong rotation
+    with pytest.raises(ValueError, match=rf"{path}: 1 rotation quaternion\(s\) are not unit") as e:
+        build_av2_index(broken, "val")
+    assert f"[{name!r}] have norm(s) [{norm}" in str(e.value)
+
+
 def test_pseudo_labels_are_taken_where_the_cache_has_them(av2_root: Path, tmp_path: Path) -> None:
     from queryocc_pl.data.keyframe_dataset import pseudo_maps
     from queryocc_pl.pseudolabels import PseudoLabelCache

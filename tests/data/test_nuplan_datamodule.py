@@ -394,3 +394,37 @@ def test_bad_poses_and_missing_files_are_clear_errors(nuplan_root: Path, tmp_pat
         read_nuplan_lidar(nuplan_root / "sensor_blobs" / index.keyframes[1].lidar_filename).shape[1]
         == 3
     )
+
+
+@pytest.mark.parametrize(
+    ("update", "value", "token", "where"),
+    [
+        # CAM_F0's (0.5, -0.5, 0.5, -0.5) with its first component zeroed: norm 0.866
+        (
+            "UPDATE camera SET rotation = ? WHERE token = ?",
+            pickle.dumps(np.array([0.0, -0.5, 0.5, -0.5])),
+            _token(4, 0),
+            rf"nuPlan {LOG}.db table 'camera', column 'rotation', token 0400000000000000",
+        ),
+        # the ego pose of the second lidar_pc without its yaw component qz (sin 0.15): 0.988
+        (
+            "UPDATE ego_pose SET qz = ? WHERE token = ?",
+            0.0,
+            _token(7, 1),
+            rf"nuPlan {LOG}.db table 'lidar_pc' ego_pose 0700000000000001",
+        ),
+    ],
+    ids=["camera", "ego_pose"],
+)
+def test_a_quaternion_with_a_zeroed_component_is_refused(
+    nuplan_root: Path, tmp_path: Path, update: str, value: object, token: bytes, where: str
+) -> None:
+    broken = tmp_path / "broken"
+    shutil.copytree(nuplan_root, broken)
+    con = sqlite3.connect(broken / "splits" / "mini" / f"{LOG}.db")
+    con.execute(update, (value, token))
+    con.commit()
+    con.close()
+    # before: any norm in (0.5, 1.5) was normalised into a wrong rotation
+    with pytest.raises(ValueError, match=rf"{where}: rotation quaternion .* has norm 0\.(866|988)"):
+        _index(broken)

@@ -105,3 +105,50 @@ def test_wrong_version_or_dataroot_is_a_clear_error(tmp_path) -> None:
         load_nuscenes(tmp_path / "nowhere", "v1.0-mini")
     with pytest.raises(ValueError, match="scene-9999"):
         build_nuscenes_index(load_nuscenes(ROOT, "v1.0-mini"), ["scene-9999"])
+
+
+def _make_root_with_rotation(tmp_path, table: str, token: str, scale_or_zero: float | None):
+    """A copy of the excerpt whose ``table`` record ``token`` has its largest quaternion
+    component zeroed (``None``) or its quaternion scaled by ``scale_or_zero``."""
+    import json
+    import shutil
+
+    root = tmp_path / "nusc"
+    shutil.copytree(ROOT, root)
+    path = root / "v1.0-mini" / f"{table}.json"
+    records = json.loads(path.read_text())
+    (record,) = [r for r in records if r["token"] == token]
+    rotation = np.asarray(record["rotation"])
+    if scale_or_zero is None:
+        rotation[np.abs(rotation).argmax()] = 0.0
+    else:
+        rotation *= scale_or_zero
+    record["rotation"] = rotation.tolist()
+    path.write_text(json.dumps(records))
+    return root, path
+
+
+@pytest.mark.parametrize(
+    ("table", "token", "norm"),
+    [
+        ("calibrated_sensor", "1d31c729b073425e8e0202c5c6e66ee1", "0.86"),  # CAM_FRONT
+        ("ego_pose", "9d9bf11fb0e144c8b446d54a8a00184f", "0.57"),  # LIDAR_TOP at the keyframe
+    ],
+)
+def test_a_quaternion_with_a_zeroed_component_is_refused(tmp_path, table, token, norm) -> None:
+    root, path = _make_root_with_rotation(tmp_path, table, token, None)
+    # before: any norm in (0.5, 1.5) was normalised into a wrong rotation
+    with pytest.raises(ValueError, match=rf"{table} {token} in {path}\): rotation quaternion") as e:
+        build_nuscenes_index(load_nuscenes(root, "v1.0-mini"), ["scene-0061"])
+    assert f"has norm {norm}" in str(e.value)
+    assert "refused, not normalised" in str(e.value)
+
+
+def test_a_quaternion_within_the_tolerance_loads_normalised(index, tmp_path) -> None:
+    root, _ = _make_root_with_rotation(
+        tmp_path, "calibrated_sensor", "1d31c729b073425e8e0202c5c6e66ee1", 1.0 + 5e-5
+    )
+    loaded = build_nuscenes_index(load_nuscenes(root, "v1.0-mini"), ["scene-0061"])
+    (front,) = [c for c in loaded.keyframes[0].cameras if c.channel == "CAM_FRONT"]
+    (reference,) = [c for c in index.keyframes[0].cameras if c.channel == "CAM_FRONT"]
+    np.testing.assert_allclose(front.ego_SE3_cam, reference.ego_SE3_cam, rtol=0, atol=1e-12)

@@ -1,14 +1,19 @@
 import math
 
+import numpy as np
+import pytest
 import torch
 
 from queryocc_pl.geometry import (
+    UNIT_ROTATION_TOLERANCE,
+    check_rotation_matrix,
     rotation_from_quaternion_wxyz,
     se3_apply,
     se3_compose,
     se3_from_rotation_translation,
     se3_inverse,
     se3_translation,
+    unit_quaternion_wxyz,
 )
 
 
@@ -55,3 +60,41 @@ def test_apply_matches_homogeneous_product_and_translation() -> None:
     torch.testing.assert_close(se3_apply(city_SE3_ego, points), expected)
     origin = se3_apply(city_SE3_ego, torch.zeros(1, 3, dtype=torch.float64))[0]
     torch.testing.assert_close(se3_translation(city_SE3_ego), origin)
+
+
+def test_a_stored_quaternion_is_validated_not_repaired() -> None:
+    quat = np.array([0.5, -0.5, 0.5, -0.5])
+    np.testing.assert_array_equal(unit_quaternion_wxyz(quat, "rec"), quat)
+    # within the tolerance: normalised (float32 storage, rounding)
+    nearly = quat * (1.0 + 0.5 * UNIT_ROTATION_TOLERANCE)
+    np.testing.assert_allclose(unit_quaternion_wxyz(nearly, "rec"), quat, rtol=0, atol=1e-15)
+    with pytest.raises(ValueError, match=r"^rec: rotation quaternion .* has norm 0\.866025"):
+        unit_quaternion_wxyz([0.5, -0.5, 0.5, 0.0], "rec")  # a component zeroed
+    with pytest.raises(ValueError, match=r"has norm 1\.0002"):
+        unit_quaternion_wxyz(quat * (1.0 + 2 * UNIT_ROTATION_TOLERANCE), "rec")
+    with pytest.raises(ValueError, match="has norm nan"):
+        unit_quaternion_wxyz([np.nan, 0.0, 0.0, 1.0], "rec")
+    with pytest.raises(ValueError, match=r"expected a \(w, x, y, z\) rotation quaternion"):
+        unit_quaternion_wxyz([1.0, 0.0, 0.0], "rec")
+
+
+def test_a_table_of_quaternions_names_its_bad_rows() -> None:
+    table = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.6, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+    with pytest.raises(
+        ValueError,
+        match=r"^poses\.feather: 1 rotation quaternion\(s\) are not unit .*: \[20\] have "
+        r"norm\(s\) \[0\.6\]",
+    ):
+        unit_quaternion_wxyz(table, "poses.feather", np.array([10, 20, 30]))
+    assert unit_quaternion_wxyz(table[[0, 2]], "poses.feather").shape == (2, 4)
+
+
+def test_a_rotation_matrix_from_data_must_be_orthonormal_and_proper() -> None:
+    rotation = _make_random_se3(1)[0, :3, :3].numpy()
+    np.testing.assert_array_equal(check_rotation_matrix(rotation, "cam"), rotation)
+    with pytest.raises(
+        ValueError, match=r"^cam: not a rotation matrix \(max \|R\^T R - I\| = 0\.2"
+    ):
+        check_rotation_matrix(rotation * 1.1, "cam")
+    with pytest.raises(ValueError, match=r"det -1\.0\)"):
+        check_rotation_matrix(np.diag([1.0, 1.0, -1.0]), "cam")  # a reflection

@@ -70,6 +70,9 @@ def test_ground_truth_as_prediction_is_perfect(tmp_path, capsys):
         "pred_dir": str(pred_dir),
         "gt_root": str(GT_ROOT),
         "num_ground_truth": 1,
+        "predict_report": None,  # a folder made by hand: not reconciled
+        "reconciliation": None,
+        "scored_tokens": [TOKEN],
     }
     printed = capsys.readouterr().out
     assert "driveable_surface" in printed

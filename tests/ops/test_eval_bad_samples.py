@@ -134,6 +134,7 @@ def test_predict_writes_the_readable_samples_and_lists_the_bad_one(
         "num_samples": len(tokens) - 1,
         "bad_samples": 1,
         "bad_tokens": [tokens[BAD_ITEM]],
+        "tokens": sorted(t for i, t in enumerate(tokens) if i != BAD_ITEM),
     }
     written = sorted(p.stem for p in out.glob("*.npz"))
     assert written == sorted(t for i, t in enumerate(tokens) if i != BAD_ITEM)
@@ -168,7 +169,12 @@ def test_two_ranks_with_uneven_shards_skip_and_list_the_bad_sample(tmp_path: Pat
     assert (report["num_samples"], report["bad_samples"]) == (2, 1)
     assert report["bad_tokens"] == ["token201"]
     predict = json.loads((out / "preds" / "predict_report.json").read_text())
-    assert predict == {"num_samples": 2, "bad_samples": 1, "bad_tokens": ["token201"]}
+    assert predict == {
+        "num_samples": 2,
+        "bad_samples": 1,
+        "bad_tokens": ["token201"],
+        "tokens": ["token200", "token202"],
+    }
     assert sorted(p.name for p in (out / "preds").glob("*.npz")) == [
         "token200.npz",
         "token202.npz",

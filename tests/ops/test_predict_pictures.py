@@ -83,7 +83,12 @@ def test_the_writer_writes_the_reference_labels_and_no_pictures_by_default(
     # the labels are not a constant grid (the comparison would prove little otherwise)
     assert len(np.unique(expected["token200"])) > 1
     report = json.loads((out / "predict_report.json").read_text())
-    assert report == {"num_samples": 2, "bad_samples": 0, "bad_tokens": []}
+    assert report == {
+        "num_samples": 2,
+        "bad_samples": 0,
+        "bad_tokens": [],
+        "tokens": ["token200", "token201"],
+    }
 
 
 def test_pictures_switch_writes_a_top_view_and_a_camera_overlay(tmp_path: Path) -> None:

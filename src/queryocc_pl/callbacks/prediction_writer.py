@@ -13,9 +13,11 @@ Into its folder (``output_dir``; default ``<trainer.log_dir>/predictions``) it w
   over the first camera), see :mod:`queryocc_pl.viz`;
 
 and at the end, from global rank 0, ``predict_report.json``: ``num_samples`` (files written),
-``bad_samples`` and ``bad_tokens`` (samples that could not be read, which have no file), summed
-over ranks. Every file is written atomically (:mod:`queryocc_pl.atomic_io`): a killed run leaves
-no truncated file under a final name.
+``bad_samples`` and ``bad_tokens`` (samples that could not be read, which have no file) and
+``tokens`` (the sorted tokens of the files written, by which ``queryocc-eval`` tells this run's
+files from missing or stale ones: :mod:`queryocc_pl.cli.prediction_folder`), gathered over
+ranks. Every file is written atomically (:mod:`queryocc_pl.atomic_io`): a killed run leaves no
+truncated file under a final name.
 """
 
 from __future__ import annotations
@@ -109,6 +111,7 @@ class OccupancyPredictionWriter(BasePredictionWriter):
                 }
             write_prediction_file(self.folder / f"{token}.npz", grid, **per_point)
         self._tally.num_samples += len(prediction.tokens)
+        self._tally.tokens.extend(prediction.tokens)
         if self.pictures:
             self._write_pictures(batch, prediction.tokens, labels)
 
@@ -130,8 +133,8 @@ class OccupancyPredictionWriter(BasePredictionWriter):
             write_png(self.folder / f"{token}_cam.png", overlay)
 
     def on_predict_end(self, trainer: Trainer, pl_module: LightningModule) -> None:
-        """Write ``predict_report.json`` (rank 0) with the counts summed over ranks (a
-        collective: every rank is here); warn when some samples have no prediction."""
+        """Write ``predict_report.json`` (rank 0) with the counts and tokens gathered over ranks
+        (a collective: every rank is here); warn when some samples have no prediction."""
         tally = gather_tallies(self._tally)
         self._tally = EvalTally()
         if not trainer.is_global_zero:
@@ -148,6 +151,7 @@ class OccupancyPredictionWriter(BasePredictionWriter):
             "num_samples": tally.num_samples,
             "bad_samples": len(tally.bad_tokens),
             "bad_tokens": tally.bad_tokens,
+            "tokens": sorted(set(tally.tokens)),
         }
         atomic_write_text(path, json.dumps(report, indent=2))
         log.info("predict: %d prediction(s) written to %s", tally.num_samples, self.folder)

@@ -7,9 +7,15 @@ per-point lidar-segmentation predictions (``queryocc-eval lidarseg --help``,
 Inputs:
 
 * ``--pred-dir DIR``: one ``<sample_token>.npz`` per keyframe, key ``pred`` (or ``arr_0``, or
-  ``semantics``), integer Occ3D ids 0..17 of shape (200, 200, 16), indexed ``[x, y, z]``. Any
-  other shape is refused, not reshaped: a flat or z-first array would be scored as garbage.
-* ``--gt-root GTS``: Occ3D ground truth, ``GTS/<scene>/<sample_token>/labels.npz``.
+  ``semantics``; several of them only if equal), integer Occ3D ids 0..17 of shape
+  (200, 200, 16), indexed ``[x, y, z]``. Any other shape is refused, not reshaped: a flat or
+  z-first array would be scored as garbage. The folder is reconciled with its
+  ``predict_report.json`` (:mod:`queryocc_pl.cli.prediction_folder`): a listed sample without a
+  file or a file it does not list is an error, or with ``--allow-report-mismatch`` a warning
+  (the listed files that exist are scored); a second file of a sample (``<token>.npy`` beside
+  ``<token>.npz``) is an error.
+* ``--gt-root GTS``: Occ3D ground truth, ``GTS/<scene>/<sample_token>/labels.npz``; a token
+  under two scenes is an error.
 * RayIoU origins, either from nuScenes metadata through the devkit
   (``--nuscenes-dataroot R --nuscenes-version V``) or from ``--origins FILE``:
   a ``.npz`` whose keys are sample tokens and values float arrays (k, 3), or a ``.json`` object
@@ -21,9 +27,11 @@ Every prediction must have ground truth (extra ground truth is fine: a subset ca
 Prints the per-class table and, with ``--out FILE``, writes the metrics report of
 :mod:`queryocc_pl.metrics.report` -- the schema of ``queryocc-cli test``'s ``test_metrics.json``
 (same keys, null for an undefined value), ``source`` = ``{"command": "eval", "pred_dir",
-"gt_root", "num_ground_truth"}``. ``bad_samples`` / ``bad_tokens`` are those of the prediction
-folder's ``predict_report.json`` (samples ``queryocc-cli predict`` could not read), none without
-one.
+"gt_root", "num_ground_truth", "predict_report", "reconciliation", "scored_tokens"}``
+(the report's path or null; ``{"missing": [...], "extra": [...]}`` or null when the folder has no
+report listing its tokens; the sorted tokens scored). ``bad_samples`` / ``bad_tokens`` are those
+of the prediction folder's ``predict_report.json`` (samples ``queryocc-cli predict`` could not
+read), none without one.
 Exit status: 0 on success, 2 with a one-line error on stderr for a missing or malformed input or
 an output that cannot be written.
 """
@@ -42,31 +50,40 @@ import torch
 from tqdm import tqdm
 
 from queryocc_pl.classes import OCC3D_FREE_ID, SELF_SUPERVISED_EVAL_IDS
+from queryocc_pl.cli.prediction_folder import (
+    EvaluationInputError,
+    add_reconcile_argument,
+    examples,
+    open_prediction_folder,
+)
 from queryocc_pl.console import add_common_arguments, configure_console_logging
 from queryocc_pl.geometry.voxel_grid import OCC3D_GRID
 from queryocc_pl.metrics.occupancy_iou import PROTOCOLS, OccupancyIoU
 from queryocc_pl.metrics.rayiou import RayIoU
-from queryocc_pl.metrics.report import (
-    PREDICT_REPORT_NAME,
-    build_metrics_report,
-    format_report,
-    write_metrics_report,
-)
+from queryocc_pl.metrics.report import build_metrics_report, format_report, write_metrics_report
 from queryocc_pl.occ3d import load_occ3d_labels
 
 PRED_KEYS: tuple[str, ...] = ("pred", "arr_0", "semantics")
-_EXAMPLES = 5
-
-
-class EvaluationInputError(ValueError):
-    """A prediction, ground-truth or origins file is missing or malformed."""
 
 
 def index_ground_truth(gt_root: Path) -> dict[str, Path]:
-    """sample token -> ``labels.npz`` path, from ``gt_root/<scene>/<token>/labels.npz``."""
+    """sample token -> ``labels.npz`` path, from ``gt_root/<scene>/<token>/labels.npz``.
+
+    Raises:
+        EvaluationInputError: not a folder, no labels file, or a token under two scenes (both
+            paths named: which one is the ground truth would be a guess).
+    """
     if not gt_root.is_dir():
         raise EvaluationInputError(f"--gt-root {gt_root}: not a folder")
-    index = {path.parent.name: path for path in sorted(gt_root.glob("*/*/labels.npz"))}
+    index: dict[str, Path] = {}
+    for path in sorted(gt_root.glob("*/*/labels.npz")):
+        token = path.parent.name
+        if token in index:
+            raise EvaluationInputError(
+                f"--gt-root {gt_root}: sample {token} has two ground truths, {index[token]} and "
+                f"{path}; keep the one of its scene"
+            )
+        index[token] = path
     if not index:
         raise EvaluationInputError(
             f"--gt-root {gt_root}: no <scene>/<sample_token>/labels.npz files found"
@@ -74,28 +91,29 @@ def index_ground_truth(gt_root: Path) -> dict[str, Path]:
     return index
 
 
-def index_predictions(pred_dir: Path) -> dict[str, Path]:
-    """sample token -> prediction path, from ``pred_dir/<token>.npz`` (hidden files skipped)."""
-    if not pred_dir.is_dir():
-        raise EvaluationInputError(f"--pred-dir {pred_dir}: not a folder")
-    # Hidden names are temp files of an atomic write (``.<token>.npz.*.tmp.npz``), not samples.
-    paths = (path for path in sorted(pred_dir.glob("*.npz")) if not path.name.startswith("."))
-    index = {path.stem: path for path in paths}
-    if not index:
-        raise EvaluationInputError(f"--pred-dir {pred_dir}: no <sample_token>.npz files found")
-    return index
+def _prediction_array(path: Path, files: list[str], data: Any) -> tuple[str, np.ndarray]:
+    """The one prediction array of an open ``.npz`` and its key: several of :data:`PRED_KEYS`
+    are accepted only when they hold the same array."""
+    keys = [k for k in PRED_KEYS if k in files]
+    if not keys:
+        raise EvaluationInputError(
+            f"{path}: expected one of the keys {list(PRED_KEYS)}, found {files}"
+        )
+    array = data[keys[0]]
+    for other in keys[1:]:
+        if not np.array_equal(data[other], array):
+            raise EvaluationInputError(
+                f"{path}: keys {keys[0]!r} and {other!r} hold different predictions; keep one "
+                "(queryocc-eval will not guess which one is scored)"
+            )
+    return keys[0], array
 
 
 def load_prediction(path: Path) -> np.ndarray:
     """uint8 (200, 200, 16) Occ3D ids from a prediction ``.npz``."""
     try:
         with np.load(path, allow_pickle=False) as data:
-            key = next((k for k in PRED_KEYS if k in data.files), None)
-            if key is None:
-                raise EvaluationInputError(
-                    f"{path}: expected one of the keys {list(PRED_KEYS)}, found {data.files}"
-                )
-            array = data[key]
+            key, array = _prediction_array(path, list(data.files), data)
     except EvaluationInputError:
         raise
     except Exception as error:
@@ -169,31 +187,17 @@ def _origins_source(args: argparse.Namespace) -> Callable[[str], torch.Tensor] |
 
 
 def _unmatched_error(tokens: list[str], gt_root: Path) -> EvaluationInputError:
-    shown = ", ".join(tokens[:_EXAMPLES]) + (", ..." if len(tokens) > _EXAMPLES else "")
     return EvaluationInputError(
         f"{len(tokens)} prediction(s) have no ground truth under {gt_root} "
-        f"(<scene>/<token>/labels.npz), e.g. {shown}"
+        f"(<scene>/<token>/labels.npz), e.g. {examples(tokens)}"
     )
-
-
-def read_bad_tokens(pred_dir: Path) -> list[str]:
-    """The ``bad_tokens`` of ``pred_dir/predict_report.json`` (none when there is no report)."""
-    path = pred_dir / PREDICT_REPORT_NAME
-    if not path.is_file():
-        return []
-    try:
-        tokens = json.loads(path.read_text())["bad_tokens"]
-    except (json.JSONDecodeError, KeyError, TypeError) as error:
-        raise EvaluationInputError(f"{path}: not a predict report ({error!r})") from error
-    if not isinstance(tokens, list) or not all(isinstance(t, str) for t in tokens):
-        raise EvaluationInputError(f"{path}: bad_tokens must be a list of sample tokens")
-    return tokens
 
 
 def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     """Run the evaluation and return the metrics report (:func:`build_metrics_report`)."""
     gt_index = index_ground_truth(Path(args.gt_root))
-    pred_index = index_predictions(Path(args.pred_dir))
+    folder = open_prediction_folder(Path(args.pred_dir), args.allow_report_mismatch)
+    pred_index = folder.files
     unmatched = [t for t in pred_index if t not in gt_index]
     if unmatched:
         raise _unmatched_error(unmatched, Path(args.gt_root))
@@ -215,12 +219,13 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         ray_metric.compute() if ray_metric is not None else None,
         protocol=args.protocol,
         num_samples=len(pred_index),
-        bad_tokens=read_bad_tokens(Path(args.pred_dir)),
+        bad_tokens=folder.bad_tokens,
         source={
             "command": "eval",
             "pred_dir": str(args.pred_dir),
             "gt_root": str(args.gt_root),
             "num_ground_truth": len(gt_index),
+            **folder.source_fields(),
         },
     )
     print(format_report(report))
@@ -246,6 +251,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--protocol", choices=PROTOCOLS, default="occ3d")
     parser.add_argument("--device", default="cpu", help="torch device for RayIoU (cpu, cuda)")
     parser.add_argument("--out", help="write the metrics report (JSON) here")
+    add_reconcile_argument(parser)
     add_common_arguments(parser)
     return parser
 

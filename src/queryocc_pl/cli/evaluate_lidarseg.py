@@ -12,14 +12,17 @@ Inputs:
 * ``--pred-dir DIR``: the folder of ``queryocc-cli predict`` run with
   ``--data.init_args.lidarseg=true``: one ``<sample_token>.npz`` per keyframe with the key
   ``lidarseg`` (and ``lidarseg_pseudo`` for the pseudo-label row), uint8 trained ids ``(p,)`` of
-  every point of the keyframe's ``.pcd.bin`` in file order, 255 = no prediction.
+  every point of the keyframe's ``.pcd.bin`` in file order, 255 = no prediction; any other value
+  (not a trained id 0..14) is refused. The folder is reconciled with its ``predict_report.json``
+  as ``queryocc-eval`` does (:mod:`queryocc_pl.cli.prediction_folder`, ``--allow-report-mismatch``).
 * ``--nuscenes-dataroot R --nuscenes-version V``: the dataset with nuScenes-lidarseg
   (``<R>/<V>/lidarseg.json``, the lidarseg ``category.json``, ``<R>/lidarseg/<V>/*.bin``); read
   through the devkit. Simtown worlds carry it.
 
 Prints the table and, with ``--out FILE``, writes ``{"lidarseg": {"model": ..., "pseudo_labels":
 ...}, "num_samples": n, "source": {...}}`` (strict JSON, atomically, by the writer of
-``test_metrics.json``). Exit status: 0 on success, 2 with a one-line error on stderr for a
+``test_metrics.json``); ``source`` holds the inputs and, as ``queryocc-eval``'s, the
+``predict_report`` path, the ``reconciliation`` and the ``scored_tokens``. Exit status: 0 on success, 2 with a one-line error on stderr for a
 missing or malformed input or an output that cannot be written.
 """
 
@@ -34,15 +37,36 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from queryocc_pl.cli.evaluate import EvaluationInputError, index_predictions
+from queryocc_pl.classes import NUM_TRAIN_CLASSES
+from queryocc_pl.cli.prediction_folder import (
+    EvaluationInputError,
+    add_reconcile_argument,
+    open_prediction_folder,
+)
 from queryocc_pl.console import add_common_arguments, configure_console_logging
 from queryocc_pl.data.nuscenes_dataset import read_lidarseg_sweep
 from queryocc_pl.lidarseg_labels import lidarseg_train_table
-from queryocc_pl.metrics.lidarseg import LidarSegMetrics, format_lidarseg, ids_from_uint8
+from queryocc_pl.metrics.lidarseg import (
+    NO_PREDICTION_UINT8,
+    LidarSegMetrics,
+    format_lidarseg,
+    ids_from_uint8,
+)
 from queryocc_pl.metrics.report import write_metrics_report
 
 #: npz key -> report name of the scored sources
 SOURCES: dict[str, str] = {"lidarseg": "model", "lidarseg_pseudo": "pseudo_labels"}
+
+
+def require_lidarseg(dataroot: str, version: str) -> None:
+    """Raise :class:`EvaluationInputError` unless the dataroot has nuScenes-lidarseg (a file
+    check, before the folder is read and the devkit loaded)."""
+    tables = Path(dataroot) / version
+    if not (tables / "lidarseg.json").is_file():
+        raise EvaluationInputError(
+            f"--nuscenes-dataroot {dataroot}: no nuScenes-lidarseg ({tables / 'lidarseg.json'} "
+            "is missing; extract nuScenes-lidarseg into the dataroot)"
+        )
 
 
 class LidarsegGroundTruth:
@@ -51,12 +75,7 @@ class LidarsegGroundTruth:
     def __init__(self, dataroot: str, version: str) -> None:
         from nuscenes.nuscenes import NuScenes
 
-        tables = Path(dataroot) / version
-        if not (tables / "lidarseg.json").is_file():
-            raise EvaluationInputError(
-                f"--nuscenes-dataroot {dataroot}: no nuScenes-lidarseg ({tables / 'lidarseg.json'} "
-                "is missing; extract nuScenes-lidarseg into the dataroot)"
-            )
+        require_lidarseg(dataroot, version)
         self.root = Path(dataroot)
         self.nusc = NuScenes(version=version, dataroot=dataroot, verbose=False)
         self.table = lidarseg_train_table(self.nusc.lidarseg_idx2name_mapping)
@@ -94,12 +113,22 @@ def load_point_predictions(path: Path) -> dict[str, np.ndarray]:
             raise EvaluationInputError(
                 f"{path}: key {key!r} is {array.dtype} {array.shape}, expected uint8 (p,)"
             )
+        # any id but 0..14 and 255 would count as "no prediction": refused, as voxel ids are
+        bad = array[(array >= NUM_TRAIN_CLASSES) & (array != NO_PREDICTION_UINT8)]
+        if bad.size:
+            raise EvaluationInputError(
+                f"{path}: key {key!r} holds {bad.size} value(s) in [{bad.min()}, {bad.max()}], "
+                f"expected trained ids 0..{NUM_TRAIN_CLASSES - 1} or {NO_PREDICTION_UINT8} "
+                "(no prediction)"
+            )
     return arrays
 
 
 def evaluate_lidarseg(args: argparse.Namespace) -> dict[str, Any]:
     """Score every prediction file; returns the report (see the module docstring)."""
-    pred_index = index_predictions(Path(args.pred_dir))
+    require_lidarseg(args.nuscenes_dataroot, args.nuscenes_version)
+    folder = open_prediction_folder(Path(args.pred_dir), args.allow_report_mismatch)
+    pred_index = folder.files
     truth = LidarsegGroundTruth(args.nuscenes_dataroot, args.nuscenes_version)
     metrics: dict[str, LidarSegMetrics] = {}
     for token, path in tqdm(pred_index.items(), desc="queryocc-eval lidarseg", unit="sample"):
@@ -122,6 +151,7 @@ def evaluate_lidarseg(args: argparse.Namespace) -> dict[str, Any]:
             "pred_dir": str(args.pred_dir),
             "nuscenes_dataroot": str(args.nuscenes_dataroot),
             "nuscenes_version": args.nuscenes_version,
+            **folder.source_fields(),
         },
     }
     print(format_lidarseg(scores))
@@ -145,6 +175,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--nuscenes-dataroot", required=True, help="nuScenes root with lidarseg")
     parser.add_argument("--nuscenes-version", default="v1.0-trainval")
     parser.add_argument("--out", help="write the report (JSON) here")
+    add_reconcile_argument(parser)
     add_common_arguments(parser)
     return parser
 

@@ -49,7 +49,7 @@ def index_gt_scenes(gt_root: Path) -> dict[str, dict[str, Path]]:
     labels.npz`` grouped by scene.
 
     Raises:
-        EvaluationInputError: not a folder, or no labels file in it.
+        EvaluationInputError: not a folder, no labels file in it, or a token under two scenes.
     """
     scenes: dict[str, dict[str, Path]] = {}
     for token, path in index_ground_truth(gt_root).items():

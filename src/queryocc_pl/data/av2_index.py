@@ -15,8 +15,9 @@ camera has no such image is dropped with a warning. Camera poses are taken at ea
 timestamp: ``city_SE3_egovehicle`` is sampled every ~5-10 ms, so the pose is the recorded one
 when the timestamp is in the table and otherwise interpolated between the two bracketing poses
 (linear translation, quaternion slerp); a timestamp more than 50 ms outside the recorded poses is
-an error rather than an extrapolation. Everything is validated here (finite, unit quaternions,
-positive focal lengths) so that bad metadata fails at set-up with the log and sensor named.
+an error rather than an extrapolation. Everything is validated here (finite values, unit
+quaternions -- a quaternion off by more than rounding is refused, not normalised --, positive
+focal lengths) so that bad metadata fails at set-up with the log and sensor named.
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ from av2.utils.io import read_ego_SE3_sensor, read_feather
 
 from queryocc_pl.data.camera_info import CameraInfo
 from queryocc_pl.data.sequences import step_in_sequence
+from queryocc_pl.geometry.se3 import unit_quaternion_wxyz
 
 log = logging.getLogger(__name__)
 
@@ -110,16 +112,14 @@ def _se3_matrices(quat_wxyz: np.ndarray, translation_m: np.ndarray) -> np.ndarra
 
 def _check_pose_table(
     quat_wxyz: np.ndarray, translation_m: np.ndarray, names: np.ndarray, what: str
-) -> None:
+) -> np.ndarray:
+    """The table's ``(n, 4)`` quaternions, validated (unit within
+    :data:`~queryocc_pl.geometry.se3.UNIT_ROTATION_TOLERANCE`, refused otherwise) and normalised;
+    errors name ``what`` (the file) and the first bad rows by ``names``."""
     bad = ~(np.isfinite(quat_wxyz).all(axis=1) & np.isfinite(translation_m).all(axis=1))
     if bad.any():
         raise ValueError(f"{what}: non-finite pose for {names[bad][:5].tolist()}")
-    norm = np.linalg.norm(quat_wxyz, axis=1)
-    bad = (norm < 0.5) | (norm > 1.5)
-    if bad.any():
-        raise ValueError(
-            f"{what}: quaternion is not unit-norm for {names[bad][:5].tolist()}: {norm[bad][:5].tolist()}"
-        )
+    return unit_quaternion_wxyz(quat_wxyz, what, names)
 
 
 def read_city_poses(log_dir: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -138,7 +138,7 @@ def read_city_poses(log_dir: Path) -> tuple[np.ndarray, np.ndarray]:
     timestamps_ns = table["timestamp_ns"].to_numpy().astype(np.int64)
     quat = table.loc[:, ["qw", "qx", "qy", "qz"]].to_numpy(dtype=np.float64)
     translation = table.loc[:, ["tx_m", "ty_m", "tz_m"]].to_numpy(dtype=np.float64)
-    _check_pose_table(quat, translation, timestamps_ns, str(path))
+    quat = _check_pose_table(quat, translation, timestamps_ns, str(path))
     return timestamps_ns, _se3_matrices(quat, translation)
 
 

@@ -11,11 +11,20 @@ world frame: nuScenes' and nuPlan's global frame, AV2's city frame (``city_SE3_e
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import PurePosixPath
+from pathlib import Path, PurePosixPath
 from typing import Any
 
 import numpy as np
 from pyquaternion import Quaternion
+
+from queryocc_pl.geometry.se3 import check_rotation_matrix, unit_quaternion_wxyz
+
+
+def nuscenes_record_name(table: str, record: dict[str, Any], tables: str | Path | None) -> str:
+    """``<table> <token> in <tables>/<table>.json``: a nuScenes record and its file, for errors
+    (without ``tables``, the file is left out)."""
+    where = f" in {Path(tables) / f'{table}.json'}" if tables is not None else ""
+    return f"{table} {record.get('token', '?')}{where}"
 
 
 def se3_from_translation_quaternion(translation: Any, rotation_wxyz: Any, what: str) -> np.ndarray:
@@ -24,7 +33,8 @@ def se3_from_translation_quaternion(translation: Any, rotation_wxyz: Any, what: 
 
     Raises:
         ValueError: naming ``what``: wrong shapes, non-finite values, or a quaternion that is not
-            unit-norm.
+            unit-norm (:func:`~queryocc_pl.geometry.se3.unit_quaternion_wxyz`: refused, not
+            normalised).
     """
     translation = np.asarray(translation, dtype=np.float64)
     rotation = np.asarray(rotation_wxyz, dtype=np.float64)
@@ -36,10 +46,8 @@ def se3_from_translation_quaternion(translation: Any, rotation_wxyz: Any, what: 
         raise ValueError(
             f"{what}: non-finite pose or calibration {translation.tolist()}, {rotation.tolist()}"
         )
-    if not 0.5 < np.linalg.norm(rotation) < 1.5:
-        raise ValueError(f"{what}: rotation quaternion is not unit-norm: {rotation.tolist()}")
     out = np.eye(4)
-    out[:3, :3] = Quaternion(rotation).rotation_matrix
+    out[:3, :3] = Quaternion(unit_quaternion_wxyz(rotation, what)).rotation_matrix
     out[:3, 3] = translation
     return out
 
@@ -74,7 +82,8 @@ class CameraInfo:
         Raises:
             ValueError: an empty file name, a negative size, intrinsics that are not a finite
                 ``(3, 3)`` with positive focal lengths, or a pose that is not a finite rigid
-                ``(4, 4)`` (last row ``0 0 0 1``).
+                ``(4, 4)`` (last row ``0 0 0 1``, an orthonormal rotation block:
+                :func:`~queryocc_pl.geometry.se3.check_rotation_matrix`).
         """
         if not self.filename:
             raise ValueError(f"{what}: empty image file name")
@@ -91,6 +100,7 @@ class CameraInfo:
                 or not np.array_equal(pose[3], [0.0, 0.0, 0.0, 1.0])
             ):
                 raise ValueError(f"{what}: {name} is not a finite rigid (4, 4) transform")
+            check_rotation_matrix(pose[:3, :3], f"{what}: {name}")
         return self
 
     @classmethod
@@ -100,9 +110,13 @@ class CameraInfo:
         calibrated_sensor: dict[str, Any],
         ego_pose: dict[str, Any],
         what: str,
+        tables: str | Path | None = None,
     ) -> CameraInfo:
         """From the image's ``sample_data`` record and the ``calibrated_sensor`` and ``ego_pose``
-        records it points to."""
+        records it points to; errors name ``what``, the record and, given the folder of the
+        tables (``<dataroot>/<version>``), its file."""
+        calibration = nuscenes_record_name("calibrated_sensor", calibrated_sensor, tables)
+        pose = nuscenes_record_name("ego_pose", ego_pose, tables)
         return cls(
             channel=sample_data["channel"],
             filename=sample_data["filename"],
@@ -113,10 +127,10 @@ class CameraInfo:
             ego_SE3_cam=se3_from_translation_quaternion(
                 calibrated_sensor["translation"],
                 calibrated_sensor["rotation"],
-                f"{what} calibration",
+                f"{what} calibration ({calibration})",
             ),
             world_SE3_ego=se3_from_translation_quaternion(
-                ego_pose["translation"], ego_pose["rotation"], f"{what} ego pose"
+                ego_pose["translation"], ego_pose["rotation"], f"{what} ego pose ({pose})"
             ),
         ).validated(what, intrinsics_field="camera_intrinsic")
 

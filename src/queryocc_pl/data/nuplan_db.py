@@ -36,6 +36,7 @@ from pyquaternion import Quaternion
 
 from queryocc_pl.data.camera_info import CameraInfo
 from queryocc_pl.data.sequences import step_in_sequence
+from queryocc_pl.geometry.se3 import unit_quaternion_wxyz
 
 log = logging.getLogger(__name__)
 
@@ -132,11 +133,10 @@ def load_pickled_array(blob: bytes | None, shape: tuple[int, ...] | None, where:
 
 
 def _se3(translation: np.ndarray, rotation_wxyz: np.ndarray, where: str) -> np.ndarray:
-    norm = float(np.linalg.norm(rotation_wxyz))
-    if not 0.5 < norm < 1.5:
-        raise ValueError(f"{where}: rotation quaternion is not unit-norm: {rotation_wxyz.tolist()}")
+    """``(4, 4)`` from a translation and a unit ``(w, x, y, z)`` quaternion; a quaternion that is
+    not unit (:func:`~queryocc_pl.geometry.se3.unit_quaternion_wxyz`) raises naming ``where``."""
     out = np.eye(4)
-    out[:3, :3] = Quaternion(rotation_wxyz / norm).rotation_matrix
+    out[:3, :3] = Quaternion(unit_quaternion_wxyz(rotation_wxyz, where)).rotation_matrix
     out[:3, 3] = translation
     return out
 

@@ -14,7 +14,11 @@ from typing import Any, Final
 
 import numpy as np
 
-from queryocc_pl.data.camera_info import CameraInfo, se3_from_translation_quaternion
+from queryocc_pl.data.camera_info import (
+    CameraInfo,
+    nuscenes_record_name,
+    se3_from_translation_quaternion,
+)
 from queryocc_pl.data.sequences import step_in_sequence
 from queryocc_pl.lidarseg_labels import lidarseg_train_table
 
@@ -80,7 +84,12 @@ def _camera_info(nusc: Any, sd_token: str, sample_token: str) -> CameraInfo:
     what = f"sample {sample_token} sample_data {sd_token} ({sd['channel']})"
     calib = _record(nusc, "calibrated_sensor", sd["calibrated_sensor_token"], what)
     pose = _record(nusc, "ego_pose", sd["ego_pose_token"], what)
-    return CameraInfo.from_nuscenes(sd, calib, pose, what)
+    return CameraInfo.from_nuscenes(sd, calib, pose, what, _tables(nusc))
+
+
+def _tables(nusc: Any) -> Path:
+    """The folder of the loaded version's tables, ``<dataroot>/<version>``."""
+    return Path(nusc.dataroot) / nusc.version
 
 
 def build_nuscenes_index(
@@ -104,6 +113,7 @@ def build_nuscenes_index(
         )
     lidarseg = {rec["sample_data_token"]: rec["filename"] for rec in getattr(nusc, "lidarseg", [])}
     index = NuScenesIndex(dataroot=str(nusc.dataroot), version=str(nusc.version))
+    tables = _tables(nusc)
     if lidarseg:
         index.lidarseg_train_ids = lidarseg_train_table(nusc.lidarseg_idx2name_mapping)
     for name in scene_names:
@@ -129,6 +139,8 @@ def build_nuscenes_index(
                 raise ValueError(
                     f"sample {token}: no key-frame sample_data record for cameras {missing_cams}"
                 )
+            calib_of = nuscenes_record_name("calibrated_sensor", calib, tables)
+            pose_of = nuscenes_record_name("ego_pose", pose, tables)
             indices.append(len(index.keyframes))
             index.keyframes.append(
                 KeyframeInfo(
@@ -138,10 +150,10 @@ def build_nuscenes_index(
                     timestamp_us=int(sample["timestamp"]),
                     lidar_filename=lidar_sd["filename"],
                     ego_SE3_lidar=se3_from_translation_quaternion(
-                        calib["translation"], calib["rotation"], f"{what} calibration"
+                        calib["translation"], calib["rotation"], f"{what} calibration ({calib_of})"
                     ),
                     global_SE3_ego=se3_from_translation_quaternion(
-                        pose["translation"], pose["rotation"], f"{what} ego pose"
+                        pose["translation"], pose["rotation"], f"{what} ego pose ({pose_of})"
                     ),
                     cameras=tuple(_camera_info(nusc, sample["data"][c], token) for c in cameras),
                     lidarseg_filename=lidarseg.get(lidar_token),

@@ -6,12 +6,14 @@ The protocol itself (which lidar positions, the 39 m filter, the 8-of-N selectio
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, Final
+from pathlib import Path
+from typing import TYPE_CHECKING, Final
 
 import numpy as np
 import torch
 from torch import Tensor
 
+from queryocc_pl.geometry.se3 import unit_quaternion_wxyz
 from queryocc_pl.occ3d import rayiou_origins_from_poses
 
 if TYPE_CHECKING:
@@ -20,11 +22,19 @@ if TYPE_CHECKING:
 LIDAR_CHANNEL: Final[str] = "LIDAR_TOP"
 
 
-def _pose_matrix(record: dict[str, Any]) -> np.ndarray:
+def _pose_matrix(nusc: NuScenes, table: str, token: str) -> np.ndarray:
+    """``(4, 4)`` of a ``calibrated_sensor`` / ``ego_pose`` record; a quaternion that is not
+    unit raises naming the record and (for a devkit object) its table file."""
     from nuscenes.utils.geometry_utils import transform_matrix
     from pyquaternion import Quaternion
 
-    return transform_matrix(record["translation"], Quaternion(record["rotation"]))
+    record = nusc.get(table, token)
+    what = f"{table} {token}"
+    if hasattr(nusc, "dataroot"):
+        what += f" in {Path(nusc.dataroot) / nusc.version / f'{table}.json'}"
+    return transform_matrix(
+        record["translation"], Quaternion(unit_quaternion_wxyz(record["rotation"], what))
+    )
 
 
 def rayiou_origins(nusc: NuScenes, sample_token: str) -> Tensor:
@@ -45,9 +55,9 @@ def rayiou_origins(nusc: NuScenes, sample_token: str) -> Tensor:
         keyframe = nusc.get("sample", token)
         lidar = nusc.get("sample_data", keyframe["data"][LIDAR_CHANNEL])
         ego_SE3_lidar.append(
-            _pose_matrix(nusc.get("calibrated_sensor", lidar["calibrated_sensor_token"]))
+            _pose_matrix(nusc, "calibrated_sensor", lidar["calibrated_sensor_token"])
         )
-        global_SE3_ego.append(_pose_matrix(nusc.get("ego_pose", lidar["ego_pose_token"])))
+        global_SE3_ego.append(_pose_matrix(nusc, "ego_pose", lidar["ego_pose_token"]))
         tokens.append(token)
         token = keyframe["next"]
     if sample_token not in tokens:

@@ -16,7 +16,8 @@ The report's keys, in this order:
 * ``per_class``: Occ3D class name -> ``{"IoU", "RayIoU@1", "RayIoU@2", "RayIoU@4"}`` for every
   class 0..17 (``free`` has no RayIoU); a class the protocol does not score is null.
 * ``source``: what was scored, per command: ``{"command": "test", "occ_threshold"}`` or
-  ``{"command": "eval", "pred_dir", "gt_root", "num_ground_truth"}``.
+  ``{"command": "eval", "pred_dir", "gt_root", "num_ground_truth", "predict_report",
+  "reconciliation", "scored_tokens"}`` (:mod:`queryocc_pl.cli.evaluate`).
 * ``threshold_sweep`` (``test`` with ``model.init_args.threshold_sweep`` only):
   ``{"by": "RayIoU", "best_threshold", "rows": [{"threshold", "RayIoU", "mIoU", ...}]}``
   (:mod:`queryocc_pl.metrics.threshold_sweep`).
@@ -55,8 +56,9 @@ RAY_THRESHOLD_KEYS: Final[tuple[str, ...]] = tuple(f"RayIoU@{t:g}" for t in RAYI
 RAY_KEYS: Final[tuple[str, ...]] = ("RayIoU", *RAY_THRESHOLD_KEYS, "RayIoU_dynamic", "RayIoU_geo")
 #: Every scalar metric key of a report, in order.
 SCALAR_KEYS: Final[tuple[str, ...]] = (*VOXEL_KEYS, *RAY_KEYS)
-#: The counts of a predict run (``num_samples``, ``bad_samples``, ``bad_tokens``), beside its
-#: ``<token>.npz`` files (:class:`queryocc_pl.callbacks.OccupancyPredictionWriter`).
+#: The counts of a predict run (``num_samples``, ``bad_samples``, ``bad_tokens``) and the tokens
+#: it wrote (``tokens``), beside its ``<token>.npz`` files
+#: (:class:`queryocc_pl.callbacks.OccupancyPredictionWriter`).
 PREDICT_REPORT_NAME: Final[str] = "predict_report.json"
 
 

@@ -26,6 +26,7 @@ import numpy as np
 from jaxtyping import Float, Int
 from pyquaternion import Quaternion
 
+from queryocc_pl.geometry.se3 import unit_quaternion_wxyz
 from queryocc_pl.pseudolabels.images import ImageRecord, PrepError, scaled_intrinsics, scaled_size
 
 LIDAR_DEPTH_VERSION: Final[str] = "1"
@@ -49,10 +50,14 @@ def read_lidar_file(path: Path) -> Float[np.ndarray, "p 5"]:
     return raw.reshape(-1, 5)
 
 
-def pose_matrix(translation: Sequence[float], rotation_wxyz: Sequence[float]) -> np.ndarray:
-    """``(4, 4)`` float64 SE3 from a nuScenes translation and ``(w, x, y, z)`` quaternion."""
+def pose_matrix(
+    translation: Sequence[float], rotation_wxyz: Sequence[float], what: str = "nuScenes pose"
+) -> np.ndarray:
+    """``(4, 4)`` float64 SE3 from a nuScenes translation and ``(w, x, y, z)`` quaternion; a
+    quaternion that is not unit raises ``ValueError`` naming ``what``
+    (:func:`~queryocc_pl.geometry.se3.unit_quaternion_wxyz`)."""
     out = np.eye(4)
-    out[:3, :3] = Quaternion(list(rotation_wxyz)).rotation_matrix
+    out[:3, :3] = Quaternion(unit_quaternion_wxyz(rotation_wxyz, what)).rotation_matrix
     out[:3, 3] = np.asarray(translation, dtype=np.float64)
     return out
 
@@ -140,8 +145,16 @@ def _sweep(nusc: Any, sd_token: str) -> LidarSweep:
     sd = nusc.get("sample_data", sd_token)
     calib = nusc.get("calibrated_sensor", sd["calibrated_sensor_token"])
     pose = nusc.get("ego_pose", sd["ego_pose_token"])
-    global_SE3_ego = pose_matrix(pose["translation"], pose["rotation"])
-    ego_SE3_lidar = pose_matrix(calib["translation"], calib["rotation"])
+    tables = f" in {Path(nusc.dataroot) / nusc.version}" if hasattr(nusc, "dataroot") else ""
+    what = f"sample_data {sd_token}"
+    global_SE3_ego = pose_matrix(
+        pose["translation"], pose["rotation"], f"{what} ego_pose {sd['ego_pose_token']}{tables}"
+    )
+    ego_SE3_lidar = pose_matrix(
+        calib["translation"],
+        calib["rotation"],
+        f"{what} calibrated_sensor {sd['calibrated_sensor_token']}{tables}",
+    )
     return LidarSweep(sd["filename"], int(sd["timestamp"]), global_SE3_ego @ ego_SE3_lidar)
 
 
