@@ -133,7 +133,11 @@ def _with_first_nan(values: list) -> list:
 @pytest.mark.parametrize(
     ("table", "field", "match"),
     [
-        ("ego_pose.json", "translation", "ego pose: non-finite pose or calibration"),
+        (
+            "ego_pose.json",
+            "translation",
+            r"ego pose \(ego_pose \w+ in \S+ego_pose.json\): non-finite pose or calibration",
+        ),
         ("calibrated_sensor.json", "rotation", "non-finite pose or calibration"),
         ("calibrated_sensor.json", "camera_intrinsic", "invalid camera_intrinsic"),
     ],
