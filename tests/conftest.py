@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import fcntl
 import os
+import shutil
 import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -78,22 +80,43 @@ def hand_checks() -> Iterator[None]:
         jaxtyping.config.update("jaxtyping_disable", was)
 
 
+def shared_by_workers(
+    tmp_path_factory: pytest.TempPathFactory, name: str, build: Callable[[Path], None]
+) -> Path:
+    """The folder ``name``, made by ``build`` once for the whole session: under pytest-xdist in
+    the session's temp folder that every worker's own folder sits in (the first worker to ask
+    builds it under an ``flock``, the others wait and read it), else in this process's."""
+    base = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        base = base.parent
+    path, done = base / name, base / f"{name}.done"
+    with (base / f"{name}.lock").open("w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not done.is_file():
+            shutil.rmtree(path, ignore_errors=True)  # a worker that died while building
+            path.mkdir()
+            build(path)
+            done.touch()
+    return path
+
+
 @pytest.fixture(scope="session")
-def simtown_root(tmp_path_factory: pytest.TempPathFactory):
-    """A tiny simtown (2 scenes x 4 keyframes at 160x90, scene-0001 is val), made once per session."""
+def simtown_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A tiny simtown (2 scenes x 4 keyframes at 160x90, scene-0001 is val), made once per
+    session and shared by the xdist workers; tests read it, never write it."""
     from simtown.generate import write_world
     from simtown.pipeline import SimConfig
 
-    root = tmp_path_factory.mktemp("simtown")
     config = SimConfig(scenes=2, frames=4, seed=3, val_scenes=1, image_width=160, image_height=90)
-    write_world(config, root, progress=False)
-    return root
+    return shared_by_workers(
+        tmp_path_factory, "simtown", lambda root: write_world(config, root, progress=False)
+    )
 
 
 @pytest.fixture(scope="session")
 def demo_checkpoint(simtown_root: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """One step of ``configs/demo.yaml`` on the session simtown (``queryocc-cli fit`` in-process,
-    CSV logger), made once per worker; tests read it, never write it."""
+    CSV logger), made once per worker that asks for it; tests read it, never write it."""
     from shipped_runs import fit_one_step
 
     checkpoint = fit_one_step(simtown_root, tmp_path_factory.mktemp("demo-checkpoint"))
