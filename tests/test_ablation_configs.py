@@ -47,6 +47,10 @@ config must equal the in-process one. In-process, the first run's LightningCLI p
 by the later ones (its setup is a third of a run; a run then takes ~0.7 s of CPU), and a timm
 backbone is randomly initialised once per architecture in a row and deep-copied into each
 network (the initialisation is most of a ConvNeXt-Base build).
+
+``make test`` checks a part of the overlays (:data:`FAST_OVERLAYS`: of the rows of one ablation
+that set the same keys, the first and the last); the others differ from those only in values and
+are marked ``slow``, so ``make test-all`` (CI) checks every overlay.
 """
 
 from __future__ import annotations
@@ -75,9 +79,11 @@ from queryocc_pl.cli.main import QueryOccCLI, cli_main
 
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "configs" / "queryocc.yaml"
-ABLATIONS = sorted((ROOT / "configs" / "ablations").glob("*.yaml"))
+ABLATION_DIR = ROOT / "configs" / "ablations"
+ABLATIONS = sorted(ABLATION_DIR.glob("*.yaml"))
 CONSOLE_SCRIPT = Path(sys.executable).parent / "queryocc-cli"
 HEADER_FIELDS = ("# row: ", "# paper: ", "# changes: ")
+_SLOW: Final = pytest.mark.slow
 
 
 def _table(path: Path) -> str:
@@ -196,13 +202,36 @@ def _settings(path: Path) -> set[str]:
     return keys
 
 
-def _setting(*prefixes: str) -> list[Path]:
-    """The recipe and every overlay that sets a key under one of ``prefixes``."""
-    return [RECIPE] + [p for p in ABLATIONS if any(k.startswith(prefixes) for k in _settings(p))]
-
-
 def _name(path: Path) -> str:
     return "recipe" if path == RECIPE else path.stem
+
+
+def _fast_overlays() -> frozenset[Path]:
+    """The overlays ``make test`` checks: of each table's overlays that set the same keys (the
+    rows of one ablation, e.g. the six point budgets), the first and the last by name; the others
+    differ from those only in values and are ``slow`` (``make test-all``, CI, checks them all)."""
+    rows: dict[tuple[str, frozenset[str]], list[Path]] = {}
+    for path in ABLATIONS:
+        rows.setdefault((_table(path), frozenset(_settings(path))), []).append(path)
+    return frozenset(path for group in rows.values() for path in (group[0], group[-1]))
+
+
+FAST_OVERLAYS: Final[frozenset[Path]] = _fast_overlays()
+
+
+def _params(paths: list[Path]) -> list[Any]:
+    """``paths`` as parameters, the overlays outside :data:`FAST_OVERLAYS` marked ``slow``."""
+    return [
+        pytest.param(p, id=_name(p), marks=() if p == RECIPE or p in FAST_OVERLAYS else _SLOW)
+        for p in paths
+    ]
+
+
+def _setting(*prefixes: str) -> list[Any]:
+    """The recipe and every overlay that sets a key under one of ``prefixes``, as parameters."""
+    return _params(
+        [RECIPE] + [p for p in ABLATIONS if any(k.startswith(prefixes) for k in _settings(p))]
+    )
 
 
 _LCS = "model.init_args.network.lcs."
@@ -664,7 +693,7 @@ def test_every_ablation_row_has_an_overlay() -> None:
             assert field in text, f"{path.name}: no '{field.strip()}' line in its header"
 
 
-@pytest.mark.parametrize("path", ABLATIONS, ids=lambda p: p.stem)
+@pytest.mark.parametrize("path", _params(ABLATIONS))
 def test_overlay_sets_its_values_and_keeps_the_rest(path: Path) -> None:
     merged, recipe, overlay = _merged(path), _recipe(), _overlay(path)
     overlay_leaves = _leaves(overlay)
@@ -679,7 +708,7 @@ def test_overlay_sets_its_values_and_keeps_the_rest(path: Path) -> None:
     assert differs, f"{path.name} changes nothing of configs/queryocc.yaml"
 
 
-@pytest.mark.parametrize("path", ABLATIONS, ids=lambda p: p.stem)
+@pytest.mark.parametrize("path", _params(ABLATIONS))
 def test_overlay_instantiates(path: Path) -> None:
     from queryocc_pl.data.nuscenes_datamodule import NuScenesDataModule
     from queryocc_pl.supervision.builder import SupervisionConfig
@@ -784,7 +813,13 @@ def test_every_pseudo_label_noise_row_has_an_overlay() -> None:
     assert set(EXPECTED) <= names
 
 
-@pytest.mark.parametrize("name", sorted(EXPECTED))
+@pytest.mark.parametrize(
+    "name",
+    [
+        pytest.param(name, marks=() if ABLATION_DIR / f"{name}.yaml" in FAST_OVERLAYS else _SLOW)
+        for name in sorted(EXPECTED)
+    ],
+)
 def test_overlay_values_follow_the_paper(name: str) -> None:
     merged = _merged(ROOT / "configs" / "ablations" / f"{name}.yaml")
     for key, value in EXPECTED[name].items():
