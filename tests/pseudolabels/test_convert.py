@@ -4,24 +4,20 @@ giving the same training samples."""
 from __future__ import annotations
 
 import json
-import os
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
+from queryocc_pl.cli.prep import main as prep_main
 from queryocc_pl.data.nuscenes_datamodule import NuScenesDataModule
 from queryocc_pl.pseudolabels import PseudoLabelCache
 from queryocc_pl.pseudolabels import convert as convert_module
 from queryocc_pl.pseudolabels.convert import convert_cache
 from queryocc_pl.pseudolabels.images import PrepError
 from queryocc_pl.supervision.builder import SupervisionConfig
-
-ENV = {**os.environ, "WANDB_MODE": "offline", "HF_HUB_OFFLINE": "1"}
 
 
 def _as_raster(world: Path) -> Path:
@@ -58,7 +54,7 @@ def _train_set(root: Path):
 
 
 def test_convert_cli_rewrites_a_raster_cache_and_training_samples_stay_identical(
-    simtown_root: Path, tmp_path: Path
+    simtown_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     world = tmp_path / "world"
     shutil.copytree(simtown_root, world)
@@ -69,24 +65,11 @@ def test_convert_cli_rewrites_a_raster_cache_and_training_samples_stay_identical
     before = {rel: raster_cache.read_depth(rel) for rel in depth_keys}
     samples = [_train_set(world)[(i, 1)] for i in range(2)]
 
-    run = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "queryocc_pl.cli.prep",
-            "convert",
-            "--cache",
-            str(cache_root),
-            "--no-progress",
-        ],
-        capture_output=True,
-        text=True,
-        env=ENV,
-        timeout=300,
-        check=False,
-    )
-    assert run.returncode == 0, run.stderr
-    summary = json.loads(run.stdout)
+    # queryocc-prep convert in-process (its main; the console script's process:
+    # tests/cli/test_exit_status.py)
+    assert prep_main(["convert", "--cache", str(cache_root), "--no-progress"]) == 0
+    printed = capsys.readouterr()
+    summary = json.loads(printed.out)
     assert summary["converted"] == 2 * len(depth_keys)
     assert summary["entries"] == {"depth": len(depth_keys), "semantics": len(depth_keys)}
     converted = PseudoLabelCache(cache_root)
@@ -133,14 +116,8 @@ def test_convert_resumes_after_a_failure_and_finishes_an_interrupted_clean_up(
     assert not list(cache_root.rglob("*.png"))
 
 
-def test_convert_refuses_a_folder_without_a_manifest(tmp_path: Path) -> None:
-    run = subprocess.run(
-        [sys.executable, "-m", "queryocc_pl.cli.prep", "convert", "--cache", str(tmp_path)],
-        capture_output=True,
-        text=True,
-        env=ENV,
-        timeout=120,
-        check=False,
-    )
-    assert run.returncode == 2
-    assert f"{tmp_path / 'manifest.json'}: no pseudo-label manifest" in run.stderr
+def test_convert_refuses_a_folder_without_a_manifest(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert prep_main(["convert", "--cache", str(tmp_path)]) == 2
+    assert f"{tmp_path / 'manifest.json'}: no pseudo-label manifest" in capsys.readouterr().err

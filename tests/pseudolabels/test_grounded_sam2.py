@@ -4,9 +4,6 @@ SAM 2 masks; a tiny randomly initialised SAM 2 (no download) writes a real cache
 from __future__ import annotations
 
 import importlib.util
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import cv2
@@ -169,32 +166,18 @@ def test_segment_takes_one_mask_per_box_from_the_predictor() -> None:
     assert one.sum() == 4
 
 
-def test_missing_sam2_checkpoint_exits_2_through_the_console_script(tmp_path) -> None:
-    script = Path(sys.executable).parent / "queryocc-prep"
-    result = subprocess.run(
-        [
-            script,
-            "semantics",
-            "--provider",
-            "grounded_sam2",
-            "--dataroot",
-            SAMPLE_ROOT,
-            "--version",
-            VERSION,
-            "--out",
-            tmp_path / "c",
-            "--no-progress",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        env={**os.environ, "HF_HUB_OFFLINE": "1"},
-    )
-    assert result.returncode == 2, result.stderr
+def test_missing_sam2_checkpoint_exits_2(tmp_path, capsys) -> None:
+    """``queryocc-prep``'s ``main`` in-process (the console script's process and exit status:
+    tests/cli/test_exit_status.py)."""
+    argv = ["semantics", "--provider", "grounded_sam2", "--dataroot", str(SAMPLE_ROOT)]
+    argv += ["--version", VERSION, "--out", str(tmp_path / "c"), "--no-progress"]
+    code = main(argv)
+    err = capsys.readouterr().err
+    assert code == 2, err
     if HAS_SAM2:
-        assert "SAM 2 checkpoint not found" in result.stderr
-        assert "--sam2-checkpoint FILE" in result.stderr
-        assert "sam2.1_hiera_large.pt" in result.stderr
+        assert "SAM 2 checkpoint not found" in err
+        assert "--sam2-checkpoint FILE" in err
+        assert "sam2.1_hiera_large.pt" in err
     else:
-        assert "sam2 package" in result.stderr
+        assert "sam2 package" in err
     assert not (tmp_path / "c" / "semantics").exists()

@@ -1,9 +1,5 @@
 from __future__ import annotations
 
-import os
-import shutil
-import subprocess
-import sys
 import tempfile
 from pathlib import Path
 
@@ -69,44 +65,34 @@ def test_dataset_selection_errors(tmp_path, capsys) -> None:
     assert "--scale must be in (0, 1]" in capsys.readouterr().err
 
 
-def _prep_script() -> str:
-    script = Path(sys.executable).parent / "queryocc-prep"
-    found = str(script) if script.is_file() else shutil.which("queryocc-prep")
-    assert found, "queryocc-prep is not installed beside the test interpreter nor on PATH"
-    return found
-
-
-def _run_prep_out(out: Path) -> subprocess.CompletedProcess[str]:
+def _run_prep_out(out: Path, capsys: pytest.CaptureFixture[str]) -> tuple[int, str]:
+    """``queryocc-prep depth ... --out OUT`` in-process (its ``main``; the console script's own
+    process and exit status: tests/cli/test_exit_status.py): the exit status and stderr."""
     argv = ["depth", "--provider", "lidar", "--dataroot", str(SAMPLE_ROOT), "--version", VERSION]
-    env = {**os.environ, "WANDB_MODE": "offline", "HF_HUB_OFFLINE": "1"}
-    return subprocess.run(
-        [_prep_script(), *argv, "--out", str(out), "--no-progress"],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        env=env,
-    )
+    code = main([*argv, "--out", str(out), "--no-progress"])
+    return code, capsys.readouterr().err
 
 
-def _assert_one_line_error(proc: subprocess.CompletedProcess[str], *parts: str) -> None:
-    assert proc.returncode == 2
-    assert "Traceback" not in proc.stderr + proc.stdout
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1, proc.stderr
+def _assert_one_line_error(result: tuple[int, str], *parts: str) -> None:
+    code, err = result
+    assert code == 2
+    assert "Traceback" not in err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
     assert lines[0].startswith("queryocc-prep: error: --out ")
     for part in parts:
         assert part in lines[0]
 
 
-def test_out_below_a_file_is_a_one_line_error(tmp_path) -> None:
+def test_out_below_a_file_is_a_one_line_error(tmp_path, capsys) -> None:
     # Fails for root too (NotADirectoryError), unlike a read-only folder.
     blocker = tmp_path / "a-file"
     blocker.write_text("")
-    proc = _run_prep_out(blocker / "sub")
+    proc = _run_prep_out(blocker / "sub", capsys)
     _assert_one_line_error(
         proc, str(blocker / "sub"), f"lies below the file {blocker}, cannot create a folder there"
     )
-    proc = _run_prep_out(blocker)
+    proc = _run_prep_out(blocker, capsys)
     _assert_one_line_error(proc, str(blocker), "is not a folder")
 
 
@@ -123,12 +109,14 @@ def _read_only_folder(path: Path) -> Path:
     pytest.skip("this user writes into chmod 0555 folders (root): see the tests beside")
 
 
-def test_read_only_out_folder_is_a_one_line_error(tmp_path) -> None:
+def test_read_only_out_folder_is_a_one_line_error(tmp_path, capsys) -> None:
     read_only = _read_only_folder(tmp_path / "ro")
     try:
-        proc = _run_prep_out(read_only)
+        proc = _run_prep_out(read_only, capsys)
         _assert_one_line_error(proc, str(read_only), "cannot write into this folder")
-        proc = _run_prep_out(read_only / "cache")  # the folder to create: its parent decides
+        proc = _run_prep_out(
+            read_only / "cache", capsys
+        )  # the folder to create: its parent decides
         _assert_one_line_error(proc, str(read_only / "cache"), f"its parent {read_only}")
     finally:
         read_only.chmod(0o755)
