@@ -45,6 +45,13 @@ trainer:
     - class_path: queryocc_pl.callbacks.LastCheckpoint
       init_args:
         every_n_train_steps: 100
+    # one line of progress (step/max, loss, samples/s, ETA) every N steps or S seconds, and at
+    # each validation's start and end, where no progress bar shows it (output not a terminal:
+    # SLURM, nohup, `make demo > log 2>&1`)
+    - class_path: queryocc_pl.callbacks.ProgressLog
+      init_args:
+        every_n_steps: 50
+        every_n_seconds: 30
     # predict's files: <token>.npz (Occ3D submission, key pred) and predict_report.json, in
     # <log dir>/predictions; kept last so that --trainer.callbacks.output_dir=DIR and
     # --trainer.callbacks.pictures=true set it from the command line

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import fcntl
+import logging
 import os
 import shutil
 import sys
@@ -65,6 +66,19 @@ MIXED_CONFIG = Path(__file__).parents[1] / "configs" / "demo-mixed.yaml"
 MIXED_CONFIG_ROOT = "data/simtown-mixed"
 
 
+@pytest.fixture(autouse=True)
+def _package_logger_restored() -> Iterator[None]:
+    """Each test leaves the ``queryocc_pl`` logger as it found it: a console script's ``main``
+    run in-process (``queryocc-cli``'s configures logging) gives it a handler on the test's
+    captured stderr, which is closed after the test; a later test's log record would then end in
+    "--- Logging error ---" and a traceback on stderr."""
+    logger = logging.getLogger("queryocc_pl")
+    handlers, level = list(logger.handlers), logger.level
+    yield
+    logger.handlers[:] = handlers
+    logger.setLevel(level)
+
+
 @pytest.fixture
 def hand_checks() -> Iterator[None]:
     """Turns the suite's jaxtyping/beartype checks off for one test, so that it exercises the
@@ -81,7 +95,7 @@ def hand_checks() -> Iterator[None]:
 
 
 def shared_by_workers(
-    tmp_path_factory: pytest.TempPathFactory, name: str, build: Callable[[Path], None]
+    tmp_path_factory: pytest.TempPathFactory, name: str, build: Callable[[Path], object]
 ) -> Path:
     """The folder ``name``, made by ``build`` once for the whole session: under pytest-xdist in
     the session's temp folder that every worker's own folder sits in (the first worker to ask
@@ -116,10 +130,14 @@ def simtown_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture(scope="session")
 def demo_checkpoint(simtown_root: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """One step of ``configs/demo.yaml`` on the session simtown (``queryocc-cli fit`` in-process,
-    CSV logger), made once per worker that asks for it; tests read it, never write it."""
+    CSV logger), made once per session and shared by the xdist workers; tests read it, never
+    write it."""
     from shipped_runs import fit_one_step
 
-    checkpoint = fit_one_step(simtown_root, tmp_path_factory.mktemp("demo-checkpoint"))
+    out = shared_by_workers(
+        tmp_path_factory, "demo-checkpoint", lambda root: fit_one_step(simtown_root, root)
+    )
+    (checkpoint,) = out.rglob("last*.ckpt")
     return checkpoint
 
 

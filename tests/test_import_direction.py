@@ -19,6 +19,7 @@ BASE = {
     "classes",
     "atomic_io",
     "console",
+    "errors",
     "occ3d",
     "lidarseg_labels",
     "pixel_maps",

@@ -18,6 +18,7 @@ from typing import Final
 
 import numpy as np
 
+from queryocc_pl.errors import InputFileMissingError, QueryOccInputError
 from queryocc_pl.geometry.voxel_grid import OCC3D_GRID
 
 #: Origins are kept when |x| < 39 m and |y| < 39 m in the reference ego frame.
@@ -101,29 +102,33 @@ def load_occ3d_labels(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:
     """
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"{path}: Occ3D labels file not found")
+        raise InputFileMissingError(f"{path}: Occ3D labels file not found")
     try:
         with np.load(path, allow_pickle=False) as data:
             arrays = {key: data[key] for key in data.files}
     except Exception as error:  # zipfile/pickle/format errors all mean "not a labels.npz"
-        raise ValueError(f"{path}: not a readable .npz file ({error})") from error
+        raise QueryOccInputError(f"{path}: not a readable .npz file ({error})") from error
     shape = tuple(OCC3D_GRID.shape)
     out: dict[str, np.ndarray] = {}
     for key in OCC3D_LABEL_KEYS:
         if key not in arrays:
-            raise ValueError(f"{path}: missing key {key!r}; found {sorted(arrays)}")
+            raise QueryOccInputError(f"{path}: missing key {key!r}; found {sorted(arrays)}")
         array = arrays[key]
         if array.shape != shape:
-            raise ValueError(f"{path}: key {key!r} has shape {array.shape}, expected {shape}")
+            raise QueryOccInputError(
+                f"{path}: key {key!r} has shape {array.shape}, expected {shape}"
+            )
         if key == "semantics":
             if array.dtype.kind not in "ui" or array.min() < 0 or array.max() > 17:
-                raise ValueError(
+                raise QueryOccInputError(
                     f"{path}: key 'semantics' must hold integer Occ3D ids 0..17, got "
                     f"{array.dtype} in [{array.min()}, {array.max()}]"
                 )
             out[key] = array.astype(np.uint8)
         else:
             if array.dtype.kind not in "uib" or not np.isin(array, (0, 1)).all():
-                raise ValueError(f"{path}: key {key!r} must be a 0/1 mask, got {array.dtype}")
+                raise QueryOccInputError(
+                    f"{path}: key {key!r} must be a 0/1 mask, got {array.dtype}"
+                )
             out[key] = array.astype(bool)
     return out

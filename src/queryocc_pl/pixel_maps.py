@@ -32,6 +32,8 @@ from typing import Final, Protocol, runtime_checkable
 
 import numpy as np
 
+from queryocc_pl.errors import QueryOccInputError
+
 #: file suffix of a map stored in pixel order
 SHUFFLED_SUFFIX: Final[str] = ".shuffled.npy"
 _SALT: Final[np.uint64] = np.uint64(0x9E3779B97F4A7C15)
@@ -142,11 +144,13 @@ class ShuffledPixelMap:
                 else:
                     shape, fortran, dtype = np.lib.format.read_array_header_2_0(handle)
             except ValueError as err:
-                raise ValueError(f"{self.path}: corrupt {what} (not a .npy file: {err})") from err
+                raise QueryOccInputError(
+                    f"{self.path}: corrupt {what} (not a .npy file: {err})"
+                ) from err
             self._offset = handle.tell()
             size = os.fstat(handle.fileno()).st_size
         if len(shape) != 2 or fortran or dtype.hasobject or min(shape, default=0) < 1:
-            raise ValueError(
+            raise QueryOccInputError(
                 f"{self.path}: {what} has shape {shape}; expected a (h, w) map in pixel order"
                 f"{' (got Fortran order)' if fortran else ''}"
             )
@@ -155,7 +159,7 @@ class ShuffledPixelMap:
         self.n_pixels = self._shape[0] * self._shape[1]
         expected = self._offset + self.n_pixels * self.dtype.itemsize
         if size != expected:
-            raise ValueError(
+            raise QueryOccInputError(
                 f"{self.path}: corrupt {what}: {size} bytes, expected {expected} for a {shape} "
                 f"{dtype} map (truncated? rewrite it with queryocc-prep)"
             )
@@ -168,7 +172,7 @@ class ShuffledPixelMap:
         nbytes = count * self.dtype.itemsize
         data = os.pread(fd, nbytes, self._offset + first * self.dtype.itemsize)
         if len(data) != nbytes:
-            raise ValueError(f"{self.path}: short read ({len(data)} of {nbytes} bytes)")
+            raise QueryOccInputError(f"{self.path}: short read ({len(data)} of {nbytes} bytes)")
         return np.frombuffer(data, dtype=self.dtype)
 
     def elements(self, start: int, count: int) -> np.ndarray:

@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 from queryocc_pl.cli.main import cli_main
+from queryocc_pl.console import add_common_arguments, configure_console_logging
 from queryocc_pl.model.lightning_module import run_report_dir
 from simtown.exports import SimtownWorld, ensure_simtown_nuscenes
 
@@ -38,7 +39,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "extra", nargs="*", help="extra queryocc-cli overrides, e.g. --trainer.max_steps=10"
     )
+    add_common_arguments(parser)
     args = parser.parse_args(argv)
+    # the package's messages at INFO on stderr: the fit's progress lines among them
+    configure_console_logging(args, argv)
     start = time.perf_counter()
 
     data = Path(args.data)

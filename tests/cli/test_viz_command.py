@@ -1,6 +1,6 @@
 """``queryocc-viz`` with a config: frustums from the samples' calibration, the supervision the
 config's datamodule builds, the prediction of a checkpoint on the Occ3D grid and on a finer one
-at another time; and its argument checks."""
+at another time; the scene a prediction folder alone picks; and its argument checks."""
 
 from __future__ import annotations
 
@@ -14,8 +14,10 @@ import numpy as np
 import pytest
 import torch
 
+from queryocc_pl.callbacks.prediction_writer import write_prediction_file
 from queryocc_pl.cli.viz import main
-from queryocc_pl.cli.viz_inputs import fine_grid, select_keyframes
+from queryocc_pl.cli.viz_inputs import fine_grid, natural_key, select_keyframes
+from queryocc_pl.occ3d import load_occ3d_labels
 from queryocc_pl.viz.scene_page import DRAWN_CLASSES
 
 DEMO = str(Path(__file__).parents[2] / "configs" / "demo.yaml")
@@ -109,3 +111,37 @@ def test_argument_errors_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[st
         select_keyframes("5", 3)
     assert fine_grid(2).shape == (400, 400, 32)
     assert np.isclose(fine_grid(2).voxel_size_m, 0.2)
+
+
+def test_a_prediction_folder_picks_the_first_scene_it_has_predictions_of(
+    simtown_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Predictions of the second scene only: without ``--scene`` the page shows that scene, not
+    the ground truth's first; predictions of no ground-truth scene are one clear error."""
+    gt_root = simtown_root / "gts"
+    scenes = sorted((p for p in gt_root.iterdir() if p.is_dir()), key=lambda p: natural_key(p.name))
+    assert [p.name for p in scenes] == ["scene-0000", "scene-0001"]
+    pred_dir = tmp_path / "pred"
+    pred_dir.mkdir()
+    for labels in sorted(scenes[1].glob("*/labels.npz")):
+        semantics = load_occ3d_labels(labels)["semantics"]
+        write_prediction_file(pred_dir / f"{labels.parent.name}.npz", semantics)
+    argv = ["--gt-root", str(gt_root), "--pred-dir", str(pred_dir)]
+    assert main([*argv, "--out", str(tmp_path / "scene.html")]) == 0
+    assert "scene-0001, 4 keyframe(s), panels gt+pred" in capsys.readouterr().out
+    frames = _scene_data(tmp_path / "scene.html")["frames"]
+    assert {f["token"] for f in frames} == {p.stem for p in pred_dir.glob("*.npz")}
+    assert frames[0]["title"].startswith("scene-0001: keyframe 1/4, ")
+
+    elsewhere = tmp_path / "elsewhere"  # predictions of another dataset's samples
+    elsewhere.mkdir()
+    write_prediction_file(elsewhere / "token-of-another-dataset.npz", semantics)
+    argv = ["--gt-root", str(gt_root), "--pred-dir", str(elsewhere)]
+    assert main([*argv, "--out", str(tmp_path / "other.html")]) == 2
+    err = capsys.readouterr().err
+    assert (
+        f"queryocc-viz: error: --pred-dir: no scene of --gt-root {gt_root} has a prediction: "
+        "none of its 2 scene(s) (scene-0000, scene-0001) holds one of the 1 predicted tokens "
+        "(e.g. token-of-another-dataset)"
+    ) in err
+    assert not (tmp_path / "other.html").exists()

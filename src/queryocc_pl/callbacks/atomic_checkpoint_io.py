@@ -8,6 +8,11 @@ truncated ``last.ckpt``; the file also gets mode 0600 whatever the umask. Here t
 to disk, and ``os.replace``-d over the target: at any moment the target is either the previous
 complete checkpoint or the new complete one. Remote URLs (``s3://``...) keep Lightning's path.
 
+A write that fails (disk full, no permission) raises
+:class:`~queryocc_pl.errors.OutputWriteError` naming the checkpoint and the reason (``ENOSPC``
+with the free space, ``EACCES``), instead of ``torch.save``'s ``basic_ios::clear: iostream
+error``; the previous checkpoint is left as it was.
+
 Set it in a config with::
 
     trainer:
@@ -17,14 +22,48 @@ Set it in a config with::
 
 from __future__ import annotations
 
+import errno
+import os
+import shutil
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 import torch
 from lightning.fabric.utilities.cloud_io import _is_local_file_protocol
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 
 from queryocc_pl.atomic_io import atomic_path
+from queryocc_pl.errors import OutputWriteError
+
+#: below this much free space a failed write is taken for a full disk
+FULL_DISK_BYTES: Final[int] = 64 * 2**20
+
+
+def write_error(target: Path, err: BaseException, partial: Path | None = None) -> OutputWriteError:
+    """``err`` (an ``OSError``, or ``torch.save``'s ``RuntimeError``) as a message naming
+    ``target`` and the reason; ``partial`` is the temp file being written (still on disk)."""
+    code = getattr(err, "errno", None)
+    folder = next(p for p in (target.parent, *target.parent.parents) if p.is_dir())
+    free = shutil.disk_usage(folder).free
+    if code is None:  # torch's stream writer says nothing useful: find the reason
+        if free < FULL_DISK_BYTES:
+            code = errno.ENOSPC
+        elif not os.access(folder, os.W_OK):
+            code = errno.EACCES
+    written = partial.stat().st_size if partial is not None and partial.is_file() else 0
+    if code == errno.ENOSPC:
+        reason = f"no space left on device (ENOSPC): {free / 2**20:.0f} MiB free in {folder}"
+        reason += f" after {written / 2**20:.0f} MiB of the checkpoint" if written else ""
+    elif code in (errno.EACCES, errno.EPERM, errno.EROFS):
+        reason = f"no permission to write in {folder} ({errno.errorcode[code]})"
+    elif code is not None:
+        reason = f"{errno.errorcode.get(code, code)}: {os.strerror(code)}"
+    else:
+        reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+    return OutputWriteError(
+        f"checkpoint {target} cannot be written: {reason}; the previous checkpoint there (if "
+        "any) is unchanged"
+    )
 
 
 class AtomicCheckpointIO(TorchCheckpointIO):
@@ -42,6 +81,14 @@ class AtomicCheckpointIO(TorchCheckpointIO):
             super().save_checkpoint(checkpoint, path)
             return
         target = Path(path)
-        target.parent.mkdir(parents=True, exist_ok=True)
-        with atomic_path(target) as tmp:
-            torch.save(checkpoint, tmp)
+        try:
+            target.parent.mkdir(parents=True, exist_ok=True)
+            with atomic_path(target) as tmp:
+                try:
+                    torch.save(checkpoint, tmp)
+                except (OSError, RuntimeError) as err:
+                    raise write_error(target, err, tmp) from err
+        except OutputWriteError:
+            raise
+        except OSError as err:  # the folder, the temp file or the rename
+            raise write_error(target, err) from err

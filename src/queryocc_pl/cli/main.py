@@ -20,8 +20,16 @@ that run's ``ModelCheckpoint`` recorded, so ``fit && test --ckpt_path best`` wor
 (the checkpoint holds them); without one, the configured weights are checked before the model is
 built or any data is read (:func:`queryocc_pl.model.pretrained.check_encoder_weights`).
 
-The console script exits 0 on success; a configuration or weights error exits 2 with one message,
-an exception during the run exits 1.
+With a checkpoint, the model settings it replaces are printed (``model.init_args.lr: config 0.002
+-> checkpoint 0.005``), and a checkpoint whose tensors do not fit the model is refused naming the
+settings that differ. Each run's resolved config is written into its own run folder
+(:mod:`queryocc_pl.cli.run_config`).
+
+The console script exits 0 on success. An input error (a config, data or checkpoint file the
+package refused, :class:`queryocc_pl.errors.QueryOccInputError`) exits 2 with one message naming
+the file and what was expected (``QUERYOCC_DEBUG=1``: with its traceback); the config files are
+checked before jsonargparse reads them, and the image size against the strides before the model
+is built. Any other exception is a bug: its traceback, exit 1 (:mod:`queryocc_pl.cli.user_errors`).
 """
 
 from __future__ import annotations
@@ -35,17 +43,26 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import torch
 from lightning.pytorch import LightningDataModule, LightningModule
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 
+from queryocc_pl.cli.checkpoint_checks import (
+    override_lines,
+    read_checkpoint,
+    size_mismatch_message,
+)
+from queryocc_pl.cli.config_checks import check_config_files, check_strides
+from queryocc_pl.cli.quiet import prepare_wandb_loggers, quiet_third_party
+from queryocc_pl.cli.run_config import RunConfigCallback
 from queryocc_pl.cli.run_folders import (
     best_checkpoint,
     find_last_checkpoint,
     run_folders,
     version_of_checkpoint,
 )
+from queryocc_pl.cli.user_errors import debug_requested, input_error_of, report_input_error
 from queryocc_pl.console import configure_logging, global_rank, version_string
+from queryocc_pl.errors import CheckpointError
 
 
 def model_override_keys(args: list[str]) -> list[str]:
@@ -62,6 +79,8 @@ class QueryOccCLI(LightningCLI):
 
     def parse_arguments(self, parser: LightningArgumentParser, args: Any) -> None:
         self._command_line = list(sys.argv[1:]) if args is None else args
+        if isinstance(self._command_line, list):
+            check_config_files(self._command_line)
         super().parse_arguments(parser, args)
 
     def _parse_ckpt_path(self) -> None:
@@ -72,7 +91,7 @@ class QueryOccCLI(LightningCLI):
             self._resolve_ckpt_path(subcommand)
         command_line = getattr(self, "_command_line", None)
         keys = model_override_keys(command_line) if isinstance(command_line, list) else []
-        if not subcommand or not keys:
+        if not subcommand or not self.config[subcommand].get("ckpt_path"):
             super()._parse_ckpt_path()
             return
         given = self.config[subcommand].clone()  # parsed from the files and the command line
@@ -84,6 +103,12 @@ class QueryOccCLI(LightningCLI):
             found = next((k for k in candidates if k in given), None)
             if found is not None:
                 merged[found] = given[found]
+        lines = override_lines(given.get("model"), merged.get("model"))
+        if lines:
+            _say(
+                f"{subcommand}: the checkpoint's hyper-parameters replace the config's "
+                "(--model.* on the command line wins):\n" + "\n".join(lines)
+            )
 
     def _resolve_ckpt_path(self, subcommand: str) -> None:
         """``--ckpt_path last`` -> the newest last checkpoint of the config's runs; under ``fit``
@@ -99,8 +124,8 @@ class QueryOccCLI(LightningCLI):
             found = find_last_checkpoint(folders)
             best = best_checkpoint(found.path) if found is not None else None
             if best is None:
-                raise SystemExit(
-                    f"queryocc-cli {subcommand}: --ckpt_path best: no run under {folders.root} "
+                raise CheckpointError(
+                    f"--ckpt_path best: no run under {folders.root} "
                     "recorded a best checkpoint (it needs a validation with the monitored metric)"
                     + ("" if found is None else f"; the newest run's last checkpoint: {found.path}")
                 )
@@ -120,14 +145,14 @@ class QueryOccCLI(LightningCLI):
                     + ("; starting a new run" if subcommand == "fit" else "")
                 )
                 if subcommand != "fit":
-                    raise SystemExit(f"queryocc-cli {subcommand}: no checkpoint to load")
+                    raise CheckpointError("--ckpt_path last: no checkpoint to load")
                 config.ckpt_path = None
                 return
             path, version = found.path, found.version
         else:
             path = Path(ckpt_path)
             if not path.is_file():
-                raise SystemExit(f"queryocc-cli {subcommand}: --ckpt_path {path}: no such file")
+                raise CheckpointError(f"--ckpt_path {path}: no such file")
             version = version_of_checkpoint(path, folders)
         config.ckpt_path = str(path)
         step = _checkpoint_step(path)
@@ -138,11 +163,31 @@ class QueryOccCLI(LightningCLI):
             _say(f"{subcommand}: checkpoint {path} (step {step})")
 
     def before_instantiate_classes(self) -> None:
-        """The backbone weights are checked before any model or data is built."""
+        """The strides and (without a checkpoint) the backbone weights are checked before any
+        model or data is built."""
         subcommand = self.config.get("subcommand")
-        if not subcommand or self.config[subcommand].get("ckpt_path"):
+        if not subcommand:
             return
-        _check_weights(self.config[subcommand].get("model"), subcommand)
+        config = self.config[subcommand]
+        check_strides(config.get("model"), config.get("data"))
+        if not config.get("ckpt_path"):
+            _check_weights(config.get("model"), subcommand)
+
+    def _run_subcommand(self, subcommand: str) -> None:
+        """A checkpoint whose tensors do not fit the model: one message in config keys."""
+        try:
+            super()._run_subcommand(subcommand)
+        except RuntimeError as err:
+            ckpt_path = self.config[subcommand].get("ckpt_path")
+            if not ckpt_path or "size mismatch for" not in str(err):
+                raise
+            hparams = read_checkpoint(Path(ckpt_path)).get("hyper_parameters")
+            model = self.config[subcommand].get("model")
+            init_args = model.get("init_args") if hasattr(model, "get") else None
+            message = size_mismatch_message(str(err), Path(ckpt_path), hparams, init_args)
+            if message is None:
+                raise
+            raise CheckpointError(message) from err
 
     def instantiate_classes(self) -> None:
         """With a checkpoint, backbones skip their pretrained weights (the checkpoint has them)."""
@@ -152,6 +197,7 @@ class QueryOccCLI(LightningCLI):
 
         with skip_pretrained_weights() if from_checkpoint else contextlib.nullcontext():
             super().instantiate_classes()
+        prepare_wandb_loggers(self.trainer.loggers)  # before wandb.init (cli/quiet.py)
 
 
 def _say(message: str) -> None:
@@ -161,12 +207,9 @@ def _say(message: str) -> None:
 
 
 def _checkpoint_step(path: Path) -> int | str:
-    """The ``global_step`` saved in a checkpoint (memory-mapped: nothing large is read)."""
-    try:
-        checkpoint = torch.load(path, map_location="cpu", mmap=True, weights_only=True)
-    except Exception as err:
-        raise SystemExit(f"queryocc-cli: checkpoint {path} cannot be read: {err}") from None
-    return checkpoint.get("global_step", "?")
+    """The ``global_step`` saved in a checkpoint; a file that is none raises
+    :class:`CheckpointError`."""
+    return read_checkpoint(path).get("global_step", "?")
 
 
 def _set_logger_version(trainer: Any, key: str, version: str) -> None:
@@ -235,12 +278,13 @@ def _check_weights(model: Any, subcommand: str) -> None:
 def cli_main(args: list[str] | dict[str, Any] | None = None, run: bool = True) -> QueryOccCLI:
     """Build (and by default run) the CLI; tests pass ``args`` instead of using ``sys.argv``."""
     os.environ.setdefault("WANDB_MODE", "offline")
+    quiet_third_party()  # Lightning's tips and deprecations of its own (cli/quiet.py)
     return QueryOccCLI(
         model_class=LightningModule,
         datamodule_class=LightningDataModule,
         subclass_mode_model=True,
         subclass_mode_data=True,
-        save_config_kwargs={"overwrite": True},
+        save_config_callback=RunConfigCallback,
         parser_kwargs={"version": version_string()},  # jsonargparse prefixes the prog
         args=args,
         run=run,
@@ -249,14 +293,21 @@ def cli_main(args: list[str] | dict[str, Any] | None = None, run: bool = True) -
 
 
 def main() -> int:
-    """Console script ``queryocc-cli``: 0 on success (errors raise or exit non-zero).
+    """Console script ``queryocc-cli``: 0 on success, 2 with one message on an input error
+    (:mod:`queryocc_pl.cli.user_errors`); a bug raises (its traceback, exit 1).
 
     The package's log messages go to stderr at INFO on global rank 0 (``QUERYOCC_LOG=debug``
     or ``warning`` changes that; the CLI's own arguments belong to LightningCLI).
     """
     level = os.environ.get("QUERYOCC_LOG", "info").strip().lower()
     configure_logging(verbose=level == "debug", quiet=level in ("warning", "error"))
-    cli_main()
+    try:
+        cli_main()
+    except Exception as err:
+        found = input_error_of(err)
+        if found is None or debug_requested():
+            raise
+        return report_input_error(found, sys.argv[1:])
     return 0
 
 

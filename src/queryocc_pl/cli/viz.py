@@ -14,7 +14,8 @@ training server) with a keyframe slider and playback over one scene. Inputs, any
   datamodule: positive and negative 4D queries coloured by t, pseudo and lidar points, ray
   origins.
 
-``--scene NAME`` picks the scene (default: the first one), ``--keyframes`` a part of it. With
+``--scene NAME`` picks the scene (default: the first one, in natural order, that has a prediction
+in ``--pred-dir``; without predictions the first one), ``--keyframes`` a part of it. With
 prediction and ground truth, ``--layout side-by-side`` (default) shows two panels, ``overlay`` one
 with the errors highlighted. Keyframe order comes from the config's dataset, else from the
 nuScenes tables of ``--dataroot`` (default: the folder above ``--gt-root`` when it has them), else
@@ -42,6 +43,7 @@ from queryocc_pl.cli.viz_inputs import (
     VizInputError,
     checked_scene,
     fine_grid,
+    first_scene_with_predictions,
     index_gt_scenes,
     keyframe_table,
     load_config_objects,
@@ -86,6 +88,18 @@ def _check_arguments(args: argparse.Namespace) -> None:
         raise VizInputError(f"--out {args.out}: {Path(args.out).parent} {problem}")
 
 
+def _gt_scene(
+    args: argparse.Namespace,
+    gt_scenes: dict[str, dict[str, Path]],
+    predictions: dict[str, Path] | None,
+) -> str:
+    """``--scene``, checked against the ground truth's scenes; without it the first scene
+    (natural order) that has a prediction in ``--pred-dir``, or the first scene."""
+    if args.scene is None and predictions is not None:
+        return first_scene_with_predictions(gt_scenes, predictions, f"--gt-root {args.gt_root}")
+    return checked_scene(args.scene, sorted(gt_scenes, key=natural_key), f"{args.gt_root}")
+
+
 def _scene_and_tokens(
     args: argparse.Namespace,
     gt_scenes: dict[str, dict[str, Any]] | None,
@@ -100,7 +114,7 @@ def _scene_and_tokens(
         return scene, data.tokens
     table = keyframe_table(Path(args.dataroot) if args.dataroot else None, gt_root)
     if gt_scenes is not None:
-        scene = checked_scene(args.scene, sorted(gt_scenes, key=natural_key), f"{gt_root}")
+        scene = _gt_scene(args, gt_scenes, predictions)
         tokens = list(gt_scenes[scene])
     else:
         assert predictions is not None
@@ -135,8 +149,8 @@ def collect_keyframes(args: argparse.Namespace) -> tuple[str, list[KeyframeView]
         datamodule, model = load_config_objects(args.config, args.set, args.ckpt, args.device)
         scene = args.scene
         if scene is None and gt_scenes is not None:
-            scene = sorted(gt_scenes, key=natural_key)[0]
-        data = scene_dataset(datamodule, scene, args.split)
+            scene = _gt_scene(args, gt_scenes, predictions)
+        data = scene_dataset(datamodule, scene, args.split, predictions)
     else:
         notes.append("camera frustums: not drawn, the cameras are unknown without --config")
     scene, tokens = _scene_and_tokens(args, gt_scenes, predictions, data, notes)
@@ -239,7 +253,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="voxels drawn and compared: inside mask_camera (default), mask_lidar, or all",
     )
     source.add_argument("--dataroot", help="nuScenes-format root whose tables give the order")
-    source.add_argument("--scene", help="scene name (default: the first one)")
+    source.add_argument(
+        "--scene", help="scene name (default: the first one with a prediction, else the first)"
+    )
     source.add_argument("--keyframes", help="part of the scene: START:STOP[:STEP] or 0,3,5")
     model = parser.add_argument_group("config, checkpoint, supervision")
     model.add_argument("--config", action="append", help="queryocc-cli config (repeatable)")

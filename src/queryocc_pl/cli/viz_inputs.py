@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import json
 import re
-from collections.abc import Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
@@ -205,12 +205,18 @@ def scene_names_of(dataset: Any) -> list[str]:
     return list(scenes)
 
 
-def scene_dataset(datamodule: Any, scene: str | None, split: str | None) -> SceneDataset:
-    """The config's dataset holding ``scene`` (the first scene of the first role searched when
-    None), with its items set to that scene's keyframes (the dataset is this command's own).
+def scene_dataset(
+    datamodule: Any,
+    scene: str | None,
+    split: str | None,
+    predictions: Collection[str] | None = None,
+) -> SceneDataset:
+    """The config's dataset holding ``scene``, with its items set to that scene's keyframes (the
+    dataset is this command's own). Without ``scene``: the first scene of the first role
+    searched, or with ``predictions`` (tokens) the first scene (natural order) that has one.
 
     Raises:
-        VizInputError: no searched split holds the scene.
+        VizInputError: no searched split holds the scene (or a scene with a prediction).
     """
     roles = [split] if split else list(SPLIT_ORDER)
     seen: list[str] = []
@@ -224,11 +230,26 @@ def scene_dataset(datamodule: Any, scene: str | None, split: str | None) -> Scen
         names = scene_names_of(dataset)
         seen += names
         chosen = scene if scene is not None else (names[0] if names else None)
+        if scene is None and predictions is not None:
+            tokens_of = {
+                name: [dataset.index.keyframes[i].token for i in dataset.index.scenes[name]]
+                for name in names
+            }
+            try:
+                chosen = first_scene_with_predictions(tokens_of, predictions, role)
+            except VizInputError:
+                continue
         if chosen in names:
             keyframes = dataset.index.scenes[chosen]
             dataset.items = list(keyframes)
             tokens = [dataset.index.keyframes[i].token for i in keyframes]
             return SceneDataset(dataset, role, tokens)
+    if scene is None and predictions is not None:
+        raise VizInputError(
+            f"--pred-dir: no scene of the config's splits {roles} has a prediction (scenes "
+            f"there: {_listing(sorted(set(seen), key=natural_key))}; predicted tokens, e.g. "
+            f"{_listing(sorted(predictions))})"
+        )
     raise VizInputError(
         f"scene {scene!r} is in none of the config's splits {roles} "
         f"(scenes there: {_listing(sorted(set(seen)))})"
@@ -287,6 +308,25 @@ def tokens_with_predictions(tokens: list[str], predictions: dict[str, Path]) -> 
             f"(<token>.npz), e.g. {_listing(tokens)}"
         )
     return kept
+
+
+def first_scene_with_predictions(
+    scenes: Mapping[str, Collection[str]], predictions: Collection[str], where: str
+) -> str:
+    """The first scene (natural order) of ``scenes`` (name -> tokens) with a prediction.
+
+    Raises:
+        VizInputError: no scene has one.
+    """
+    names = sorted(scenes, key=natural_key)
+    for name in names:
+        if any(token in predictions for token in scenes[name]):
+            return name
+    raise VizInputError(
+        f"--pred-dir: no scene of {where} has a prediction: none of its {len(names)} scene(s) "
+        f"({_listing(names)}) holds one of the {len(predictions)} predicted tokens (e.g. "
+        f"{_listing(sorted(predictions))}); are they predictions of another dataset?"
+    )
 
 
 def checked_scene(scene: str | None, scenes: Sequence[str], where: str) -> str:

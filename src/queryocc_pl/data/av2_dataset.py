@@ -36,6 +36,7 @@ from queryocc_pl.data.av2_index import LASERS_PER_LIDAR, AV2Keyframe
 from queryocc_pl.data.camera_info import CameraInfo
 from queryocc_pl.data.image_transform import ResizeCrop
 from queryocc_pl.data.keyframe_dataset import KeyframeDataset, SampleConfig, sensor_to_ego_t0
+from queryocc_pl.errors import InputFileMissingError, QueryOccInputError
 from queryocc_pl.supervision.builder import FrameObservation, SupervisionConfig
 
 log = logging.getLogger(__name__)
@@ -87,15 +88,17 @@ def read_av2_sweep(path: Path) -> tuple[np.ndarray, np.ndarray]:
     from av2.utils.io import read_feather
 
     if not path.is_file():
-        raise FileNotFoundError(f"AV2 lidar sweep is missing: {path}")
+        raise InputFileMissingError(f"AV2 lidar sweep is missing: {path}")
     table = read_feather(path)
     missing = [c for c in ("x", "y", "z", "laser_number") if c not in table.columns]
     if missing:
-        raise ValueError(f"{path}: AV2 sweep lacks column(s) {missing}; has {list(table.columns)}")
+        raise QueryOccInputError(
+            f"{path}: AV2 sweep lacks column(s) {missing}; has {list(table.columns)}"
+        )
     points = table.loc[:, ["x", "y", "z"]].to_numpy(dtype=np.float32)
     laser = table["laser_number"].to_numpy().astype(np.int64)
     if laser.size and (laser.min() < 0 or laser.max() >= 2 * LASERS_PER_LIDAR):
-        raise ValueError(f"{path}: laser_number outside 0..{2 * LASERS_PER_LIDAR - 1}")
+        raise QueryOccInputError(f"{path}: laser_number outside 0..{2 * LASERS_PER_LIDAR - 1}")
     keep = np.isfinite(points).all(axis=1)
     return points[keep], laser[keep] // LASERS_PER_LIDAR
 

@@ -35,6 +35,7 @@ from av2.utils.io import read_ego_SE3_sensor, read_feather
 
 from queryocc_pl.data.camera_info import CameraInfo
 from queryocc_pl.data.sequences import step_in_sequence
+from queryocc_pl.errors import InputFileMissingError, QueryOccInputError
 from queryocc_pl.geometry.se3 import unit_quaternion_wxyz
 
 log = logging.getLogger(__name__)
@@ -118,7 +119,7 @@ def _check_pose_table(
     errors name ``what`` (the file) and the first bad rows by ``names``."""
     bad = ~(np.isfinite(quat_wxyz).all(axis=1) & np.isfinite(translation_m).all(axis=1))
     if bad.any():
-        raise ValueError(f"{what}: non-finite pose for {names[bad][:5].tolist()}")
+        raise QueryOccInputError(f"{what}: non-finite pose for {names[bad][:5].tolist()}")
     return unit_quaternion_wxyz(quat_wxyz, what, names)
 
 
@@ -133,7 +134,7 @@ def read_city_poses(log_dir: Path) -> tuple[np.ndarray, np.ndarray]:
     """
     path = log_dir / "city_SE3_egovehicle.feather"
     if not path.is_file():
-        raise FileNotFoundError(f"AV2 ego poses are missing: {path}")
+        raise InputFileMissingError(f"AV2 ego poses are missing: {path}")
     table = read_feather(path).sort_values("timestamp_ns")
     timestamps_ns = table["timestamp_ns"].to_numpy().astype(np.int64)
     quat = table.loc[:, ["qw", "qx", "qy", "qz"]].to_numpy(dtype=np.float64)
@@ -186,7 +187,7 @@ def interpolate_pose(
         nearest = 0 if i == 0 else len(timestamps_ns) - 1
         gap = abs(int(timestamps_ns[nearest]) - int(query_ns))
         if gap > MAX_POSE_GAP_NS:
-            raise ValueError(
+            raise QueryOccInputError(
                 f"{what}: no ego pose within {MAX_POSE_GAP_NS / 1e6:.0f} ms of {query_ns} "
                 f"(poses cover {timestamps_ns[0]}..{timestamps_ns[-1]})"
             )
@@ -207,7 +208,7 @@ def interpolate_pose(
 def _sensor_extrinsics(log_dir: Path) -> dict[str, np.ndarray]:
     path = log_dir / "calibration" / "egovehicle_SE3_sensor.feather"
     if not path.is_file():
-        raise FileNotFoundError(f"AV2 calibration is missing: {path}")
+        raise InputFileMissingError(f"AV2 calibration is missing: {path}")
     table = read_feather(path)
     _check_pose_table(
         table.loc[:, ["qw", "qx", "qy", "qz"]].to_numpy(dtype=np.float64),
@@ -226,18 +227,20 @@ def _camera_calibration(
 ) -> dict[str, tuple[np.ndarray, int, int]]:
     path = log_dir / "calibration" / "intrinsics.feather"
     if not path.is_file():
-        raise FileNotFoundError(f"AV2 calibration is missing: {path}")
+        raise InputFileMissingError(f"AV2 calibration is missing: {path}")
     known = set(read_feather(path)["sensor_name"])
     out = {}
     for cam in cameras:
         if cam not in known or cam not in extrinsics:
-            raise ValueError(f"{log_dir}: camera {cam!r} is not in the calibration feathers")
+            raise QueryOccInputError(
+                f"{log_dir}: camera {cam!r} is not in the calibration feathers"
+            )
         pinhole = loader.get_log_pinhole_camera(log_dir.name, cam)
         k = pinhole.intrinsics.K
         if not np.isfinite(k).all() or k[0, 0] <= 0 or k[1, 1] <= 0:
-            raise ValueError(f"{path}: invalid intrinsics for {cam}: {k.tolist()}")
+            raise QueryOccInputError(f"{path}: invalid intrinsics for {cam}: {k.tolist()}")
         if pinhole.width_px <= 0 or pinhole.height_px <= 0:
-            raise ValueError(
+            raise QueryOccInputError(
                 f"{path}: invalid image size for {cam}: {pinhole.width_px}x{pinhole.height_px}"
             )
         out[cam] = (k, int(pinhole.width_px), int(pinhole.height_px))
@@ -249,7 +252,7 @@ def list_split_logs(root: Path, split: str) -> list[str]:
     split_dir = root / split
     if not split_dir.is_dir():
         found = sorted(p.name for p in root.iterdir() if p.is_dir()) if root.is_dir() else []
-        raise FileNotFoundError(
+        raise InputFileMissingError(
             f"AV2 split folder not found: {split_dir} (root {'exists' if root.is_dir() else 'does not exist'}; "
             f"folders found: {found or 'none'}; expected one of {list(AV2_SPLITS)})"
         )
@@ -280,7 +283,7 @@ def build_av2_index(
     root = Path(root)
     stride = LIDAR_SWEEP_HZ / keyframe_hz if keyframe_hz > 0 else 0.0
     if stride < 1 or abs(stride - round(stride)) > 1e-6:
-        raise ValueError(
+        raise QueryOccInputError(
             f"keyframe_hz must divide the {LIDAR_SWEEP_HZ:g} Hz AV2 sweep rate, got {keyframe_hz}"
         )
     available = list_split_logs(root, split)
@@ -288,7 +291,7 @@ def build_av2_index(
         log_ids = available
     missing = sorted(set(log_ids) - set(available))
     if missing:
-        raise ValueError(
+        raise QueryOccInputError(
             f"{len(missing)} log(s) of the allow-list are not in {root / split}: "
             f"{missing[:5]}{' ...' if len(missing) > 5 else ''}"
         )
@@ -300,12 +303,14 @@ def build_av2_index(
         extrinsics = _sensor_extrinsics(log_dir)
         for lidar in (UP_LIDAR, DOWN_LIDAR):
             if lidar not in extrinsics:
-                raise ValueError(f"{log_dir}: {lidar} is not in egovehicle_SE3_sensor.feather")
+                raise QueryOccInputError(
+                    f"{log_dir}: {lidar} is not in egovehicle_SE3_sensor.feather"
+                )
         index.ego_SE3_lidars[log_id] = np.stack([extrinsics[UP_LIDAR], extrinsics[DOWN_LIDAR]])
         calibration = _camera_calibration(loader, log_dir, cameras, extrinsics)
         for cam in cameras:
             if not loader.get_ordered_log_cam_fpaths(log_id, cam):
-                raise FileNotFoundError(
+                raise InputFileMissingError(
                     f"AV2 log {log_id}: no image at all in {log_dir / 'sensors' / 'cameras' / cam}"
                 )
         pose_ts, poses = read_city_poses(log_dir)

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 from pyquaternion import Quaternion
 
+from queryocc_pl.errors import QueryOccInputError
 from queryocc_pl.geometry.se3 import check_rotation_matrix, unit_quaternion_wxyz
 
 
@@ -39,11 +40,11 @@ def se3_from_translation_quaternion(translation: Any, rotation_wxyz: Any, what: 
     translation = np.asarray(translation, dtype=np.float64)
     rotation = np.asarray(rotation_wxyz, dtype=np.float64)
     if translation.shape != (3,) or rotation.shape != (4,):
-        raise ValueError(
+        raise QueryOccInputError(
             f"{what}: expected translation (3,) and rotation (4,), got {translation.shape}, {rotation.shape}"
         )
     if not (np.isfinite(translation).all() and np.isfinite(rotation).all()):
-        raise ValueError(
+        raise QueryOccInputError(
             f"{what}: non-finite pose or calibration {translation.tolist()}, {rotation.tolist()}"
         )
     out = np.eye(4)
@@ -86,12 +87,12 @@ class CameraInfo:
                 :func:`~queryocc_pl.geometry.se3.check_rotation_matrix`).
         """
         if not self.filename:
-            raise ValueError(f"{what}: empty image file name")
+            raise QueryOccInputError(f"{what}: empty image file name")
         if self.width_px < 0 or self.height_px < 0:
-            raise ValueError(f"{what}: invalid image size {self.width_px}x{self.height_px}")
+            raise QueryOccInputError(f"{what}: invalid image size {self.width_px}x{self.height_px}")
         k = self.intrinsics
         if k.shape != (3, 3) or not np.isfinite(k).all() or k[0, 0] <= 0 or k[1, 1] <= 0:
-            raise ValueError(f"{what}: invalid {intrinsics_field} {k.tolist()}")
+            raise QueryOccInputError(f"{what}: invalid {intrinsics_field} {k.tolist()}")
         for name in ("ego_SE3_cam", "world_SE3_ego"):
             pose = getattr(self, name)
             if (
@@ -99,7 +100,7 @@ class CameraInfo:
                 or not np.isfinite(pose).all()
                 or not np.array_equal(pose[3], [0.0, 0.0, 0.0, 1.0])
             ):
-                raise ValueError(f"{what}: {name} is not a finite rigid (4, 4) transform")
+                raise QueryOccInputError(f"{what}: {name} is not a finite rigid (4, 4) transform")
             check_rotation_matrix(pose[:3, :3], f"{what}: {name}")
         return self
 
@@ -149,7 +150,7 @@ class CameraInfo:
         ``egovehicle_SE3_sensor.feather`` row and the city pose at the image time."""
         path = PurePosixPath(filename)
         if not path.stem.isdigit():
-            raise ValueError(f"{what}: {filename} is not named by its nanosecond timestamp")
+            raise QueryOccInputError(f"{what}: {filename} is not named by its nanosecond timestamp")
         intrinsics, width_px, height_px = calibration
         camera = cls(
             path.parent.name, filename, int(path.stem) // 1000, intrinsics, int(width_px),

@@ -21,6 +21,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from queryocc_pl.errors import InputFileError
 from queryocc_pl.geometry import scale_crop_intrinsics
 
 #: ImageNet statistics, which the timm backbones' pretrained weights expect (RGB, 0..1 scale).
@@ -28,7 +29,7 @@ IMAGENET_MEAN: Final[tuple[float, float, float]] = (0.485, 0.456, 0.406)
 IMAGENET_STD: Final[tuple[float, float, float]] = (0.229, 0.224, 0.225)
 
 
-class ImageReadError(OSError):
+class ImageReadError(InputFileError):
     """An image file is missing or cannot be decoded."""
 
 

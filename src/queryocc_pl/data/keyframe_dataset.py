@@ -25,6 +25,7 @@ from torch.utils.data import Dataset
 from queryocc_pl.data.batch import BadSample, QueryOccSample
 from queryocc_pl.data.image_transform import ResizeCrop, normalise, read_rgb, reduced_size
 from queryocc_pl.data.sampling import unpack_index
+from queryocc_pl.errors import InputFileMissingError, QueryOccInputError
 from queryocc_pl.pseudolabels.cache import PseudoLabelCache
 from queryocc_pl.supervision.builder import (
     FrameObservation,
@@ -34,6 +35,12 @@ from queryocc_pl.supervision.builder import (
 )
 
 log = logging.getLogger(__name__)
+
+
+class BadSamplesError(QueryOccInputError, RuntimeError):
+    """``on_bad_sample: skip`` gave up: more bad samples than ``max_bad_samples``, or a whole run
+    of unreadable items (a ``RuntimeError``, as before, and an input error)."""
+
 
 #: Errors of one sample's files (missing/corrupt image, lidar or pseudo-label entry, a size
 #: mismatch) that ``on_bad_sample="skip"`` replaces; anything else is a bug and always raises.
@@ -139,7 +146,7 @@ def read_camera_image(path: Path, cam: Any, recorded: str, reduction: int = 1) -
             size = f"{image.shape[1]}x{image.shape[0]}"
             if reduction > 1:
                 size = f"about {stored_w}x{stored_h} ({size} at 1/{reduction})"
-            raise ValueError(f"{path}: image is {size} but {recorded}")
+            raise QueryOccInputError(f"{path}: image is {size} but {recorded}")
     return image
 
 
@@ -226,7 +233,7 @@ class KeyframeDataset(Dataset[QueryOccSample]):
         sup = self.config.supervision
         self.cache = PseudoLabelCache(pseudolabel_root) if pseudolabel_root is not None else None
         if sup.uses_pseudo and self.cache is None:
-            raise ValueError(
+            raise QueryOccInputError(
                 f"{self.dataset_name}: supervision source needs pseudo-labels but no "
                 "pseudolabel_root was given"
             )
@@ -243,7 +250,7 @@ class KeyframeDataset(Dataset[QueryOccSample]):
             if on
         ]
         if wanted and not self.cache.manifest_path.is_file():
-            raise FileNotFoundError(
+            raise InputFileMissingError(
                 f"{self.dataset_name}: pseudo-label manifest {self.cache.manifest_path} is missing "
                 f"({'the folder exists' if self.cache.root.is_dir() else 'the folder does not exist'}); "
                 f"{', '.join(wanted)} read the cache at pseudolabel_root={str(self.cache.root)!r}. "
@@ -327,7 +334,7 @@ class KeyframeDataset(Dataset[QueryOccSample]):
                 return self._sample(candidate, epoch)
             except BAD_SAMPLE_ERRORS as err:
                 self._count_bad_sample(candidate, err)
-        raise RuntimeError(
+        raise BadSamplesError(
             f"{self.dataset_name}: items {position}..{position + tries} (mod {len(self.items)}) "
             "are all unreadable; check the dataroot and the pseudo-label cache"
         )
@@ -349,7 +356,7 @@ class KeyframeDataset(Dataset[QueryOccSample]):
             err,
         )
         if count > self.config.max_bad_samples:
-            raise RuntimeError(
+            raise BadSamplesError(
                 f"{self.dataset_name}: {count} bad samples exceed max_bad_samples="
                 f"{self.config.max_bad_samples}; last: {token}: {err}"
             ) from err

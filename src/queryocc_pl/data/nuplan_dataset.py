@@ -27,6 +27,7 @@ from queryocc_pl.data.camera_info import CameraInfo
 from queryocc_pl.data.image_transform import ResizeCrop
 from queryocc_pl.data.keyframe_dataset import KeyframeDataset, SampleConfig, sensor_to_ego_t0
 from queryocc_pl.data.nuplan_db import NuPlanKeyframe
+from queryocc_pl.errors import InputFileMissingError, QueryOccInputError
 from queryocc_pl.supervision.builder import FrameObservation, SupervisionConfig
 
 #: PCD ``TYPE`` letter -> numpy kind.
@@ -43,14 +44,14 @@ def read_pcd(path: Path) -> np.ndarray:
             with ``COUNT`` > 1, or a body shorter than ``POINTS`` says (file named).
     """
     if not path.is_file():
-        raise FileNotFoundError(f"point cloud file is missing: {path}")
+        raise InputFileMissingError(f"point cloud file is missing: {path}")
     data = path.read_bytes()
     header: dict[str, list[str]] = {}
     offset = 0
     while "DATA" not in header:
         end = data.find(b"\n", offset)
         if end < 0:
-            raise ValueError(f"{path}: PCD header ends before its DATA line")
+            raise QueryOccInputError(f"{path}: PCD header ends before its DATA line")
         line = data[offset:end].decode("ascii", errors="replace").strip()
         offset = end + 1
         if line and not line.startswith("#"):
@@ -58,14 +59,14 @@ def read_pcd(path: Path) -> np.ndarray:
             header[key.upper()] = values
     missing = [k for k in _PCD_HEADER_KEYS if k not in header]
     if missing:
-        raise ValueError(f"{path}: PCD header lacks {missing}")
+        raise QueryOccInputError(f"{path}: PCD header lacks {missing}")
     fields, sizes, types, counts = header["FIELDS"], header["SIZE"], header["TYPE"], header["COUNT"]
     if not len(fields) == len(sizes) == len(types) == len(counts):
-        raise ValueError(f"{path}: PCD FIELDS/SIZE/TYPE/COUNT have different lengths")
+        raise QueryOccInputError(f"{path}: PCD FIELDS/SIZE/TYPE/COUNT have different lengths")
     if any(c != "1" for c in counts):
-        raise ValueError(f"{path}: PCD fields with COUNT > 1 are not supported ({counts})")
+        raise QueryOccInputError(f"{path}: PCD fields with COUNT > 1 are not supported ({counts})")
     if any(t not in _PCD_KINDS for t in types):
-        raise ValueError(f"{path}: unknown PCD TYPE in {types}")
+        raise QueryOccInputError(f"{path}: unknown PCD TYPE in {types}")
     dtype = np.dtype(
         [(f, f"<{_PCD_KINDS[t]}{s}") for f, t, s in zip(fields, types, sizes, strict=True)]
     )
@@ -74,21 +75,23 @@ def read_pcd(path: Path) -> np.ndarray:
     if encoding == "binary":
         length = n_points * dtype.itemsize
         if len(data) - offset < length:
-            raise ValueError(
+            raise QueryOccInputError(
                 f"{path}: PCD body has {len(data) - offset} bytes, {length} expected for {n_points} points"
             )
         return np.frombuffer(data, dtype=dtype, count=n_points, offset=offset).copy()
     if encoding == "ascii":
         rows = np.loadtxt(_ascii_lines(data[offset:]), dtype=np.float64, ndmin=2)
         if rows.shape != (n_points, len(fields)):
-            raise ValueError(
+            raise QueryOccInputError(
                 f"{path}: PCD ascii body is {rows.shape}, expected ({n_points}, {len(fields)})"
             )
         out = np.empty(n_points, dtype=dtype)
         for i, name in enumerate(fields):
             out[name] = rows[:, i]
         return out
-    raise ValueError(f"{path}: PCD DATA {encoding!r} is not supported (binary or ascii expected)")
+    raise QueryOccInputError(
+        f"{path}: PCD DATA {encoding!r} is not supported (binary or ascii expected)"
+    )
 
 
 def _ascii_lines(body: bytes) -> list[str]:
@@ -101,7 +104,7 @@ def read_nuplan_lidar(path: Path) -> np.ndarray:
     cloud = read_pcd(path)
     missing = [f for f in ("x", "y", "z") if f not in (cloud.dtype.names or ())]
     if missing:
-        raise ValueError(f"{path}: PCD lacks field(s) {missing}")
+        raise QueryOccInputError(f"{path}: PCD lacks field(s) {missing}")
     points = np.stack([cloud["x"], cloud["y"], cloud["z"]], axis=1).astype(np.float32)
     return points[np.isfinite(points).all(axis=1)]
 

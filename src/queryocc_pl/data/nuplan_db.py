@@ -36,6 +36,7 @@ from pyquaternion import Quaternion
 
 from queryocc_pl.data.camera_info import CameraInfo
 from queryocc_pl.data.sequences import step_in_sequence
+from queryocc_pl.errors import InputFileMissingError, QueryOccInputError
 from queryocc_pl.geometry.se3 import unit_quaternion_wxyz
 
 log = logging.getLogger(__name__)
@@ -76,7 +77,7 @@ _ALLOWED_GLOBALS: Final[frozenset[tuple[str, str]]] = frozenset(
 )
 
 
-class UnsafePickleError(ValueError):
+class UnsafePickleError(QueryOccInputError):
     """A pickled column references something other than numpy arrays, lists and floats."""
 
 
@@ -114,21 +115,21 @@ def load_pickled_array(blob: bytes | None, shape: tuple[int, ...] | None, where:
         ValueError: empty, corrupt, non-numeric, wrongly shaped or non-finite value.
     """
     if not blob:
-        raise ValueError(f"{where}: value is empty (NULL)")
+        raise QueryOccInputError(f"{where}: value is empty (NULL)")
     try:
         value = RestrictedUnpickler(bytes(blob), where).load()
     except UnsafePickleError:
         raise
     except Exception as err:  # corrupt pickles raise many kinds of error
-        raise ValueError(f"{where}: corrupt pickle ({type(err).__name__}: {err})") from err
+        raise QueryOccInputError(f"{where}: corrupt pickle ({type(err).__name__}: {err})") from err
     try:
         array = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError) as err:
-        raise ValueError(f"{where}: expected numbers, got {type(value).__name__}") from err
+        raise QueryOccInputError(f"{where}: expected numbers, got {type(value).__name__}") from err
     if (shape is not None and array.shape != shape) or (shape is None and array.ndim != 1):
-        raise ValueError(f"{where}: expected shape {shape or '(n,)'}, got {array.shape}")
+        raise QueryOccInputError(f"{where}: expected shape {shape or '(n,)'}, got {array.shape}")
     if not np.isfinite(array).all():
-        raise ValueError(f"{where}: non-finite value {array.tolist()}")
+        raise QueryOccInputError(f"{where}: non-finite value {array.tolist()}")
     return array
 
 
@@ -152,14 +153,14 @@ def read_log_list(logs: str | Path | list[str]) -> list[str]:
         return [str(name) for name in logs]
     path = Path(logs)
     if not path.is_file():
-        raise FileNotFoundError(f"log list file is missing: {path}")
+        raise InputFileMissingError(f"log list file is missing: {path}")
     text = path.read_text()
     if path.suffix in (".yaml", ".yml"):
         data = yaml.safe_load(text)
         if isinstance(data, dict):
             data = data.get("log_names")
         if not isinstance(data, list) or not all(isinstance(n, str) for n in data):
-            raise ValueError(
+            raise QueryOccInputError(
                 f"{path}: expected a YAML list of log names or a mapping with a 'log_names' list"
             )
         names = data
@@ -167,7 +168,7 @@ def read_log_list(logs: str | Path | list[str]) -> list[str]:
         names = [line.split("#", 1)[0].strip() for line in text.splitlines()]
         names = [n for n in names if n]
     if not names:
-        raise ValueError(f"{path}: the log list is empty")
+        raise QueryOccInputError(f"{path}: the log list is empty")
     return names
 
 
@@ -224,7 +225,7 @@ def _pose_rows(rows: list[tuple[Any, ...]], where: str) -> np.ndarray:
             f"{bytes(rows[i][-8]).hex()} (of {bytes(rows[i][0]).hex()})"
             for i in np.flatnonzero(bad)[:5]
         ]
-        raise ValueError(f"{where}: non-finite or NULL ego_pose for token(s) {names}")
+        raise QueryOccInputError(f"{where}: non-finite or NULL ego_pose for token(s) {names}")
     return np.stack(
         [
             _se3(v[:3], v[3:], f"{where} ego_pose {bytes(r[-8]).hex()}")
@@ -249,7 +250,7 @@ class NuPlanLogDB:
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
         if not self.path.is_file():
-            raise FileNotFoundError(f"nuPlan log database is missing: {self.path}")
+            raise InputFileMissingError(f"nuPlan log database is missing: {self.path}")
         self.connection = sqlite3.connect(f"file:{self.path}?mode=ro", uri=True)
         tables = {
             r[0]
@@ -258,7 +259,9 @@ class NuPlanLogDB:
         missing = [t for t in self.TABLES if t not in tables]
         if missing:
             self.connection.close()
-            raise ValueError(f"{self.path}: not a nuPlan log database, table(s) {missing} missing")
+            raise QueryOccInputError(
+                f"{self.path}: not a nuPlan log database, table(s) {missing} missing"
+            )
 
     def close(self) -> None:
         self.connection.close()
@@ -282,7 +285,7 @@ class NuPlanLogDB:
             "SELECT token, translation, rotation FROM lidar WHERE channel = ?", (MERGED_LIDAR,)
         ).fetchone()
         if row is None:
-            raise ValueError(f"{self.path}: no {MERGED_LIDAR} row in table 'lidar'")
+            raise QueryOccInputError(f"{self.path}: no {MERGED_LIDAR} row in table 'lidar'")
         token = row[0]
         translation = load_pickled_array(row[1], (3,), self._where("lidar", "translation", token))
         rotation = load_pickled_array(row[2], (4,), self._where("lidar", "rotation", token))
@@ -301,14 +304,14 @@ class NuPlanLogDB:
                 continue
             k = load_pickled_array(intrinsic, (3, 3), self._where("camera", "intrinsic", token))
             if k[0, 0] <= 0 or k[1, 1] <= 0:
-                raise ValueError(
+                raise QueryOccInputError(
                     f"{self._where('camera', 'intrinsic', token)}: focal lengths must be positive"
                 )
             load_pickled_array(distortion, None, self._where("camera", "distortion", token))
             t = load_pickled_array(translation, (3,), self._where("camera", "translation", token))
             q = load_pickled_array(rotation, (4,), self._where("camera", "rotation", token))
             if not (width and height and int(width) > 0 and int(height) > 0):
-                raise ValueError(
+                raise QueryOccInputError(
                     f"{self._where('camera', 'width', token)}: invalid size {width}x{height}"
                 )
             found[channel] = (
@@ -320,7 +323,9 @@ class NuPlanLogDB:
             )
         missing = [c for c in channels if c not in found]
         if missing:
-            raise ValueError(f"{self.path}: camera channel(s) {missing} not in table 'camera'")
+            raise QueryOccInputError(
+                f"{self.path}: camera channel(s) {missing} not in table 'camera'"
+            )
         return found
 
     def lidar_pcs(self, lidar_token: bytes) -> tuple[list[tuple[Any, ...]], np.ndarray]:
@@ -417,19 +422,19 @@ def build_nuplan_index(
     db_dir, sensor_root = Path(db_dir), Path(sensor_root)
     stride = LIDAR_PC_HZ / keyframe_hz if keyframe_hz > 0 else 0.0
     if stride < 1 or abs(stride - round(stride)) > 1e-6:
-        raise ValueError(
+        raise QueryOccInputError(
             f"keyframe_hz must divide the {LIDAR_PC_HZ:g} Hz nuPlan lidar rate, got {keyframe_hz}"
         )
     for what, folder in (("log database folder", db_dir), ("sensor_blobs folder", sensor_root)):
         if not folder.is_dir():
-            raise FileNotFoundError(f"nuPlan {what} not found: {folder}")
+            raise InputFileMissingError(f"nuPlan {what} not found: {folder}")
     available = {p.stem: p for p in sorted(db_dir.glob("*.db"))}
     if not available:
-        raise FileNotFoundError(f"no nuPlan log database (*.db) in {db_dir}")
+        raise InputFileMissingError(f"no nuPlan log database (*.db) in {db_dir}")
     names = sorted(available) if log_names is None else list(log_names)
     missing = [n for n in names if n not in available]
     if missing:
-        raise ValueError(
+        raise QueryOccInputError(
             f"{len(missing)} log(s) of the allow-list have no database in {db_dir}: "
             f"{missing[:5]}{' ...' if len(missing) > 5 else ''}"
         )

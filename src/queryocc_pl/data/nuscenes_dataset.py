@@ -22,6 +22,7 @@ from queryocc_pl.data.camera_info import CameraInfo
 from queryocc_pl.data.image_transform import ResizeCrop, normalise
 from queryocc_pl.data.keyframe_dataset import KeyframeDataset, SampleConfig, sensor_to_ego_t0
 from queryocc_pl.data.nuscenes_index import KeyframeInfo
+from queryocc_pl.errors import InputFileMissingError, QueryOccInputError
 from queryocc_pl.lidarseg_labels import read_lidarseg_bin
 from queryocc_pl.occ3d import load_occ3d_labels, rayiou_origins_from_poses
 from queryocc_pl.supervision.builder import FrameObservation, lidar_cloud
@@ -39,10 +40,10 @@ def read_nuscenes_sweep(path: Path) -> np.ndarray:
             multiple of 20 bytes = 5 float32 x, y, z, intensity, ring).
     """
     if not path.is_file():
-        raise FileNotFoundError(f"lidar file is missing: {path}")
+        raise InputFileMissingError(f"lidar file is missing: {path}")
     size_bytes = path.stat().st_size
     if size_bytes == 0 or size_bytes % (5 * 4):
-        raise ValueError(
+        raise QueryOccInputError(
             f"{path}: lidar file is {size_bytes} bytes; expected a positive multiple of 20 "
             "(5 float32 per point: x, y, z, intensity, ring) — empty or truncated"
         )
@@ -132,7 +133,7 @@ class NuScenesDataset(KeyframeDataset):
         info = self.index.keyframes[i]
         table = self.index.lidarseg_train_ids
         if table is None or info.lidarseg_filename is None:
-            raise ValueError(
+            raise QueryOccInputError(
                 f"sample {info.token}: no nuScenes-lidarseg labels for its LIDAR_TOP sweep "
                 f"(expected a lidarseg.json record in {self.root / self.index.version}); "
                 "lidarseg=true needs nuScenes-lidarseg in the dataroot"

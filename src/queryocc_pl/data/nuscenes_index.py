@@ -8,6 +8,7 @@ named rather than as NaNs inside a training step.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Final
@@ -20,6 +21,12 @@ from queryocc_pl.data.camera_info import (
     se3_from_translation_quaternion,
 )
 from queryocc_pl.data.sequences import step_in_sequence
+from queryocc_pl.errors import (
+    InputFileError,
+    InputFileMissingError,
+    InputRecordMissingError,
+    QueryOccInputError,
+)
 from queryocc_pl.lidarseg_labels import lidarseg_train_table
 
 NUSCENES_CAMERAS: Final[tuple[str, ...]] = (
@@ -73,7 +80,7 @@ def _record(nusc: Any, table: str, token: str, what: str) -> dict[str, Any]:
     try:
         return nusc.get(table, token)
     except KeyError:
-        raise ValueError(
+        raise QueryOccInputError(
             f"{what}: {table} record {token!r} is missing (expected in "
             f"{Path(nusc.dataroot) / nusc.version / f'{table}.json'})"
         ) from None
@@ -107,7 +114,7 @@ def build_nuscenes_index(
         scene_names = sorted(by_name)
     missing = [name for name in scene_names if name not in by_name]
     if missing:
-        raise ValueError(
+        raise QueryOccInputError(
             f"{len(missing)} scene(s) of the split are not in {nusc.dataroot} ({nusc.version}): "
             f"{missing[:5]}{' ...' if len(missing) > 5 else ''}"
         )
@@ -125,7 +132,7 @@ def build_nuscenes_index(
             what = f"sample {token} {LIDAR_CHANNEL}"
             # the devkit fills sample["data"] from the key-frame sample_data records
             if LIDAR_CHANNEL not in sample["data"]:
-                raise ValueError(
+                raise QueryOccInputError(
                     f"sample {token}: no {LIDAR_CHANNEL} key-frame sample_data record (in "
                     f"{Path(nusc.dataroot) / nusc.version / 'sample_data.json'}); channels "
                     f"found: {sorted(sample['data'])}"
@@ -136,7 +143,7 @@ def build_nuscenes_index(
             pose = _record(nusc, "ego_pose", lidar_sd["ego_pose_token"], what)
             missing_cams = [c for c in cameras if c not in sample["data"]]
             if missing_cams:
-                raise ValueError(
+                raise QueryOccInputError(
                     f"sample {token}: no key-frame sample_data record for cameras {missing_cams}"
                 )
             calib_of = nuscenes_record_name("calibrated_sensor", calib, tables)
@@ -171,8 +178,50 @@ def load_nuscenes(dataroot: str | Path, version: str) -> Any:
     root = Path(dataroot)
     if not (root / version).is_dir():
         found = sorted(p.name for p in root.glob("v1.0-*")) if root.is_dir() else []
-        raise FileNotFoundError(
+        raise InputFileMissingError(
             f"nuScenes tables not found: {root / version} does not exist "
             f"(dataroot {'exists' if root.is_dir() else 'does not exist'}; versions found: {found or 'none'})"
         )
-    return NuScenes(version=version, dataroot=str(root), verbose=False)
+    try:
+        return NuScenes(version=version, dataroot=str(root), verbose=False)
+    except KeyError as err:  # the devkit's reverse index meets a token no table holds
+        token = str(err.args[0]) if err.args else "?"
+        raise InputRecordMissingError(_dangling_token(root / version, token)) from None
+    except json.JSONDecodeError as err:  # the devkit's json.load names no file
+        raise InputFileError(_broken_table(root / version, err)) from None
+
+
+def _broken_table(tables: Path, error: json.JSONDecodeError) -> str:
+    """Which table of ``tables`` is not valid JSON, for the devkit's ``JSONDecodeError``."""
+    for path in sorted(tables.glob("*.json")):
+        try:
+            json.loads(path.read_text())
+        except json.JSONDecodeError as found:
+            return (
+                f"{path}: not valid JSON ({found.msg} at line {found.lineno} column {found.colno})"
+            )
+        except OSError:
+            continue
+    return f"{tables}: a table is not valid JSON ({error})"
+
+
+def _dangling_token(tables: Path, token: str) -> str:
+    """Which table record refers to ``token`` (missing from its table), for the devkit's bare
+    ``KeyError``: ``"<tables>/sample_data.json: record R refers to sample_token 'T', which is
+    not in <tables>/sample.json"``."""
+    for path in sorted(tables.glob("*.json")):
+        try:
+            records = json.loads(path.read_text())
+        except (OSError, ValueError):
+            continue
+        for record in records if isinstance(records, list) else []:
+            if not isinstance(record, dict):
+                continue
+            key = next((k for k, v in record.items() if v == token and k.endswith("_token")), None)
+            if key is not None:
+                table = tables / f"{key.removesuffix('_token')}.json"
+                return (
+                    f"{path}: record {record.get('token')} refers to {key} {token!r}, "
+                    f"which is not in {table}"
+                )
+    return f"{tables}: token {token!r} is referred to but in no table"

@@ -44,10 +44,12 @@ from typing import Any, Final
 import cv2
 import numpy as np
 
-# Re-exported (``as``): the pseudo-label providers import the atomic writer from here.
 from queryocc_pl.atomic_io import atomic_write_bytes as atomic_write_bytes
 from queryocc_pl.atomic_io import remove_stale_temps
 from queryocc_pl.classes import NUM_TRAIN_CLASSES
+
+# Re-exported (``as``): the pseudo-label providers import the atomic writer from here.
+from queryocc_pl.errors import InputFileMissingError, QueryOccInputError
 from queryocc_pl.pixel_maps import (
     SHUFFLED_SUFFIX,
     PixelMap,
@@ -81,7 +83,7 @@ def check_semantic_ids(path: Path, labels: np.ndarray) -> None:
     bad = (labels >= NUM_TRAIN_CLASSES) & (labels != UNKNOWN_SEMANTIC)
     if bad.any():
         ids = np.unique(labels[bad])
-        raise ValueError(
+        raise QueryOccInputError(
             f"{path}: holds class id(s) {ids[:8].tolist()}; expected trained ids "
             f"0..{NUM_TRAIN_CLASSES - 1} or {UNKNOWN_SEMANTIC} (unknown)"
         )
@@ -95,7 +97,7 @@ def check_depth_values(path: Path, depth: np.ndarray) -> None:
     else:
         finite = np.isfinite(depth).any()
     if not finite:
-        raise ValueError(
+        raise QueryOccInputError(
             f"{path}: depth entry {depth.shape} holds no finite value (all NaN/inf); "
             "expected metres with 0 = no depth"
         )
@@ -126,7 +128,7 @@ class _Checked:
         return values
 
 
-class PseudoLabelMissingError(FileNotFoundError):
+class PseudoLabelMissingError(InputFileMissingError):
     """A pseudo-label entry that the configuration needs is not in the cache."""
 
 
@@ -142,13 +144,15 @@ def check_map_shape(
         ValueError: naming ``path``, the expected and the stored shape.
     """
     if len(shape) < 2 or shape[0] < 1 or shape[1] < 1:
-        raise ValueError(f"{path}: {product} entry has shape {shape}; expected a (h, w) map")
+        raise QueryOccInputError(
+            f"{path}: {product} entry has shape {shape}; expected a (h, w) map"
+        )
     if image_hw is None or image_hw[0] < 1 or image_hw[1] < 1:
         return
     h_map, w_map = int(shape[0]), int(shape[1])
     h_img, w_img = image_hw
     if abs(h_map * w_img - w_map * h_img) > 0.5 * (w_img + h_img):
-        raise ValueError(
+        raise QueryOccInputError(
             f"{path}: {product} entry is {h_map}x{w_map} (h x w) but its image is "
             f"{h_img}x{w_img}; expected the image size or a uniform downscale of it "
             "(a transposed or foreign map?)"
@@ -233,14 +237,14 @@ class PseudoLabelCache:
         try:
             manifest = json.loads(self.manifest_path.read_text())
         except json.JSONDecodeError as err:
-            raise ValueError(f"{self.manifest_path}: not valid JSON ({err})") from err
+            raise QueryOccInputError(f"{self.manifest_path}: not valid JSON ({err})") from err
         if manifest.get("format") != CACHE_FORMAT or manifest.get("version", 0) > CACHE_VERSION:
-            raise ValueError(
+            raise QueryOccInputError(
                 f"{self.manifest_path}: not a {CACHE_FORMAT} v<={CACHE_VERSION} manifest "
                 f"(format={manifest.get('format')!r}, version={manifest.get('version')!r})"
             )
         if self.dataset is not None and manifest.get("dataset") not in (None, self.dataset):
-            raise ValueError(
+            raise QueryOccInputError(
                 f"{self.manifest_path}: cache is for dataset {manifest.get('dataset')!r}, not {self.dataset!r}"
             )
         return manifest
@@ -393,7 +397,7 @@ class PseudoLabelCache:
         path = self._existing("semantics", rel)
         labels = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
         if labels is None or labels.ndim != 2 or labels.dtype != np.uint8:
-            raise ValueError(f"{path}: not a single-channel 8-bit PNG label map")
+            raise QueryOccInputError(f"{path}: not a single-channel 8-bit PNG label map")
         check_map_shape(path, "semantics", labels.shape, image_hw)
         check_semantic_ids(path, labels)
         return labels
@@ -427,7 +431,7 @@ class PseudoLabelCache:
         pixels = ShuffledPixelMap(path, what=f"{product} entry")
         wanted = np.float16 if product == "depth" else np.uint8
         if pixels.dtype != wanted:
-            raise ValueError(
+            raise QueryOccInputError(
                 f"{path}: {product} entry is {pixels.dtype}; expected {np.dtype(wanted)}"
             )
         check_map_shape(path, product, pixels.hw, image_hw)
@@ -446,7 +450,7 @@ class PseudoLabelCache:
         path = self.path(product, rel)
         array = self._read_npy(product, rel)
         if array.ndim != ndim:
-            raise ValueError(
+            raise QueryOccInputError(
                 f"{path}: {product} entry has shape {array.shape}; expected {expected}"
             )
         check_map_shape(path, product, array.shape, image_hw)
@@ -466,4 +470,4 @@ class PseudoLabelCache:
         try:
             return np.load(path, allow_pickle=False)
         except (ValueError, OSError) as err:
-            raise ValueError(f"{path}: corrupt {product} entry ({err})") from err
+            raise QueryOccInputError(f"{path}: corrupt {product} entry ({err})") from err

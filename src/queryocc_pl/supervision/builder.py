@@ -20,6 +20,7 @@ import torch
 from torch import Tensor
 
 from queryocc_pl.classes import UNKNOWN_TRAIN_ID
+from queryocc_pl.errors import ConfigError, QueryOccInputError
 from queryocc_pl.geometry import scale_crop_intrinsics
 from queryocc_pl.geometry.strides import FEATURE_STRIDES
 from queryocc_pl.pixel_maps import PixelMap, RasterPixelMap
@@ -127,35 +128,41 @@ class SupervisionConfig:
     label_flip_fraction: float = 0.0
 
     def __post_init__(self) -> None:
-        if self.render_rays < 0 or (self.render_rays and self.source == "lidar"):
-            raise ValueError(
-                f"supervision.render_rays={self.render_rays}: must be >= 0, and the rays are "
-                "camera pixels, drawn from pseudo points (source 'pseudo' or 'union')"
+        if self.render_rays < 0:
+            raise ConfigError(f"supervision.render_rays must be >= 0, got {self.render_rays}")
+        if self.render_rays and self.source == "lidar":
+            raise ConfigError(
+                f"supervision.source 'lidar' conflicts with supervision.render_rays "
+                f"{self.render_rays}: rendering rays are camera pixels drawn from the pseudo "
+                "points, which the lidar source has none of; set render_rays: 0 (the query "
+                "modes do not use them) or source 'pseudo' / 'union'"
             )
         if self.source not in ("pseudo", "lidar", "union"):
-            raise ValueError(
+            raise ConfigError(
                 f"supervision.source must be pseudo, lidar or union, got {self.source!r}"
             )
         if 0 not in self.offsets:
-            raise ValueError(
+            raise ConfigError(
                 f"supervision.offsets must contain 0 (the input frame), got {self.offsets}"
             )
         if self.points_per_frame < 1 or self.n_queries < 2:
-            raise ValueError("supervision.points_per_frame must be >= 1 and n_queries >= 2")
+            raise ConfigError("supervision.points_per_frame must be >= 1 and n_queries >= 2")
         if self.depth_stride not in FEATURE_STRIDES:
-            raise ValueError(
+            raise ConfigError(
                 f"supervision.depth_stride must be {' or '.join(map(str, FEATURE_STRIDES))} (the "
                 f"encoder's feature_stride), got {self.depth_stride}"
             )
         if self.max_range_m is not None and not self.max_range_m > 0:
-            raise ValueError(f"supervision.max_range_m must be > 0 or null, got {self.max_range_m}")
+            raise ConfigError(
+                f"supervision.max_range_m must be > 0 or null, got {self.max_range_m}"
+            )
         if not self.inverse_depth_noise_std >= 0:
-            raise ValueError(
+            raise ConfigError(
                 "supervision.inverse_depth_noise_std must be >= 0 (1/m), got "
                 f"{self.inverse_depth_noise_std}"
             )
         if not 0 <= self.label_flip_fraction <= 1:
-            raise ValueError(
+            raise ConfigError(
                 f"supervision.label_flip_fraction must be in [0, 1], got {self.label_flip_fraction}"
             )
 
@@ -539,7 +546,7 @@ def build_supervision(
                 )
     per_frame = [cloud for cloud in per_frame if len(cloud)]
     if not per_frame:
-        raise ValueError(
+        raise QueryOccInputError(
             f"{where}: no supervision point in the whole temporal window (source {config.source!r}); "
             "check the pseudo-label cache or the lidar files"
         )

@@ -1,0 +1,116 @@
+"""Config checks that need no model or data: the ``--config`` files before jsonargparse reads
+them, and the image size against the encoder's and the depth targets' strides before anything is
+built. Each raises :class:`~queryocc_pl.errors.ConfigError` naming the file or the keys.
+
+* a YAML error names the file, line and column (jsonargparse names neither);
+* an overlay (``configs/ablations/*.yaml``, ``configs/queryocc_extended.yaml``) given first, with
+  no full config before it: its header's ``run:`` line names the base, the message says to give
+  it first (jsonargparse reported an option "not accepted");
+* an image size that the encoder's stride does not divide, or ``supervision.depth_stride`` other
+  than ``encoder.feature_stride`` (found at the first batch before, after the model was built).
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from queryocc_pl.errors import ConfigError
+from queryocc_pl.geometry.strides import DEFAULT_FEATURE_STRIDE
+
+
+def config_files(args: list[str]) -> list[Path]:
+    """The files of the ``--config FILE`` / ``--config=FILE`` / ``-c FILE`` arguments, in order
+    (values that are not files, e.g. inline YAML, are left to jsonargparse)."""
+    found: list[str] = []
+    for i, token in enumerate(args):
+        if not isinstance(token, str):
+            continue
+        if token in ("--config", "-c") and i + 1 < len(args):
+            found.append(str(args[i + 1]))
+        elif token.startswith("--config="):
+            found.append(token.split("=", 1)[1])
+    return [Path(name) for name in found if Path(name).is_file()]
+
+
+def overlay_bases(path: Path, text: str) -> list[str]:
+    """The configs an overlay's header names before it (``# run: queryocc-cli fit --config
+    BASE --config <this file>``); empty for a full config."""
+    header = []
+    for line in text.splitlines():
+        if not line.startswith("#"):
+            break
+        header.append(line)
+    named = re.findall(r"--config[= ](\S+)", "\n".join(header))
+    mine = [i for i, name in enumerate(named) if Path(name).name == path.name]
+    return named[: mine[0]] if mine else []
+
+
+def check_config_files(args: list[str]) -> None:
+    """Raise :class:`ConfigError` for a ``--config`` file that is not valid YAML (naming the file,
+    line and problem) or for an overlay given first, without a base config before it."""
+    files = config_files(args)
+    for position, path in enumerate(files):
+        text = path.read_text()
+        try:
+            yaml.safe_load(text)
+        except yaml.YAMLError as err:
+            mark = getattr(err, "problem_mark", None)
+            where = f" line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+            problem = getattr(err, "problem", None) or str(err).splitlines()[0]
+            raise ConfigError(f"--config {path}: not valid YAML:{where}: {problem}") from None
+        bases = overlay_bases(path, text)
+        if position == 0 and bases:
+            configs = " ".join(f"--config {name}" for name in [*bases, str(path)])
+            raise ConfigError(
+                f"--config {path} is an overlay: give {' and '.join(bases)} first "
+                f"(queryocc-cli fit {configs})"
+            )
+
+
+def _get(node: Any, *keys: str) -> Any:
+    """``node[k0][k1]...`` over Namespaces, dicts and dataclasses; None where a key is missing."""
+    for key in keys:
+        if node is None:
+            return None
+        node = node.get(key) if hasattr(node, "get") else getattr(node, key, None)
+    return node
+
+
+def check_strides(model: Any, data: Any) -> None:
+    """Raise :class:`ConfigError` when ``data``'s ``image_size`` (each dataset's, for a
+    mixture) is not divisible by the encoder's stride, or its ``supervision.depth_stride``
+    differs from ``model``'s ``network.encoder.feature_stride``. Values that are not set (another
+    model or datamodule class) are not checked."""
+    feature_stride = _get(model, "init_args", "network", "encoder", "feature_stride")
+    if not isinstance(feature_stride, int):
+        return
+    feature_key = "model.init_args.network.encoder.feature_stride"
+    # the backbone's stride-32 stage is upsampled onto the stride-16 map: 16 divides every size
+    divisor = max(feature_stride, DEFAULT_FEATURE_STRIDE)
+    children = _get(data, "init_args", "datasets")
+    blocks = [("data.init_args", _get(data, "init_args"))]
+    if isinstance(children, list):
+        blocks += [
+            (f"data.init_args.datasets[{i}].init_args", _get(child, "init_args"))
+            for i, child in enumerate(children)
+        ]
+    for where, block in blocks:
+        size = _get(block, "image_size")
+        sized = isinstance(size, (list, tuple)) and all(isinstance(v, int) for v in size)
+        if sized and len(size) == 2 and (size[0] % divisor or size[1] % divisor):
+            fitting = [size[0] // divisor * divisor, size[1] // divisor * divisor]
+            raise ConfigError(
+                f"{where}.image_size {list(size)} (h, w) is not divisible by {divisor}: the "
+                f"encoder ({feature_key} {feature_stride}) needs h and w divisible by "
+                f"{divisor}; e.g. {fitting}"
+            )
+        depth_stride = _get(block, "supervision", "depth_stride")
+        if isinstance(depth_stride, int) and depth_stride != feature_stride:
+            raise ConfigError(
+                f"{where}.supervision.depth_stride {depth_stride} differs from {feature_key} "
+                f"{feature_stride}: the depth targets must have the encoder's feature cells"
+            )
