@@ -60,6 +60,8 @@ def main(argv: list[str] | None = None) -> int:
     overrides = [f"--data.init_args.dataroot={data}", *args.extra]
 
     print(f"[demo] training: queryocc-cli fit --config {args.config}", flush=True)
+    if argv is None:  # run as the console command: its arguments are not LightningCLI's
+        sys.argv[1:] = []  # (which warns when it is given both)
     fit = cli_main(["fit", "--config", args.config, *overrides])
     best = (
         fit.trainer.checkpoint_callback.best_model_path if fit.trainer.checkpoint_callback else ""
