@@ -8,34 +8,17 @@ from pathlib import Path
 import lightning.pytorch as pl
 import numpy as np
 import pytest
-from ops_synthetic import SyntheticDataModule, _make_network_config
+from ops_synthetic import SyntheticDataModule, _make_network_config, short_fit_trainer
 from PIL import Image
 
 from queryocc_pl.callbacks import OccupancyPictures, Throughput
 from queryocc_pl.model.lightning_module import QueryOccModule
 
 
-def _make_trainer(tmp_path: Path, logger: pl.loggers.Logger, callbacks: list) -> pl.Trainer:
-    return pl.Trainer(
-        default_root_dir=tmp_path,
-        accelerator="cpu",
-        max_steps=2,
-        val_check_interval=2,
-        limit_val_batches=1,
-        num_sanity_val_steps=0,
-        log_every_n_steps=1,
-        logger=logger,
-        callbacks=callbacks,
-        enable_checkpointing=False,
-        enable_progress_bar=False,
-        enable_model_summary=False,
-    )
-
-
 def test_pictures_go_to_png_with_a_csv_logger_and_throughput_is_logged(tmp_path: Path) -> None:
     module = QueryOccModule(network=_make_network_config(), warmup_steps=1)
     pictures, throughput = OccupancyPictures(every_n_steps=2, panel_px=64), Throughput()
-    trainer = _make_trainer(tmp_path, pl.loggers.CSVLogger(tmp_path), [pictures, throughput])
+    trainer = short_fit_trainer(tmp_path, [pictures, throughput], pl.loggers.CSVLogger(tmp_path))
     trainer.fit(module, datamodule=SyntheticDataModule(n_train=4, batch_size=2))
 
     assert [(k, s) for k, s, _ in pictures.sent] == [("pictures/train", 2), ("pictures/val", 2)]
@@ -61,7 +44,7 @@ def test_pictures_go_to_tensorboard(tmp_path: Path) -> None:
     module = QueryOccModule(network=_make_network_config(), warmup_steps=1)
     pictures = OccupancyPictures(every_n_steps=0, panel_px=32)
     logger = pl.loggers.TensorBoardLogger(tmp_path, name="tb")
-    trainer = _make_trainer(tmp_path, logger, [pictures])
+    trainer = short_fit_trainer(tmp_path, [pictures], logger)
     trainer.fit(module, datamodule=SyntheticDataModule(n_train=4, batch_size=2))
     assert pictures.sent == [("pictures/val", 2, ["tensorboard"])]
     assert list(Path(logger.log_dir).glob("events.out.tfevents.*"))

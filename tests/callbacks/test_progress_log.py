@@ -10,9 +10,8 @@ import re
 import sys
 from pathlib import Path
 
-import lightning.pytorch as pl
 import pytest
-from ops_synthetic import SyntheticDataModule, _make_network_config
+from ops_synthetic import SyntheticDataModule, _make_network_config, short_fit_trainer
 
 from queryocc_pl.callbacks import ProgressLog
 from queryocc_pl.model.lightning_module import QueryOccModule
@@ -27,23 +26,6 @@ class _Terminal(io.StringIO):
         return True
 
 
-def _make_trainer(tmp_path: Path, callbacks: list, progress_bar: bool = True) -> pl.Trainer:
-    return pl.Trainer(
-        default_root_dir=tmp_path,
-        accelerator="cpu",
-        max_steps=2,
-        val_check_interval=2,
-        limit_val_batches=1,
-        num_sanity_val_steps=0,
-        log_every_n_steps=1,
-        logger=False,
-        callbacks=callbacks,
-        enable_checkpointing=False,
-        enable_progress_bar=progress_bar,
-        enable_model_summary=False,
-    )
-
-
 def test_a_fit_written_to_a_file_logs_step_loss_rate_and_eta(
     tmp_path: Path, caplog: pytest.LogCaptureFixture, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -52,7 +34,7 @@ def test_a_fit_written_to_a_file_logs_step_loss_rate_and_eta(
     monkeypatch.setattr(sys, "stderr", io.StringIO())
     progress = ProgressLog(every_n_steps=2, every_n_seconds=0)
     module = QueryOccModule(network=_make_network_config(), warmup_steps=1)
-    trainer = _make_trainer(tmp_path, [progress])
+    trainer = short_fit_trainer(tmp_path, [progress], progress_bar=True)
     with caplog.at_level(logging.INFO, logger=LOGGER):
         trainer.fit(module, datamodule=SyntheticDataModule(n_train=4, batch_size=2))
 
@@ -87,7 +69,7 @@ def test_seconds_trigger_lines_between_the_step_multiples(
     """every_n_seconds=1e-9: a line at every step and every evaluation batch, none skipped."""
     progress = ProgressLog(every_n_steps=0, every_n_seconds=1e-9)
     module = QueryOccModule(network=_make_network_config(), warmup_steps=1)
-    trainer = _make_trainer(tmp_path, [progress], progress_bar=False)
+    trainer = short_fit_trainer(tmp_path, [progress])
     with caplog.at_level(logging.INFO, logger=LOGGER):
         trainer.fit(module, datamodule=SyntheticDataModule(n_train=4, batch_size=2))
     lines = [r.getMessage() for r in caplog.records if r.name == LOGGER]
@@ -110,13 +92,13 @@ def test_in_a_terminal_the_progress_bar_shows_the_progress(
     monkeypatch.setattr(sys, "stdout", _Terminal())
     monkeypatch.setattr(sys, "stderr", _Terminal())
     beside_bar, always = ProgressLog(), ProgressLog(also_in_terminal=True)
-    trainer = _make_trainer(tmp_path, [beside_bar, always])
+    trainer = short_fit_trainer(tmp_path, [beside_bar, always], progress_bar=True)
     assert trainer.progress_bar_callback is not None
     for callback in (beside_bar, always):
         callback.setup(trainer, module, "fit")
     assert (beside_bar.active, always.active) == (False, True)
     without_bar = ProgressLog()
-    without_bar.setup(_make_trainer(tmp_path, [without_bar], progress_bar=False), module, "fit")
+    without_bar.setup(short_fit_trainer(tmp_path, [without_bar]), module, "fit")
     assert without_bar.active
     monkeypatch.setattr(sys, "stdout", io.StringIO())  # stdout into a file, stderr a terminal
     beside_bar.setup(trainer, module, "fit")

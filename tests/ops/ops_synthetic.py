@@ -39,6 +39,30 @@ def _make_network_config() -> NetworkConfig:
     )
 
 
+def short_fit_trainer(
+    tmp_path: Path,
+    callbacks: list[pl.Callback],
+    logger: pl.loggers.Logger | bool = False,
+    progress_bar: bool = False,
+) -> pl.Trainer:
+    """A CPU Trainer for callback tests: 2 steps, one validation batch at step 2, no sanity check,
+    logging every step, no checkpoints or model summary."""
+    return pl.Trainer(
+        default_root_dir=tmp_path,
+        accelerator="cpu",
+        max_steps=2,
+        val_check_interval=2,
+        limit_val_batches=1,
+        num_sanity_val_steps=0,
+        log_every_n_steps=1,
+        logger=logger,
+        callbacks=callbacks,
+        enable_checkpointing=False,
+        enable_progress_bar=progress_bar,
+        enable_model_summary=False,
+    )
+
+
 def _make_sample(i: int, epoch: int = 0, q: int = 256, eval_targets: bool = True) -> QueryOccSample:
     """Sample ``i``: 2 cameras of 32x64, ``q`` queries drawn from ``(i, epoch)``, a ground layer
     of GT plus one car column whose position depends on ``i`` (so test samples differ)."""
