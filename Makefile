@@ -7,7 +7,7 @@ BIN := $(VENV)/bin
 export WANDB_MODE ?= offline
 export HF_HUB_OFFLINE ?= 1
 
-# docker-train settings (README.md, "Operations" > "Docker"); DATA and OUT are host folders, mounted at
+# docker-train settings (docs/operations.md, "Docker"); DATA and OUT are host folders, mounted at
 # the image's data/ (read-only) and outputs/, so the configs' relative paths hold inside.
 IMAGE ?= queryocc:latest
 BASE_IMAGE ?= pytorch/pytorch:2.9.1-cuda12.8-cudnn9-runtime
@@ -32,10 +32,10 @@ $(WHEELS)/av2.stamp: docker/av2_headless.py
 $(BIN)/queryocc-cli: pyproject.toml $(WHEELS)/av2.stamp
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet --find-links $(WHEELS) -e '.[dev]'
+	$(BIN)/pip install --quiet --find-links $(WHEELS) -e '.[dev,deploy]'
 	touch $@
 
-install: $(BIN)/queryocc-cli  ## create .venv and install the project editable with dev extras
+install: $(BIN)/queryocc-cli  ## create .venv and install the project editable with dev and deploy extras
 
 # `make test`: what a contributor runs (about 7 minutes on 2 cores); the end-to-end runs that take
 # minutes (marker `slow`: kill -9 and resume, torchrun DDP, the shipped configs end to end) only in
@@ -67,7 +67,7 @@ format: install
 demo: install  ## generate simtown if missing (cached), train on CPU, test the best checkpoint
 	$(BIN)/python -m simtown.demo --config configs/demo.yaml --data data/simtown
 
-# The GPU figures of the README in one JSON (queryocc-bench gpu): the paper network's forward per
+# The GPU figures (docs/experiments.md) in one JSON (queryocc-bench gpu): the paper network's forward per
 # stage and FPS, a training step's time and peak memory, RayIoU on the device, and bench data on a
 # 1600x900 simtown world generated first (cached in build/bench-world). Unattended, < 10 minutes.
 BENCH_WORLD := build/bench-world

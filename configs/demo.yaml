@@ -85,7 +85,7 @@ data:
       workers: 2
     supervision:
       source: pseudo
-      # 3 frames (paper: 7, 3 back + 1 + 3 forward): the tiny model answers t = 0 better (RayIoU 17.7 vs 15.5, README)
+      # 3 frames (paper: 7, 3 back + 1 + 3 forward): the tiny model answers t = 0 better (RayIoU 17.7 vs 15.5, docs/experiments.md)
       offsets: [-1, 0, 1]
       points_per_frame: 8000
       n_queries: 20000          # half the queries: 0.46 vs 0.57 s per step, no loss in RayIoU

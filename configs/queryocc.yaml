@@ -82,6 +82,6 @@ data:
       points_per_frame: 30000
       n_queries: 800000
       # the paper as written: pseudo depth beyond max_depth_m (180 m, the sky) is no supervision.
-      # configs/queryocc_extended.yaml turns this project's two additions on (README).
+      # configs/queryocc_extended.yaml turns this project's two additions on (docs/datasets.md).
       free_space_rays: false
       far_depth_targets: false

@@ -7,8 +7,8 @@
 #    Without it nothing above the horizon is ever supervised as free.
 #  * far_depth_targets: such a pixel is a depth target at its far depth, so the depth head's
 #    infinity bin is trained ("nothing along this ray"); without it that bin never gets a target.
-# The demo (configs/demo.yaml) keeps both on (SupervisionConfig's defaults); README "The paper's
-# recipe and this project's additions" says what each changed there.
+# The demo (configs/demo.yaml) keeps both on (SupervisionConfig's defaults); docs/datasets.md,
+# "Supervision settings" > "The paper's recipe and this project's additions" says what each changed there.
 data:
   init_args:
     supervision:

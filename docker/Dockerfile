@@ -1,5 +1,5 @@
 # queryocc training image: CUDA PyTorch base, the project installed, queryocc-cli as entry point.
-# Build and run through `make docker-train CONFIG=... DATA=... OUT=...` (README.md, "Operations" > "Docker").
+# Build and run through `make docker-train CONFIG=... DATA=... OUT=...` (docs/operations.md, "Docker").
 #
 # torch/torchvision come from the base image (pick one whose CUDA matches the host driver:
 # `make docker-build BASE_IMAGE=pytorch/pytorch:<version>-cuda<x>-cudnn9-runtime`; a torch other

@@ -62,6 +62,30 @@ def pytest_addoption(parser: pytest.Parser) -> None:
     )
 
 
+#: the session fixtures that one worker builds while the other waits for them (``shared_by_workers``)
+SHARED_BUILDS: tuple[str, ...] = ("simtown_root", "demo_checkpoint")
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Files in an order that keeps both xdist workers busy while the shared world and checkpoint
+    are built (``--dist loadfile`` hands out whole files in this order): first the first file
+    that needs the checkpoint (its worker builds the world, then the checkpoint), then every file
+    that needs neither (the other worker runs them meanwhile), then the rest in their order.
+    Without xdist the order changes nothing but the sequence."""
+    files: dict[str, list[pytest.Item]] = {}
+    for item in items:
+        files.setdefault(item.nodeid.split("::")[0], []).append(item)
+
+    def needs(name: str, file_items: list[pytest.Item]) -> bool:
+        return any(name in getattr(item, "fixturenames", ()) for item in file_items)
+
+    builder = next((f for f, its in files.items() if needs(SHARED_BUILDS[-1], its)), None)
+    free = [f for f, its in files.items() if not any(needs(n, its) for n in SHARED_BUILDS)]
+    order = [*([builder] if builder else []), *free]
+    order += [f for f in files if f not in set(order)]
+    items[:] = [item for f in order for item in files[f]]
+
+
 MIXED_CONFIG = Path(__file__).parents[1] / "configs" / "demo-mixed.yaml"
 MIXED_CONFIG_ROOT = "data/simtown-mixed"
 
@@ -112,6 +136,15 @@ def shared_by_workers(
             build(path)
             done.touch()
     return path
+
+
+@pytest.fixture(scope="session")
+def shared_build(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> Callable[[str, Callable[[Path], object]], Path]:
+    """``shared_build(name, build)``: :func:`shared_by_workers` for the session fixtures of the
+    test folders' own conftest files."""
+    return lambda name, build: shared_by_workers(tmp_path_factory, name, build)
 
 
 @pytest.fixture(scope="session")

@@ -49,8 +49,8 @@ backbone is randomly initialised once per architecture in a row and deep-copied 
 network (the initialisation is most of a ConvNeXt-Base build).
 
 ``make test`` checks a part of the overlays (:data:`FAST_OVERLAYS`: of the rows of one ablation
-that set the same keys, the first and the last); the others differ from those only in values and
-are marked ``slow``, so ``make test-all`` (CI) checks every overlay.
+that set the same keys, the first by name); the others differ from it only in values and are
+marked ``slow``, so ``make test-all`` (CI) checks every overlay.
 """
 
 from __future__ import annotations
@@ -208,12 +208,12 @@ def _name(path: Path) -> str:
 
 def _fast_overlays() -> frozenset[Path]:
     """The overlays ``make test`` checks: of each table's overlays that set the same keys (the
-    rows of one ablation, e.g. the six point budgets), the first and the last by name; the others
-    differ from those only in values and are ``slow`` (``make test-all``, CI, checks them all)."""
+    rows of one ablation, e.g. the six point budgets), the first by name; the others differ from
+    it only in values and are ``slow`` (``make test-all``, CI, checks them all)."""
     rows: dict[tuple[str, frozenset[str]], list[Path]] = {}
     for path in ABLATIONS:
         rows.setdefault((_table(path), frozenset(_settings(path))), []).append(path)
-    return frozenset(path for group in rows.values() for path in (group[0], group[-1]))
+    return frozenset(path for group in rows.values() for path in group[:1])
 
 
 FAST_OVERLAYS: Final[frozenset[Path]] = _fast_overlays()

@@ -28,12 +28,16 @@ NOT_IMPORTED_BY_NAME = {"wandb", "torchvision"}
 #: the ``grounded-sam2`` extra (``queryocc-prep semantics --provider grounded_sam|grounded_sam2``
 #: checks for them and says so)
 OPTIONAL_PROVIDERS = {"groundingdino", "segment_anything", "sam2"}
+#: extras whose packages src imports (``queryocc-export``: onnx, onnxscript, onnxruntime): they
+#: count as declared, and each must be imported as the runtime dependencies are
+IMPORTED_EXTRAS = ("deploy",)
 
 
 def _declared() -> set[str]:
     project = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]
     names = set()
-    for spec in project["dependencies"]:
+    extras = [spec for extra in IMPORTED_EXTRAS for spec in project["optional-dependencies"][extra]]
+    for spec in [*project["dependencies"], *extras]:
         names.add(re.split(r"[\s<>=!~;\[]", spec, maxsplit=1)[0].lower().replace("_", "-"))
     return names
 

@@ -1,5 +1,5 @@
-"""Imports run one way (../shared/DESIGN.md, "Layout"): cli -> model -> data -> supervision, metrics
--> geometry; nothing imports back up that chain, and ``queryocc_pl`` never imports the generator.
+"""Imports run one way (docs/architecture.md, "Packages and layers"): cli -> model -> data ->
+supervision, metrics -> geometry; nothing imports back up that chain, and ``queryocc_pl`` never imports the generator.
 
 Every ``import`` / ``from ... import`` of every module counts, those inside functions included.
 """
@@ -37,7 +37,18 @@ ALLOWED: dict[str, set[str]] = {
     "model": {"data", "supervision", "metrics"},
     "viz": {"data", "supervision", "metrics"},
     "callbacks": {"model", "data", "supervision", "metrics", "viz"},
-    "bench": {"model", "data", "supervision", "metrics", "pseudolabels", "pseudolabels.cache"},
+    # the ONNX export, its parity check and the torch-free runtime (deploy/runtime.py imports
+    # no stage at all: test_deploy_runtime_imports_no_stage)
+    "deploy": {"model", "data", "supervision", "metrics"},
+    "bench": {
+        "model",
+        "data",
+        "supervision",
+        "metrics",
+        "pseudolabels",
+        "pseudolabels.cache",
+        "deploy",
+    },
     "cli": {
         "model",
         "data",
@@ -48,6 +59,7 @@ ALLOWED: dict[str, set[str]] = {
         "viz",
         "callbacks",
         "bench",
+        "deploy",
     },
 }
 
@@ -114,6 +126,19 @@ def test_imports_run_one_way_and_never_reach_the_generator() -> None:
 def test_every_stage_folder_is_in_the_layout_table() -> None:
     folders = {p.name for p in PACKAGE.iterdir() if (p / "__init__.py").is_file()}
     assert folders <= set(ALLOWED) | BASE, folders - set(ALLOWED) - BASE
+
+
+#: what the torch-free runtime may import of the package: modules that import no torch
+RUNTIME_IMPORTS = {"queryocc_pl.atomic_io", "queryocc_pl.errors", "queryocc_pl.deploy.sidecar"}
+
+
+def test_deploy_runtime_imports_no_stage() -> None:
+    # deploy/runtime.py runs without torch (tests/deploy/test_runtime.py runs it with torch
+    # blocked); its package imports are the torch-free leaves alone, and so are theirs
+    for relative in ("deploy/runtime.py", "deploy/sidecar.py", "deploy/__init__.py"):
+        found = {t for _, t in _imports(PACKAGE / relative) if t.startswith("queryocc_pl")}
+        found = {t.rsplit(".", 1)[0] if t not in RUNTIME_IMPORTS else t for t in found}
+        assert found <= RUNTIME_IMPORTS, (relative, found - RUNTIME_IMPORTS)
 
 
 @pytest.mark.parametrize(

@@ -44,7 +44,7 @@ init_args:
       vfm_dim: 16              # DINOv3 ViT-B features PCA-reduced to 16 dims
   # Occupancy threshold: the paper does not state its own; 0.5 is the probability midpoint and
   # the default. It moves IoU_geo and RayIoU a lot, so choose it per trained model on the val
-  # split, all candidates in one pass (README, "Threshold selection"):
+  # split, all candidates in one pass (docs/commands.md, "Threshold selection"):
   #   queryocc-cli validate --config configs/queryocc.yaml --ckpt_path C \
   #     --model.init_args.threshold_sweep=[0.3,0.4,0.5,0.6,0.7,0.8]
   # then test with --model.init_args.occ_threshold=<the best>.

@@ -13,7 +13,7 @@ init_args:
   # occupied ones ~20:1 in the evaluated volume, so an unsure model's 0.5 is far too eager)
   occ_threshold: 0.7
   # the paper weights classes by the log-frequencies of its nuScenes pseudo-labels; simtown's
-  # frequencies differ, and unweighted CE gave the 800-step demo RayIoU 14.5 vs 13.1 (README)
+  # frequencies differ, and unweighted CE gave the 800-step demo RayIoU 14.5 vs 13.1 (docs/experiments.md)
   class_weights: none
   network:
     hidden_dim: 32

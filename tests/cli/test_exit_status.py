@@ -23,6 +23,7 @@ import pytest
 
 from queryocc_pl.cli.bench import main as bench_main
 from queryocc_pl.cli.evaluate import main as eval_main
+from queryocc_pl.cli.export import main as export_main
 from queryocc_pl.cli.prep import main as prep_main
 from simtown.cli import main as sim_main
 
@@ -74,8 +75,10 @@ def test_queryocc_bench(capsys: pytest.CaptureFixture[str]) -> None:
         bench_main(["queries", "--repeats", "two"])
     assert exit_info.value.code == 2
     assert "argument --repeats: invalid int value: 'two'" in capsys.readouterr().err
-    proc = _run("queryocc-bench", "rayiou", "--samples", "0")
-    _assert_handled_failure(proc, "--samples must be >= 1, got 0")
+    assert bench_main(["rayiou", "--samples", "0"]) == 2
+    assert "--samples must be >= 1, got 0" in capsys.readouterr().err
+    proc = _run("queryocc-bench", "queries", "--repeats", "0")  # torch, not torchmetrics: ~4 s
+    _assert_handled_failure(proc, "--repeats must be >= 1, got 0")
     assert proc.returncode == 2
 
 
@@ -122,6 +125,26 @@ def test_queryocc_prep(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> No
     assert proc.returncode == 2
 
 
+def test_queryocc_export(tmp_path: Path) -> None:
+    """The console script's run of ``queryocc-export run`` (onnxruntime and NumPy only, no
+    torch import: about a second) on a folder that holds no export; the export itself and
+    ``check`` are tests/deploy's."""
+    proc = _run(
+        "queryocc-export",
+        "run",
+        "--model",
+        tmp_path,
+        "--dataroot",
+        tmp_path,
+        "--split",
+        "val",
+        "--out",
+        tmp_path,
+    )
+    _assert_handled_failure(proc, "not an export folder")
+    assert proc.returncode == 2
+
+
 def _cli_version(argv: list[str]) -> int:
     from queryocc_pl.cli.main import cli_main
 
@@ -135,6 +158,7 @@ def _cli_version(argv: list[str]) -> int:
         ("queryocc-cli", _cli_version),
         ("queryocc-bench", bench_main),
         ("queryocc-eval", eval_main),
+        ("queryocc-export", export_main),
         ("queryocc-prep", prep_main),
         ("queryocc-sim", sim_main),
     ],

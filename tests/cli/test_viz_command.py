@@ -15,8 +15,17 @@ import pytest
 import torch
 
 from queryocc_pl.callbacks.prediction_writer import write_prediction_file
+from queryocc_pl.cli import viz as viz_command
 from queryocc_pl.cli.viz import main
-from queryocc_pl.cli.viz_inputs import fine_grid, natural_key, select_keyframes
+from queryocc_pl.cli.viz_inputs import (
+    fine_grid,
+    load_config_objects,
+    natural_key,
+    predict_sample,
+    scene_dataset,
+    select_keyframes,
+)
+from queryocc_pl.geometry.voxel_grid import OCC3D_GRID, VoxelGrid
 from queryocc_pl.occ3d import load_occ3d_labels
 from queryocc_pl.viz.scene_page import DRAWN_CLASSES
 
@@ -60,9 +69,13 @@ def checkpoint(simtown_root: Path, tmp_path_factory: pytest.TempPathFactory) -> 
     return path
 
 
+@pytest.mark.slow
 def test_config_supervision_and_a_fine_field_at_another_time(
     simtown_root: Path, checkpoint: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
+    """The whole command: 5.1M queries of the field at 0.2 m (``slow``; ``make test`` checks
+    the same wiring with the field's answer replaced, and the field path on a part of the grid,
+    below)."""
     out = tmp_path / "scene.html"
     argv = ["--config", DEMO, *_overrides(simtown_root), "--gt-root", str(simtown_root / "gts")]
     argv += ["--ckpt", str(checkpoint), "--fine-factor", "2", "--time-s", "0.5"]
@@ -93,6 +106,62 @@ def test_config_supervision_and_a_fine_field_at_another_time(
     assert lidar["x"]["bdata"] == ""  # the demo trains on pseudo points only
     n_origins = len(base64.b64decode(origins["x"]["bdata"])) // 4  # float32
     assert n_origins == 3 * 6  # the 6 cameras of each of the 3 frames (offsets -1, 0, 1)
+
+
+def test_the_fine_field_and_the_time_reach_the_model_and_the_page(
+    simtown_root: Path,
+    checkpoint: Path,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """``--fine-factor 2 --time-s 0.5``: the model is asked for the 0.2 m grid at t = 0.5 s and
+    the page draws its answer on that grid (the answer is a stand-in here: 5.1M real queries
+    take half a minute on 2 cores; the slow test above runs them)."""
+    asked: list[tuple[object, float]] = []
+
+    def stand_in(model, sample, grid, time_s, device):
+        asked.append((grid, time_s))
+        labels = np.full(grid.shape, 17, dtype=np.uint8)
+        labels[100:300, 180:220, 8] = 4  # a car slab, 0.2 m voxels
+        return labels
+
+    monkeypatch.setattr(viz_command, "predict_sample", stand_in)
+    out = tmp_path / "scene.html"
+    argv = ["--config", DEMO, *_overrides(simtown_root), "--gt-root", str(simtown_root / "gts")]
+    argv += ["--ckpt", str(checkpoint), "--fine-factor", "2", "--time-s", "0.5"]
+    argv += ["--keyframes", "1", "--out", str(out)]
+    assert main(argv) == 0
+    assert "scene-0000, 1 keyframe(s), panels gt+pred" in capsys.readouterr().out
+    assert asked == [(fine_grid(2), 0.5)]
+    data = _scene_data(out)
+    assert data["grids"]["pred"] == {"lower": [-40.0, -40.0, -1.0], "size": 0.2,
+                                     "shape": [400, 400, 32]}  # fmt: skip
+    assert "prediction at t = 0.5 s, voxels 0.2 m" in data["frames"][0]["title"]
+    frame = data["frames"][0]["traces"]
+    pred_faces = frame[len(DRAWN_CLASSES) + 2 : 2 * len(DRAWN_CLASSES) + 2]
+    assert {f["quads"]["grid"] for f in pred_faces} == {"pred"}
+    assert sum(bool(f["quads"]["cells"]["bdata"]) for f in pred_faces) == 1  # the car slab only
+
+
+def test_the_field_on_a_part_of_the_occ3d_grid_equals_the_models_voxel_prediction(
+    simtown_root: Path, checkpoint: Path
+) -> None:
+    """``predict_sample``'s field path (centres of any grid, a time column, the threshold, the
+    class map, the reshape) on the first 50 x 50 x 16 Occ3D voxels gives the labels the model's
+    own ``predict_voxels`` (what ``predict`` writes) gives there."""
+    sets = [a for a in _overrides(simtown_root) if a != "--set"]
+    datamodule, model = load_config_objects([DEMO], sets, str(checkpoint), "cpu")
+    data = scene_dataset(datamodule, None, "val")
+    sample = data.dataset[0]
+    part = VoxelGrid(lower_m=OCC3D_GRID.lower_m, voxel_size_m=OCC3D_GRID.voxel_size_m,
+                     shape=(50, 50, 16))  # fmt: skip
+    field = predict_sample(model, sample, part, 0.0, "cpu")
+    whole = predict_sample(model, sample, OCC3D_GRID, 0.0, "cpu")  # predict_voxels
+    assert field.shape == (50, 50, 16)
+    assert field.dtype == np.uint8
+    np.testing.assert_array_equal(field, whole[:50, :50, :])
+    assert len(np.unique(whole)) > 1  # not a constant answer that any path would match
 
 
 def test_argument_errors_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -15,7 +15,8 @@ import torch
 from queryocc_pl.bench import rayiou as bench_rayiou
 from queryocc_pl.classes import OCC3D_CLASS_NAMES
 from queryocc_pl.cli.evaluate import main
-from queryocc_pl.metrics import occupancy_iou, rayiou
+from queryocc_pl.metrics.occupancy_iou import occupancy_iou
+from queryocc_pl.metrics.rayiou import rayiou
 
 GT_ROOT = Path(__file__).resolve().parents[1] / "data/occ3d-sample/gts"
 TOKEN = "29796060110c4163b07f06eff4af0753"

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from queryocc_pl.metrics import OccupancyIoU, occupancy_iou
+from queryocc_pl.metrics.occupancy_iou import OccupancyIoU, occupancy_iou
 
 FREE = 17
 DYNAMIC = (2, 3, 4, 5, 6, 7, 9, 10)

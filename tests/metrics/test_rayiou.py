@@ -11,8 +11,7 @@ from rayiou_reference import ref_ray_directions, ref_rayiou, ref_rayiou_counts
 
 from queryocc_pl.classes import SELF_SUPERVISED_EVAL_IDS
 from queryocc_pl.geometry.voxel_grid import OCC3D_GRID
-from queryocc_pl.metrics import RayIoU, rayiou
-from queryocc_pl.metrics.rayiou import _rayiou_compute, _rayiou_update
+from queryocc_pl.metrics.rayiou import RayIoU, _rayiou_compute, _rayiou_update, rayiou
 
 FREE, ROAD, MANMADE, CAR = 17, 11, 15, 4
 ORIGIN = torch.tensor([[0.98, 0.0, 1.84]], dtype=torch.float64)

@@ -7,7 +7,8 @@ import torch
 
 from queryocc_pl.classes import OCC3D_FREE_ID
 from queryocc_pl.geometry import OCC3D_GRID
-from queryocc_pl.metrics import OccupancyIoU, RayIoU
+from queryocc_pl.metrics.occupancy_iou import OccupancyIoU
+from queryocc_pl.metrics.rayiou import RayIoU
 from queryocc_pl.metrics.threshold_sweep import (
     SWEEP_KEYS,
     ThresholdSweep,

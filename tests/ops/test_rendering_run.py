@@ -3,10 +3,10 @@ loss is finite and no step is skipped (``QueryOccModule`` skips a non-finite ste
 ``train/nonfinite_steps`` and a "non-finite loss at step N" warning, and the run still exits 0,
 so an exit status alone proves nothing).
 
-* The command of the issue, ``queryocc-cli fit --config configs/demo.yaml
-  --model.init_args.supervision_mode=rendering --trainer.fast_dev_run=true``, and the same in
-  ``query+rendering`` mode, through the console script's ``cli_main`` in-process (one training
-  and one validation step each).
+* ``queryocc-cli fit --config configs/demo.yaml --model.init_args.supervision_mode=rendering``
+  for one training step, and the same in ``query+rendering`` mode, through the console script's
+  ``cli_main`` in-process (no validation: it decodes the voxel grid as in query mode; the
+  2-process run below validates).
 * Two logged steps of ``rendering`` (CSV) through the installed console script itself (``slow``:
   the in-process runs above check the same terms).
 * Two steps of 2-process DDP through the console script (``slow``: Lightning starts a second
@@ -81,7 +81,7 @@ def in_process(caplog: pytest.LogCaptureFixture) -> Iterator[FitInProcess]:
 
 
 @pytest.mark.parametrize("mode", ["rendering", "query+rendering"])
-def test_fast_dev_run_of_the_demo_config(
+def test_one_step_of_the_demo_config(
     simtown_root: Path, tmp_path: Path, in_process: FitInProcess, mode: str
 ) -> None:
     run, record = in_process(
@@ -89,7 +89,9 @@ def test_fast_dev_run_of_the_demo_config(
             "--config",
             str(CONFIGS / "demo.yaml"),
             f"--model.init_args.supervision_mode={mode}",
-            "--trainer.fast_dev_run=true",
+            "--trainer.max_steps=1",
+            "--trainer.limit_val_batches=0",  # the voxel evaluation is the query mode's
+            "--trainer.num_sanity_val_steps=0",
             *demo_overrides(simtown_root, tmp_path),
         ]
     )

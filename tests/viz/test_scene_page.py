@@ -1,5 +1,5 @@
 """The viewer page's contents without a browser: panels, traces per keyframe, the encoding of
-arrays, and the size of a dense full Occ3D grid (the README's figure)."""
+arrays, and the size of a dense full Occ3D grid (the figure of docs/commands.md, "The 3D viewer")."""
 
 from __future__ import annotations
 
@@ -112,7 +112,7 @@ def test_every_keyframe_fills_every_trace() -> None:
 
 
 def test_dense_full_grid_size() -> None:
-    """The README's figure: a full grid of ~100k occupied voxels, one keyframe, one panel."""
+    """docs/commands.md's figure: a full grid of ~100k occupied voxels, one keyframe, one panel."""
     labels = make_dense_grid(0)
     occupied = int((labels != 17).sum())
     assert 95_000 < occupied < 115_000

@@ -5,6 +5,8 @@ screenshot, plus the command's exit status and messages."""
 
 from __future__ import annotations
 
+import contextlib
+import io
 import re
 import sys
 from pathlib import Path
@@ -30,7 +32,6 @@ SLAB_CANDIDATES = tuple(
     OCC3D_CLASS_NAMES.index(name)
     for name in ("construction_vehicle", "bus", "pedestrian", "truck", "trailer")
 )
-VIEWER_TIMEOUT_S = 120
 
 
 def _make_predictions(gt_root: Path, out: Path) -> tuple[Path, int]:
@@ -52,18 +53,17 @@ def _make_predictions(gt_root: Path, out: Path) -> tuple[Path, int]:
 
 @pytest.fixture(scope="module")
 def viewer_page(simtown_root: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, int]:
-    """``queryocc-viz`` of GT and predictions of the tiny world's first scene, side by side; the
-    page and the class only the prediction holds."""
+    """``queryocc-viz`` of GT and predictions of the tiny world's first scene, side by side (its
+    ``main``, in-process); the page and the class only the prediction holds."""
     tmp = tmp_path_factory.mktemp("viewer")
     pred_dir, slab = _make_predictions(simtown_root / "gts", tmp / "pred")
     out = tmp / "scene.html"
-    result = run_cli(
-        ["--gt-root", str(simtown_root / "gts"), "--pred-dir", str(pred_dir), "--out", str(out)],
-        script="queryocc-viz",
-        timeout_s=VIEWER_TIMEOUT_S,
-    )
-    assert result.returncode == 0, tail(result)
-    assert re.search(r"scene-0000, 4 keyframe\(s\), panels gt\+pred", result.stdout), tail(result)
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):  # in-process: the subprocess is the test below's
+        code = main(["--gt-root", str(simtown_root / "gts"), "--pred-dir", str(pred_dir),
+                     "--out", str(out)])  # fmt: skip
+    assert code == 0
+    assert re.search(r"scene-0000, 4 keyframe\(s\), panels gt\+pred", printed.getvalue())
     return out, slab
 
 

@@ -1,4 +1,6 @@
-"""``queryocc-bench gpu`` (``make bench-gpu``): the accelerator figures of the README in one JSON.
+"""``queryocc-bench gpu`` (``make bench-gpu``): the accelerator figures in one JSON.
+
+The figures it measures are described in ``docs/experiments.md``, "Measured figures".
 
 One unattended run (well inside 10 minutes on one GPU) of the benchmarks that already exist, at
 the paper's settings, each section its own sub-object:

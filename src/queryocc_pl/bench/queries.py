@@ -246,6 +246,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
+    for flag in ("frames", "points_per_frame", "queries", "render_scale", "threads", "repeats"):
+        if getattr(args, flag) < 1:
+            name = flag.replace("_", "-")
+            raise ValueError(f"--{name} must be >= 1, got {getattr(args, flag)}")
     torch.set_num_threads(args.threads)
     map_hw = (int(args.map_size[1]), int(args.map_size[0]))
     frames = make_window(args.frames, map_hw, args.render_scale, seed=args.seed)

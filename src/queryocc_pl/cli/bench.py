@@ -1,6 +1,6 @@
 """``queryocc-bench``: speed and memory benchmarks that print one JSON object each.
 
-Subcommands are modules of :mod:`queryocc_pl.bench` (``data``, ``gpu``, ``model``, ``queries``, ``rayiou``), imported
+Subcommands are modules of :mod:`queryocc_pl.bench` (``data``, ``export``, ``gpu``, ``model``, ``queries``, ``rayiou``), imported
 only when chosen so ``--help`` stays fast.
 """
 
@@ -16,6 +16,7 @@ from queryocc_pl.console import add_common_arguments, configure_console_logging
 #: subcommand -> (module, one-line help)
 BENCHMARKS: dict[str, tuple[str, str]] = {
     "data": ("queryocc_pl.bench.data", "one training sample's cost through the config's dataset"),
+    "export": ("queryocc_pl.bench.export", "an ONNX export in onnxruntime vs eager PyTorch"),
     "gpu": ("queryocc_pl.bench.gpu", "the accelerator figures in one JSON (make bench-gpu)"),
     "model": ("queryocc_pl.bench.model", "per-stage forward latency and memory of the network"),
     "queries": ("queryocc_pl.bench.queries", "4D query generation throughput per sample"),

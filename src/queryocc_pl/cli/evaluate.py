@@ -49,91 +49,19 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from queryocc_pl.classes import OCC3D_FREE_ID, SELF_SUPERVISED_EVAL_IDS
+from queryocc_pl.classes import SELF_SUPERVISED_EVAL_IDS
 from queryocc_pl.cli.prediction_folder import (
     EvaluationInputError,
     add_reconcile_argument,
     examples,
+    index_ground_truth,
+    load_prediction,
     open_prediction_folder,
 )
 from queryocc_pl.console import add_common_arguments, configure_console_logging
-from queryocc_pl.geometry.voxel_grid import OCC3D_GRID
-from queryocc_pl.metrics.occupancy_iou import PROTOCOLS, OccupancyIoU
-from queryocc_pl.metrics.rayiou import RayIoU
+from queryocc_pl.metrics.protocols import PROTOCOLS
 from queryocc_pl.metrics.report import build_metrics_report, format_report, write_metrics_report
 from queryocc_pl.occ3d import load_occ3d_labels
-
-PRED_KEYS: tuple[str, ...] = ("pred", "arr_0", "semantics")
-
-
-def index_ground_truth(gt_root: Path) -> dict[str, Path]:
-    """sample token -> ``labels.npz`` path, from ``gt_root/<scene>/<token>/labels.npz``.
-
-    Raises:
-        EvaluationInputError: not a folder, no labels file, or a token under two scenes (both
-            paths named: which one is the ground truth would be a guess).
-    """
-    if not gt_root.is_dir():
-        raise EvaluationInputError(f"--gt-root {gt_root}: not a folder")
-    index: dict[str, Path] = {}
-    for path in sorted(gt_root.glob("*/*/labels.npz")):
-        token = path.parent.name
-        if token in index:
-            raise EvaluationInputError(
-                f"--gt-root {gt_root}: sample {token} has two ground truths, {index[token]} and "
-                f"{path}; keep the one of its scene"
-            )
-        index[token] = path
-    if not index:
-        raise EvaluationInputError(
-            f"--gt-root {gt_root}: no <scene>/<sample_token>/labels.npz files found"
-        )
-    return index
-
-
-def _prediction_array(path: Path, files: list[str], data: Any) -> tuple[str, np.ndarray]:
-    """The one prediction array of an open ``.npz`` and its key: several of :data:`PRED_KEYS`
-    are accepted only when they hold the same array."""
-    keys = [k for k in PRED_KEYS if k in files]
-    if not keys:
-        raise EvaluationInputError(
-            f"{path}: expected one of the keys {list(PRED_KEYS)}, found {files}"
-        )
-    array = data[keys[0]]
-    for other in keys[1:]:
-        if not np.array_equal(data[other], array):
-            raise EvaluationInputError(
-                f"{path}: keys {keys[0]!r} and {other!r} hold different predictions; keep one "
-                "(queryocc-eval will not guess which one is scored)"
-            )
-    return keys[0], array
-
-
-def load_prediction(path: Path) -> np.ndarray:
-    """uint8 (200, 200, 16) Occ3D ids from a prediction ``.npz``."""
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            key, array = _prediction_array(path, list(data.files), data)
-    except EvaluationInputError:
-        raise
-    except Exception as error:
-        raise EvaluationInputError(f"{path}: not a readable .npz file ({error})") from error
-    shape = tuple(OCC3D_GRID.shape)
-    if array.shape != shape:
-        raise EvaluationInputError(
-            f"{path}: key {key!r} has shape {array.shape}, expected {shape} "
-            "(Occ3D ids indexed [x, y, z]; other shapes are not reshaped)"
-        )
-    if array.dtype.kind not in "ui":
-        raise EvaluationInputError(
-            f"{path}: key {key!r} has dtype {array.dtype}, expected integer Occ3D ids (uint8)"
-        )
-    if array.min() < 0 or array.max() > OCC3D_FREE_ID:
-        raise EvaluationInputError(
-            f"{path}: key {key!r} holds values in [{array.min()}, {array.max()}], "
-            f"expected Occ3D ids 0..{OCC3D_FREE_ID}"
-        )
-    return array.astype(np.uint8)
 
 
 def load_origins_file(path: Path) -> dict[str, np.ndarray]:
@@ -202,6 +130,10 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     if unmatched:
         raise _unmatched_error(unmatched, Path(args.gt_root))
     origins_of = _origins_source(args)
+    # the metrics import torchmetrics (seconds): only once the inputs are known to be usable
+    from queryocc_pl.metrics.occupancy_iou import OccupancyIoU
+    from queryocc_pl.metrics.rayiou import RayIoU
+
     device = torch.device(args.device)
     occupancy = OccupancyIoU(protocol=args.protocol).to(device)
     ray_classes = SELF_SUPERVISED_EVAL_IDS if args.protocol == "self_supervised" else None

@@ -1,4 +1,5 @@
-"""The folder of predictions that ``queryocc-eval`` (and ``queryocc-eval lidarseg``) scores.
+"""The folder of predictions that ``queryocc-eval`` (and ``queryocc-eval lidarseg``) scores, and
+the index of the ground-truth folder it scores them against.
 
 Which files are scored, so that no stale, missing or ambiguous file changes a result unnoticed:
 
@@ -28,6 +29,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
 
+import numpy as np
+
+from queryocc_pl.classes import OCC3D_FREE_ID
+from queryocc_pl.geometry.voxel_grid import OCC3D_GRID
 from queryocc_pl.metrics.report import PREDICT_REPORT_NAME
 
 log = logging.getLogger(__name__)
@@ -37,6 +42,8 @@ PREDICTION_SUFFIX: Final[str] = ".npz"
 #: The flag that turns a folder/report mismatch into a warning.
 ALLOW_MISMATCH_FLAG: Final[str] = "--allow-report-mismatch"
 _EXAMPLES: Final[int] = 5  # tokens named in a message
+#: The keys a prediction ``.npz`` may hold its (200, 200, 16) Occ3D ids under.
+PRED_KEYS: tuple[str, ...] = ("pred", "arr_0", "semantics")
 
 
 class EvaluationInputError(ValueError):
@@ -238,3 +245,73 @@ def add_reconcile_argument(parser: argparse.ArgumentParser) -> None:
         "file, files it does not list), warn and score the listed files that exist instead of "
         "failing; the metrics report records both lists (source.reconciliation)",
     )
+
+
+def _prediction_array(path: Path, files: list[str], data: Any) -> tuple[str, np.ndarray]:
+    """The one prediction array of an open ``.npz`` and its key: several of :data:`PRED_KEYS`
+    are accepted only when they hold the same array."""
+    keys = [k for k in PRED_KEYS if k in files]
+    if not keys:
+        raise EvaluationInputError(
+            f"{path}: expected one of the keys {list(PRED_KEYS)}, found {files}"
+        )
+    array = data[keys[0]]
+    for other in keys[1:]:
+        if not np.array_equal(data[other], array):
+            raise EvaluationInputError(
+                f"{path}: keys {keys[0]!r} and {other!r} hold different predictions; keep one "
+                "(queryocc-eval will not guess which one is scored)"
+            )
+    return keys[0], array
+
+
+def load_prediction(path: Path) -> np.ndarray:
+    """uint8 (200, 200, 16) Occ3D ids from a prediction ``.npz``."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            key, array = _prediction_array(path, list(data.files), data)
+    except EvaluationInputError:
+        raise
+    except Exception as error:
+        raise EvaluationInputError(f"{path}: not a readable .npz file ({error})") from error
+    shape = tuple(OCC3D_GRID.shape)
+    if array.shape != shape:
+        raise EvaluationInputError(
+            f"{path}: key {key!r} has shape {array.shape}, expected {shape} "
+            "(Occ3D ids indexed [x, y, z]; other shapes are not reshaped)"
+        )
+    if array.dtype.kind not in "ui":
+        raise EvaluationInputError(
+            f"{path}: key {key!r} has dtype {array.dtype}, expected integer Occ3D ids (uint8)"
+        )
+    if array.min() < 0 or array.max() > OCC3D_FREE_ID:
+        raise EvaluationInputError(
+            f"{path}: key {key!r} holds values in [{array.min()}, {array.max()}], "
+            f"expected Occ3D ids 0..{OCC3D_FREE_ID}"
+        )
+    return array.astype(np.uint8)
+
+
+def index_ground_truth(gt_root: Path) -> dict[str, Path]:
+    """sample token -> ``labels.npz`` path, from ``gt_root/<scene>/<token>/labels.npz``.
+
+    Raises:
+        EvaluationInputError: not a folder, no labels file, or a token under two scenes (both
+            paths named: which one is the ground truth would be a guess).
+    """
+    if not gt_root.is_dir():
+        raise EvaluationInputError(f"--gt-root {gt_root}: not a folder")
+    index: dict[str, Path] = {}
+    for path in sorted(gt_root.glob("*/*/labels.npz")):
+        token = path.parent.name
+        if token in index:
+            raise EvaluationInputError(
+                f"--gt-root {gt_root}: sample {token} has two ground truths, {index[token]} and "
+                f"{path}; keep the one of its scene"
+            )
+        index[token] = path
+    if not index:
+        raise EvaluationInputError(
+            f"--gt-root {gt_root}: no <scene>/<sample_token>/labels.npz files found"
+        )
+    return index

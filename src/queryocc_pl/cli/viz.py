@@ -36,8 +36,11 @@ from typing import Any
 from tqdm import tqdm
 
 from queryocc_pl.atomic_io import folder_write_problem
-from queryocc_pl.cli.evaluate import load_prediction
-from queryocc_pl.cli.prediction_folder import EvaluationInputError, index_predictions
+from queryocc_pl.cli.prediction_folder import (
+    EvaluationInputError,
+    index_predictions,
+    load_prediction,
+)
 from queryocc_pl.cli.viz_inputs import (
     SceneDataset,
     VizInputError,

@@ -25,10 +25,9 @@ from typing import Any, Final
 import numpy as np
 import torch
 
-from queryocc_pl.cli.evaluate import index_ground_truth
+from queryocc_pl.cli.prediction_folder import index_ground_truth
 from queryocc_pl.data.batch import QueryOccSample, collate_samples
 from queryocc_pl.geometry.voxel_grid import OCC3D_GRID, VoxelGrid
-from queryocc_pl.metrics.threshold_sweep import occupied_labels
 from queryocc_pl.viz.rig_view import CameraRigView
 
 #: dataset roles searched for a scene, in this order, when no ``--split`` is given
@@ -286,6 +285,9 @@ def predict_sample(
     writes); otherwise the continuous field is queried at the finer centres and/or the other
     time, with the same threshold and class mapping.
     """
+    # imported here: the metrics import torchmetrics (seconds), needed only with a model
+    from queryocc_pl.metrics.threshold_sweep import occupied_labels
+
     batch = collate_samples([sample]).to(device)
     scene = model.encode(batch)
     if grid == OCC3D_GRID and time_s == 0.0:

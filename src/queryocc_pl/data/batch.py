@@ -1,4 +1,7 @@
-"""The unified batch: the contract between every datamodule and the model (DESIGN.md).
+"""The unified batch: the contract between every datamodule and the model.
+
+Its keys as a table for readers: ``docs/architecture.md``, "The unified batch"; the specification
+below (``_SAMPLE_SPEC``) is the contract itself.
 
 A datamodule's ``Dataset`` returns one :class:`QueryOccSample` per item; :func:`collate_samples`
 pads cameras (recording real ones in ``camera_mask``) and stacks the fixed-size query tensors into

@@ -1,22 +1,13 @@
-"""Occ3D evaluation metrics: voxel mIoU and RayIoU (torchmetrics classes and functional twins)."""
+"""Occ3D evaluation metrics, one module each (import from the module that defines a name):
 
-from queryocc_pl.metrics.occupancy_iou import OccupancyIoU, occupancy_iou
-from queryocc_pl.metrics.ray_origins import rayiou_origins
-from queryocc_pl.metrics.rayiou import RAYIOU_THRESHOLDS_M, RayIoU, rayiou
-from queryocc_pl.metrics.rays import cast_rays, lidar_ray_directions, traverse_first_hits
-from queryocc_pl.occ3d import load_occ3d_labels, rayiou_origins_from_poses, select_ray_origins
+* :mod:`~queryocc_pl.metrics.occupancy_iou`: voxel mIoU (``OccupancyIoU`` and its functional
+  twin ``occupancy_iou``);
+* :mod:`~queryocc_pl.metrics.rayiou`: RayIoU (``RayIoU``, ``rayiou``), cast with
+  :mod:`~queryocc_pl.metrics.rays` from the origins of :mod:`~queryocc_pl.metrics.ray_origins`;
+* :mod:`~queryocc_pl.metrics.threshold_sweep`, :mod:`~queryocc_pl.metrics.lidarseg`;
+* :mod:`~queryocc_pl.metrics.protocols` and :mod:`~queryocc_pl.metrics.report`: the protocol
+  constants and the report, without torchmetrics.
 
-__all__ = [
-    "RAYIOU_THRESHOLDS_M",
-    "OccupancyIoU",
-    "RayIoU",
-    "cast_rays",
-    "lidar_ray_directions",
-    "load_occ3d_labels",
-    "occupancy_iou",
-    "rayiou",
-    "rayiou_origins",
-    "rayiou_origins_from_poses",
-    "select_ray_origins",
-    "traverse_first_hits",
-]
+The package imports none of them itself: torchmetrics takes seconds to import (its audio and
+image packages), which a console script that only reads a report or a constant should not pay.
+"""

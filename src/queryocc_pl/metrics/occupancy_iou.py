@@ -15,7 +15,7 @@ Both report ``mIoU_dynamic`` (the 8 dynamic classes) and ``IoU_geo`` (occupied v
 
 from __future__ import annotations
 
-from typing import Any, Final, Literal, get_args
+from typing import Any
 
 import torch
 from jaxtyping import Bool, Int, Integer
@@ -25,26 +25,15 @@ from torchmetrics import Metric
 from queryocc_pl.classes import (
     DYNAMIC_OCC3D_IDS,
     NUM_OCC3D_CLASSES,
-    OCC3D_EVAL_IDS,
     OCC3D_FREE_ID,
-    OCC3D_OTHER_FLAT_ID,
-    OCC3D_OTHERS_ID,
-    SELF_SUPERVISED_EVAL_IDS,
+)
+from queryocc_pl.metrics.protocols import (
+    PROTOCOL_EVAL_IDS,
+    PROTOCOL_IGNORED_GT_IDS,
+    PROTOCOLS,
+    Protocol,
 )
 from queryocc_pl.metrics.rayiou import check_label_grids
-
-Protocol = Literal["occ3d", "self_supervised"]
-PROTOCOLS: Final[tuple[str, ...]] = get_args(Protocol)
-#: Occ3D ids averaged into mIoU by each protocol.
-PROTOCOL_EVAL_IDS: Final[dict[str, tuple[int, ...]]] = {
-    "occ3d": tuple(OCC3D_EVAL_IDS),
-    "self_supervised": tuple(SELF_SUPERVISED_EVAL_IDS),
-}
-#: Ground-truth ids removed from the evaluation mask by each protocol.
-PROTOCOL_IGNORED_GT_IDS: Final[dict[str, tuple[int, ...]]] = {
-    "occ3d": (),
-    "self_supervised": (OCC3D_OTHERS_ID, OCC3D_OTHER_FLAT_ID),
-}
 
 
 def _check_protocol(protocol: str) -> str:

@@ -25,10 +25,9 @@ from queryocc_pl.classes import (
     OCC3D_FREE_ID,
 )
 from queryocc_pl.geometry.voxel_grid import OCC3D_GRID, VoxelGrid
+from queryocc_pl.metrics.protocols import RAYIOU_THRESHOLDS_M
 from queryocc_pl.metrics.rays import cast_rays
 
-#: Distance thresholds of RayIoU, metres (a hit is a TP when |d_pred - d_gt| < tau).
-RAYIOU_THRESHOLDS_M: Final[tuple[float, ...]] = (1.0, 2.0, 4.0)
 #: Classes that carry an IoU: Occ3D ids 0..16 (free, 17, is counted but never scored).
 NUM_SCORED_CLASSES: Final[int] = NUM_OCC3D_CLASSES - 1
 

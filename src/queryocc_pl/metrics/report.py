@@ -45,8 +45,7 @@ from torch import Tensor
 
 from queryocc_pl.atomic_io import atomic_write_text
 from queryocc_pl.classes import NUM_OCC3D_CLASSES, OCC3D_CLASS_NAMES, OCC3D_FREE_ID
-from queryocc_pl.metrics.occupancy_iou import PROTOCOL_EVAL_IDS
-from queryocc_pl.metrics.rayiou import RAYIOU_THRESHOLDS_M
+from queryocc_pl.metrics.protocols import PROTOCOL_EVAL_IDS, RAYIOU_THRESHOLDS_M
 
 #: Scalars of :class:`~queryocc_pl.metrics.OccupancyIoU`, in report order.
 VOXEL_KEYS: Final[tuple[str, ...]] = ("mIoU", "mIoU_dynamic", "IoU_geo")

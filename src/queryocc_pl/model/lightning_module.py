@@ -41,13 +41,14 @@ from queryocc_pl.classes import (
 )
 from queryocc_pl.data.batch import QueryOccBatch, SkippedBatch
 from queryocc_pl.geometry import OCC3D_GRID
-from queryocc_pl.metrics import OccupancyIoU, RayIoU
 from queryocc_pl.metrics.lidarseg import (
     LIDARSEG_KEYS,
     LidarSegMetrics,
     format_lidarseg,
     ids_to_uint8,
 )
+from queryocc_pl.metrics.occupancy_iou import OccupancyIoU
+from queryocc_pl.metrics.rayiou import RayIoU
 from queryocc_pl.metrics.report import (
     build_metrics_report,
     format_report,

@@ -38,7 +38,7 @@ class SceneEncoding:
 
 
 class QueryOccNetwork(nn.Module):
-    """The QueryOcc network; see the module docstring and ``DESIGN.md``."""
+    """The QueryOcc network; see the module docstring and ``docs/architecture.md`` ("The network")."""
 
     def __init__(self, config: NetworkConfig) -> None:
         super().__init__()

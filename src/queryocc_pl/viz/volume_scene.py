@@ -15,7 +15,7 @@ triangle), and :func:`class_meshes` both in one.
 Why per class (the default): the viewer hides and shows classes one by one (the legend), and a
 class mesh culled against *any* occupied neighbour would show holes wherever it touched a hidden
 class. ``"solid"`` culls the faces between two classes as well (fewer triangles, one opaque
-volume); the README gives both counts for a dense grid.
+volume); docs/commands.md ("The 3D viewer") gives both counts for a dense grid.
 
 Frames and units: vertices are in the grid's frame (the ego frame for Occ3D), metres; labels are
 Occ3D ids indexed ``[x, y, z]`` with 17 = free.
