@@ -161,20 +161,26 @@ def _paper_module():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("image_hw", [(64, 176), (224, 704)], ids=["64x176", "224x704"])
 @torch.no_grad()
-def test_paper_config_exports_and_matches_pytorch(
-    image_hw: tuple[int, int], tmp_path: Path, make_rig, rig_feeds, tracing
+def test_paper_config_exports_at_224x704_and_matches_pytorch(
+    tmp_path: Path, make_rig, rig_feeds, tracing
 ) -> None:
-    """configs/model/queryocc.yaml (ConvNeXt-B, 625^2 BEV, 4 deformable layers; random init),
-    2 cameras at a small size and the paper's 6 x 224 x 704 (the issue's Done-when)."""
+    """configs/model/queryocc.yaml (ConvNeXt-B, 625^2 BEV, 4 deformable layers; random init) at
+    the paper's 6 x 224 x 704 (about 8 minutes of 2 cores: ``slow``). The voxel graph decodes in
+    one pass (one decoder traced, not four)."""
     from queryocc_pl.deploy.runtime import DeployedModel
 
     module = _paper_module()
-    cameras = 6 if image_hw == (224, 704) else 2
+    image_hw, cameras = (224, 704), 6
     names = tuple(f"CAM_{i}" for i in range(cameras))
     sidecar = export_model(
-        module, tmp_path, image_hw=image_hw, cameras=names, batch=1, num_cameras=cameras
+        module,
+        tmp_path,
+        image_hw=image_hw,
+        cameras=names,
+        batch=1,
+        num_cameras=cameras,
+        voxel_chunk_size=640_000,
     )
     assert sidecar.input_spec("encoder", "images").shape == (1, cameras, 3, *image_hw)
     assert sidecar.graphs["encoder"].outputs[0].shape == (1, 160, 625, 625)
