@@ -4,6 +4,11 @@ The config's ``data`` block is run as written except for sizes and paths: a tmp 
 does not exist yet (so ``prepare_data`` must generate all three formats), 2 scenes x 2 keyframes
 at 160x90, one lidar sweep per keyframe (hence ``keyframe_hz`` 10 / 20, see the exporters), and
 small query counts.
+
+``slow`` (three worlds generated, ~30 s of 2 cores): ``make test`` covers the parts, each
+format's datamodule (``tests/data/test_*_datamodule.py``, the simtown exporters in
+``tests/simtown``), the mixing (``tests/data/test_mixed_datamodule.py``) and a mixed fit that
+resumes (``tests/ops/test_resume.py``).
 """
 
 from __future__ import annotations
@@ -11,11 +16,14 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
+import pytest
+
 from queryocc_pl.cli.main import cli_main
 
 CONFIG = Path(__file__).parents[2] / "configs" / "demo-mixed.yaml"
 
 
+@pytest.mark.slow
 def test_fast_dev_run_generates_the_data_and_mixes_datasets_in_a_batch(
     tmp_path: Path, mixed_data_yaml: Callable[[Path], Path]
 ) -> None:

@@ -88,8 +88,15 @@ def _seen(data: SyntheticDataModule | MixedDataModule) -> list[list[tuple[int, i
     return [dm.train_set.seen for dm in children]
 
 
-@pytest.mark.parametrize("make_data", [_single, _mixed], ids=["single", "mixed"])
-@pytest.mark.parametrize("stop_at", [2, 3], ids=["mid_epoch", "epoch_end"])
+@pytest.mark.parametrize(
+    ("make_data", "stop_at"),
+    [
+        pytest.param(_single, 2, id="mid_epoch-single", marks=pytest.mark.slow),
+        pytest.param(_mixed, 2, id="mid_epoch-mixed"),
+        pytest.param(_single, 3, id="epoch_end-single"),
+        pytest.param(_mixed, 3, id="epoch_end-mixed", marks=pytest.mark.slow),
+    ],
+)  # make test: each stop and each data kind once; make test-all: the four pairs
 def test_resume_from_step_k_matches_an_uninterrupted_run(
     tmp_path: Path, stop_at: int, make_data
 ) -> None:

@@ -224,6 +224,7 @@ def test_threshold_sweep_in_the_test_report_and_log(runs: dict[str, Any]) -> Non
     )
 
 
+@pytest.mark.slow  # the same sweep as the test run above, in the validate stage
 def test_threshold_sweep_in_validate(
     simtown_root: Path, demo_checkpoint: Path, tmp_path: Path
 ) -> None:
