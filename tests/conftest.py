@@ -70,7 +70,8 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     """Files in an order that keeps both xdist workers busy while the shared world and checkpoint
     are built (``--dist loadfile`` hands out whole files in this order): first the first file
     that needs the checkpoint (its worker builds the world, then the checkpoint), then every file
-    that needs neither (the other worker runs them meanwhile), then the rest in their order.
+    that needs neither (the other worker runs them meanwhile; most tests first, so that a long
+    parametrised file does not end the run on one worker), then the rest in their order.
     Without xdist the order changes nothing but the sequence."""
     files: dict[str, list[pytest.Item]] = {}
     for item in items:
@@ -81,6 +82,7 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 
     builder = next((f for f, its in files.items() if needs(SHARED_BUILDS[-1], its)), None)
     free = [f for f, its in files.items() if not any(needs(n, its) for n in SHARED_BUILDS)]
+    free.sort(key=lambda f: -len(files[f]))  # the long parametrised files first, not last
     order = [*([builder] if builder else []), *free]
     order += [f for f in files if f not in set(order)]
     items[:] = [item for f in order for item in files[f]]

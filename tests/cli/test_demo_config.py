@@ -1,6 +1,10 @@
 """configs/demo.yaml through queryocc-cli on a tiny generated simtown: fit (an offline wandb run
 with the validation pictures), test, predict (of a checkpoint from before the prediction writer,
-into the writer's folder)."""
+into the writer's folder). ``slow`` (three runs with an offline wandb run, ~35 s of 2 cores):
+``make test`` has each part, the demo config's fit, test and predict in-process with the CSV
+logger (``tests/ops/test_scoring_runs.py``, the shared ``demo_checkpoint``), its wandb pictures
+and 3D objects (``tests/callbacks``), and the old checkpoint's hyper-parameters
+(``tests/model/test_lightning_module.py``)."""
 
 from __future__ import annotations
 
@@ -32,6 +36,7 @@ def _overrides(root: Path, out: Path) -> list[str]:
     ]
 
 
+@pytest.mark.slow
 def test_demo_config_fits_tests_and_predicts(simtown_root: Path, tmp_path: Path) -> None:
     fit = cli_main(
         [

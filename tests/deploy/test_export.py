@@ -166,21 +166,14 @@ def test_paper_config_exports_at_224x704_and_matches_pytorch(
     tmp_path: Path, make_rig, rig_feeds, tracing
 ) -> None:
     """configs/model/queryocc.yaml (ConvNeXt-B, 625^2 BEV, 4 deformable layers; random init) at
-    the paper's 6 x 224 x 704 (about 8 minutes of 2 cores: ``slow``). The voxel graph decodes in
-    one pass (one decoder traced, not four)."""
+    the paper's 6 x 224 x 704 (about 8 minutes of 2 cores: ``slow``)."""
     from queryocc_pl.deploy.runtime import DeployedModel
 
     module = _paper_module()
     image_hw, cameras = (224, 704), 6
     names = tuple(f"CAM_{i}" for i in range(cameras))
     sidecar = export_model(
-        module,
-        tmp_path,
-        image_hw=image_hw,
-        cameras=names,
-        batch=1,
-        num_cameras=cameras,
-        voxel_chunk_size=640_000,
+        module, tmp_path, image_hw=image_hw, cameras=names, batch=1, num_cameras=cameras
     )
     assert sidecar.input_spec("encoder", "images").shape == (1, cameras, 3, *image_hw)
     assert sidecar.graphs["encoder"].outputs[0].shape == (1, 160, 625, 625)
