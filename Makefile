@@ -37,7 +37,7 @@ $(BIN)/queryocc-cli: pyproject.toml $(WHEELS)/av2.stamp
 
 install: $(BIN)/queryocc-cli  ## create .venv and install the project editable with dev and deploy extras
 
-# `make test`: what a contributor runs (about 7 minutes on 2 cores); the end-to-end runs that take
+# `make test`: what a contributor runs (under 5 minutes on 2 cores); the end-to-end runs that take
 # minutes (marker `slow`: kill -9 and resume, torchrun DDP, the shipped configs end to end) only in
 # `make test-all`, which CI runs and which also requires Debian's chromium for the browser tests
 # (`make test` skips them with one summary line when it is missing).
