@@ -16,6 +16,7 @@ PACKAGE = SRC / "queryocc_pl"
 
 #: the modules at the bottom: anything may import them, they import only each other
 BASE = {
+    "calibration",
     "classes",
     "atomic_io",
     "console",
@@ -129,7 +130,12 @@ def test_every_stage_folder_is_in_the_layout_table() -> None:
 
 
 #: what the torch-free runtime may import of the package: modules that import no torch
-RUNTIME_IMPORTS = {"queryocc_pl.atomic_io", "queryocc_pl.errors", "queryocc_pl.deploy.sidecar"}
+RUNTIME_IMPORTS = {
+    "queryocc_pl.atomic_io",
+    "queryocc_pl.calibration",
+    "queryocc_pl.errors",
+    "queryocc_pl.deploy.sidecar",
+}
 
 
 def test_deploy_runtime_imports_no_stage() -> None:

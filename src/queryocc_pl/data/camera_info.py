@@ -15,10 +15,9 @@ from pathlib import Path, PurePosixPath
 from typing import Any
 
 import numpy as np
-from pyquaternion import Quaternion
 
+from queryocc_pl.calibration import check_rotation_matrix, se3_from_translation_quaternion
 from queryocc_pl.errors import QueryOccInputError
-from queryocc_pl.geometry.se3 import check_rotation_matrix, unit_quaternion_wxyz
 
 
 def nuscenes_record_name(table: str, record: dict[str, Any], tables: str | Path | None) -> str:
@@ -26,31 +25,6 @@ def nuscenes_record_name(table: str, record: dict[str, Any], tables: str | Path 
     (without ``tables``, the file is left out)."""
     where = f" in {Path(tables) / f'{table}.json'}" if tables is not None else ""
     return f"{table} {record.get('token', '?')}{where}"
-
-
-def se3_from_translation_quaternion(translation: Any, rotation_wxyz: Any, what: str) -> np.ndarray:
-    """``(4, 4)`` float64 from a translation ``(3,)`` and a unit quaternion ``(w, x, y, z)``, as
-    nuScenes' ``calibrated_sensor`` and ``ego_pose`` records store them.
-
-    Raises:
-        ValueError: naming ``what``: wrong shapes, non-finite values, or a quaternion that is not
-            unit-norm (:func:`~queryocc_pl.geometry.se3.unit_quaternion_wxyz`: refused, not
-            normalised).
-    """
-    translation = np.asarray(translation, dtype=np.float64)
-    rotation = np.asarray(rotation_wxyz, dtype=np.float64)
-    if translation.shape != (3,) or rotation.shape != (4,):
-        raise QueryOccInputError(
-            f"{what}: expected translation (3,) and rotation (4,), got {translation.shape}, {rotation.shape}"
-        )
-    if not (np.isfinite(translation).all() and np.isfinite(rotation).all()):
-        raise QueryOccInputError(
-            f"{what}: non-finite pose or calibration {translation.tolist()}, {rotation.tolist()}"
-        )
-    out = np.eye(4)
-    out[:3, :3] = Quaternion(unit_quaternion_wxyz(rotation, what)).rotation_matrix
-    out[:3, 3] = translation
-    return out
 
 
 @dataclass(frozen=True)

@@ -38,9 +38,9 @@ from typing import Any, Final
 import cv2
 import numpy as np
 import onnxruntime as ort
-from pyquaternion import Quaternion
 
 from queryocc_pl.atomic_io import atomic_path, atomic_write_text
+from queryocc_pl.calibration import se3_from_translation_quaternion
 from queryocc_pl.deploy.sidecar import DeploySidecar
 from queryocc_pl.errors import (
     InputFileError,
@@ -62,8 +62,6 @@ _DECODE_FLAGS: Final[dict[int, int]] = {
     2: cv2.IMREAD_REDUCED_COLOR_2,
     4: cv2.IMREAD_REDUCED_COLOR_4,
 }
-#: a rotation quaternion's norm may differ from 1 by this much (as the datasets accept)
-_UNIT_TOLERANCE: Final[float] = 1e-4
 _NP_DTYPES: Final[dict[str, Any]] = {"float32": np.float32, "float16": np.float16}
 
 
@@ -99,20 +97,6 @@ class KeyframeRecord:
     timestamp_us: int
     world_SE3_ego: np.ndarray
     cameras: tuple[CameraRecord, ...]
-
-
-def _pose(translation: Any, rotation_wxyz: Any, what: str) -> np.ndarray:
-    """``(4, 4)`` float64 from a nuScenes translation and unit quaternion ``(w, x, y, z)``."""
-    t = np.asarray(translation, dtype=np.float64)
-    q = np.asarray(rotation_wxyz, dtype=np.float64)
-    if t.shape != (3,) or q.shape != (4,) or not (np.isfinite(t).all() and np.isfinite(q).all()):
-        raise QueryOccInputError(f"{what}: expected finite translation (3,) and rotation (4,)")
-    if abs(float(np.linalg.norm(q)) - 1.0) > _UNIT_TOLERANCE:
-        raise QueryOccInputError(f"{what}: rotation {q.tolist()} is not a unit quaternion")
-    out = np.eye(4)
-    out[:3, :3] = Quaternion(q).rotation_matrix
-    out[:3, 3] = t
-    return out
 
 
 def _table(tables: Path, name: str) -> list[dict[str, Any]]:
@@ -197,7 +181,9 @@ def _keyframe(
 
     def ego_pose(record: dict[str, Any]) -> np.ndarray:
         pose = by_token["ego_pose"][record["ego_pose_token"]]
-        return _pose(pose["translation"], pose["rotation"], f"ego_pose {pose['token']}")
+        return se3_from_translation_quaternion(
+            pose["translation"], pose["rotation"], f"ego_pose {pose['token']}"
+        )
 
     records = []
     for channel in cameras:
@@ -213,7 +199,9 @@ def _keyframe(
                 width_px=int(sd.get("width") or 0),
                 height_px=int(sd.get("height") or 0),
                 intrinsics=intrinsics,
-                ego_SE3_cam=_pose(calib["translation"], calib["rotation"], what),
+                ego_SE3_cam=se3_from_translation_quaternion(
+                    calib["translation"], calib["rotation"], what
+                ),
                 world_SE3_ego=ego_pose(sd),
                 timestamp_us=int(sd["timestamp"]),
             )
