@@ -153,8 +153,8 @@ def shared_build(
 def simtown_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A tiny simtown (2 scenes x 4 keyframes at 160x90, scene-0001 is val), made once per
     session and shared by the xdist workers; tests read it, never write it."""
+    from simtown.config import SimConfig
     from simtown.generate import write_world
-    from simtown.pipeline import SimConfig
 
     config = SimConfig(scenes=2, frames=4, seed=3, val_scenes=1, image_width=160, image_height=90)
     return shared_by_workers(

@@ -654,7 +654,7 @@ def _from_pseudo(time_s: torch.Tensor) -> torch.Tensor:
 @functools.cache
 def _large_frame() -> Any:
     """One frame of 640 x 480 pixels at 20 m: more valid pixels than any ``points_per_frame``."""
-    from queryocc_pl.supervision.builder import FrameObservation
+    from queryocc_pl.supervision.frame import FrameObservation
 
     w, h = 640, 480
     ego_SE3_cam = torch.eye(4)
@@ -711,7 +711,7 @@ def test_overlay_sets_its_values_and_keeps_the_rest(path: Path) -> None:
 @pytest.mark.parametrize("path", _params(ABLATIONS))
 def test_overlay_instantiates(path: Path) -> None:
     from queryocc_pl.data.nuscenes_datamodule import NuScenesDataModule
-    from queryocc_pl.supervision.builder import SupervisionConfig
+    from queryocc_pl.supervision.config import SupervisionConfig
 
     merged, overlay = _merged(path), _overlay(path)
     datamodule = _datamodule(_data_yaml(path))

@@ -24,7 +24,7 @@ SAMPLE_ROOT = Path(__file__).resolve().parent / "data" / "nuscenes-mini-1sample"
 
 
 def _tiny_sim_config():
-    from simtown.pipeline import SimConfig
+    from simtown.config import SimConfig
 
     return SimConfig(
         scenes=1,

@@ -1,5 +1,6 @@
-"""Imports run one way (docs/architecture.md, "Packages and layers"): cli -> model -> data ->
-supervision, metrics -> geometry; nothing imports back up that chain, and ``queryocc_pl`` never imports the generator.
+"""Imports run one way (docs/architecture.md, "Packages and layers"): cli -> model -> evaluation
+-> data -> supervision, metrics -> geometry; nothing imports back up that chain, and
+``queryocc_pl`` never imports the generator.
 
 Every ``import`` / ``from ... import`` of every module counts, those inside functions included.
 """
@@ -35,9 +36,11 @@ ALLOWED: dict[str, set[str]] = {
     "pseudolabels.cache": set(),
     "data": {"supervision", "pseudolabels.cache"},
     "pseudolabels": {"pseudolabels.cache", "data", "supervision"},
-    "model": {"data", "supervision", "metrics"},
+    # one stage's metrics, tally and report; below the module that calls it
+    "evaluation": {"data", "supervision", "metrics"},
+    "model": {"data", "supervision", "metrics", "evaluation"},
     "viz": {"data", "supervision", "metrics"},
-    "callbacks": {"model", "data", "supervision", "metrics", "viz"},
+    "callbacks": {"model", "evaluation", "data", "supervision", "metrics", "viz"},
     # the ONNX export, its parity check and the torch-free runtime (deploy/runtime.py imports
     # no stage at all: test_deploy_runtime_imports_no_stage)
     "deploy": {"model", "data", "supervision", "metrics"},
@@ -52,6 +55,7 @@ ALLOWED: dict[str, set[str]] = {
     },
     "cli": {
         "model",
+        "evaluation",
         "data",
         "supervision",
         "metrics",

@@ -39,7 +39,7 @@ SHUFFLED_SUFFIX: Final[str] = ".shuffled.npy"
 _SALT: Final[np.uint64] = np.uint64(0x9E3779B97F4A7C15)
 
 
-def _mix64(x: np.ndarray) -> np.ndarray:
+def mix64(x: np.ndarray) -> np.ndarray:
     """splitmix64's finaliser: a bijective hash of uint64 (wrapping arithmetic)."""
     x = x ^ (x >> np.uint64(30))
     x = x * np.uint64(0xBF58476D1CE4E5B9)
@@ -56,7 +56,7 @@ def pixel_order(n_pixels: int) -> np.ndarray:
     if n_pixels < 1:
         raise ValueError(f"pixel_order: expected at least one pixel, got {n_pixels}")
     with np.errstate(over="ignore"):
-        keys = _mix64(np.arange(n_pixels, dtype=np.uint64) + _SALT)
+        keys = mix64(np.arange(n_pixels, dtype=np.uint64) + _SALT)
     order = np.argsort(keys, kind="stable")
     order.flags.writeable = False
     return order

@@ -27,8 +27,8 @@ from pathlib import Path
 
 from queryocc_pl.atomic_io import folder_write_problem
 from queryocc_pl.console import add_common_arguments, configure_console_logging
+from simtown.config import SimConfig
 from simtown.generate import FORMATS, write_world
-from simtown.pipeline import SimConfig
 
 
 def build_parser() -> argparse.ArgumentParser:

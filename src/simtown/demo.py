@@ -19,7 +19,7 @@ from pathlib import Path
 
 from queryocc_pl.cli.main import cli_main
 from queryocc_pl.console import add_common_arguments, configure_console_logging
-from queryocc_pl.model.lightning_module import run_report_dir
+from queryocc_pl.evaluation.run_dir import run_report_dir
 from simtown.exports import SimtownWorld, ensure_simtown_nuscenes
 
 #: The demo's simtown split: many short scenes, so that built blocks, parks and plazas all occur in

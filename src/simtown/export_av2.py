@@ -45,6 +45,7 @@ import pyarrow as pa
 import pyarrow.feather as feather
 
 from queryocc_pl.pseudolabels import PseudoLabelCache
+from simtown.config import SimConfig
 from simtown.export_common import (
     ExportScene,
     export_parameters,
@@ -58,7 +59,6 @@ from simtown.export_common import (
     write_pseudolabels,
 )
 from simtown.nuscenes_writer import matrix_to_quaternion_wxyz, write_jpeg
-from simtown.pipeline import SimConfig
 from simtown.rig import CameraCalibration, LidarCalibration
 
 FORMAT: Final[str] = "av2"

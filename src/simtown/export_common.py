@@ -6,7 +6,7 @@ same global frame (``global_SE3_town``) on the same clock (``BASE_TIMESTAMP_US +
 SCENE_SPACING_US``, keyframes every 0.5 s), so the three formats hold one drive seen by three
 rigs. Only the sensors differ: each exporter builds its own rig from
 :class:`~simtown.rig.CameraCalibration` / :class:`~simtown.rig.LidarCalibration`
-and renders it with :mod:`simtown.render`.
+and renders it with :mod:`simtown.camera_render` and :mod:`simtown.lidar_render`.
 
 Completion: an export writes ``SIMTOWN.json`` (its parameters) last, atomically. A folder with a
 matching ``SIMTOWN.json`` is complete; one with different parameters is an error rather than a
@@ -24,17 +24,12 @@ from typing import Any, Final
 import numpy as np
 
 from queryocc_pl.pseudolabels import PseudoLabelCache
+from simtown.camera_render import CameraImage, render_camera
+from simtown.config import BASE_TIMESTAMP_US, SCENE_SPACING_US, STREAM_WORLD, SimConfig, scene_rng
 from simtown.layout import generate_world
+from simtown.lidar_render import LidarSweep, render_lidar
 from simtown.nuscenes_writer import write_json
-from simtown.pipeline import (
-    BASE_TIMESTAMP_US,
-    SCENE_SPACING_US,
-    STREAM_WORLD,
-    SimConfig,
-    global_SE3_town,
-    scene_rng,
-)
-from simtown.render import CameraImage, LidarSweep, render_camera, render_lidar
+from simtown.pipeline import global_SE3_town
 from simtown.rig import CameraCalibration, LidarCalibration, se3_matrix
 from simtown.rig import quaternion_wxyz_to_matrix as quat_to_rotation
 from simtown.world import KEYFRAME_PERIOD_S, World

@@ -44,6 +44,7 @@ import numpy as np
 
 from queryocc_pl.atomic_io import atomic_path, atomic_write_bytes
 from queryocc_pl.pseudolabels import PseudoLabelCache
+from simtown.config import SimConfig
 from simtown.export_common import (
     ExportScene,
     export_parameters,
@@ -58,7 +59,6 @@ from simtown.export_common import (
     yaw_camera_rotation_wxyz,
 )
 from simtown.nuscenes_writer import matrix_to_quaternion_wxyz, write_jpeg
-from simtown.pipeline import SimConfig
 from simtown.rig import CameraCalibration, LidarCalibration
 
 FORMAT: Final[str] = "nuplan"

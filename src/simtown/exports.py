@@ -23,8 +23,8 @@ import logging
 from dataclasses import dataclass
 from pathlib import Path
 
+from simtown.config import SimConfig
 from simtown.generate import FORMATS, write_world
-from simtown.pipeline import SimConfig
 
 log = logging.getLogger(__name__)
 

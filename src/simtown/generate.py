@@ -4,7 +4,7 @@
 (:mod:`simtown.datamodule`), the demo driver and the tests all call :func:`write_world`::
 
     from simtown.generate import write_world
-    from simtown.pipeline import SimConfig
+    from simtown.config import SimConfig
 
     write_world(SimConfig(scenes=2, frames=4, val_scenes=1), Path("data/simtown-small"))
 
@@ -26,7 +26,9 @@ from typing import Final
 from tqdm import tqdm
 
 from queryocc_pl.atomic_io import folder_write_problem
-from simtown.pipeline import SimConfig, finalize, generate_scene, load_fragment
+from simtown.config import SimConfig
+from simtown.fragments import finalize, load_fragment
+from simtown.pipeline import generate_scene
 
 FORMATS: Final[tuple[str, ...]] = ("nuscenes", "av2", "nuplan")
 

@@ -1,135 +1,46 @@
-"""Generate simtown scenes: render every keyframe and sweep, and write files and table rows.
+"""Generate one simtown scene: render every keyframe and sweep, and write files and table rows.
 
-One scene is a pure function of ``(config, scene_index)``: its world and its noise come from
-generators seeded by ``SeedSequence([seed, scene_index, stream])``, so scenes can be made in
-any order, by any number of workers, and a rerun skips scenes whose table fragment exists
-(``DIR/.simtown/scenes/<name>.json``, written last and atomically). :func:`finalize` merges the
-fragments into the 13 tables, ``splits.json``, ``SIMTOWN.json`` and the pseudo-label manifest.
+The scene's world and noise come from its own generators (:func:`simtown.config.scene_rng`);
+its table rows are returned and written as the scene's fragment (:mod:`simtown.fragments`),
+which :func:`simtown.fragments.finalize` merges into the dataset.
 """
 
 from __future__ import annotations
 
-import json
 import time
 from collections import defaultdict
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Final
 
 import numpy as np
 
-from queryocc_pl.classes import NUM_TRAIN_CLASSES
 from queryocc_pl.pseudolabels import PseudoLabelCache
 from simtown import nuscenes_writer as nw
+from simtown.camera_render import render_camera
+from simtown.config import (
+    BASE_TIMESTAMP_US,
+    DATASET_NAME,
+    SCENE_SPACING_US,
+    STREAM_NOISE,
+    STREAM_WORLD,
+    VERSION,
+    SimConfig,
+    scene_name,
+    scene_rng,
+)
+from simtown.fragments import fragment_path
 from simtown.layout import generate_world
+from simtown.lidar_render import render_lidar
 from simtown.lidarseg import lidarseg_filename, point_labels, write_lidarseg_bin
 from simtown.occupancy import camera_visibility, lidar_visibility, occupancy_semantics
-from simtown.render import UNKNOWN_ID, render_camera, render_lidar
-from simtown.rig import LIDAR_CHANNEL, Rig, make_rig
+from simtown.pseudo_noise import flip_labels, noisy_depth
+from simtown.rig import LIDAR_CHANNEL
 from simtown.world import KEYFRAME_PERIOD_S, World
 
-GENERATOR_VERSION: Final[str] = "simtown-3"  # 3: nuScenes-lidarseg labels
-DATASET_NAME: Final[str] = "simtown"
-VERSION: Final[str] = "v1.0-simtown"
-BASE_TIMESTAMP_US: Final[int] = 1_700_000_000_000_000
-SCENE_SPACING_US: Final[int] = 3_600_000_000
 ANNOTATION_RANGE_M: Final[float] = 80.0
-STREAM_WORLD: Final[int] = 0
-STREAM_NOISE: Final[int] = 1
 
 
-@dataclass(frozen=True)
-class SimConfig:
-    """All parameters of a simtown dataset (recorded in ``SIMTOWN.json``)."""
-
-    # the demo's split: many short scenes, so every block type (built, park, plaza) is trained on
-    scenes: int = 16
-    frames: int = 10
-    seed: int = 0
-    image_width: int = 400
-    image_height: int = 225
-    sweeps: int = 1
-    val_scenes: int = 4
-    depth_noise: float = 0.0
-    label_flip: float = 0.0
-    label_scale: float = 1.0
-    lidar_azimuth_steps: int = 1024
-    lidar_max_range_m: float = 90.0
-    # Pseudo depth of sky pixels: a metric-depth network returns a far depth there rather than
-    # none; beyond the supervised range it makes free-space rays (0 = sky without depth).
-    sky_depth_m: float = 300.0
-
-    def __post_init__(self) -> None:
-        if self.scenes < 1 or self.frames < 1:
-            raise ValueError(
-                f"--scenes and --frames must be >= 1 (got {self.scenes}, {self.frames})"
-            )
-        if not 0 <= self.val_scenes <= self.scenes:
-            raise ValueError(f"--val-scenes must be in [0, {self.scenes}], got {self.val_scenes}")
-        if self.sky_depth_m < 0:
-            raise ValueError(f"--sky-depth-m must be >= 0, got {self.sky_depth_m}")
-        if self.sweeps < 0 or self.depth_noise < 0 or not 0 <= self.label_flip <= 1:
-            raise ValueError("--sweeps, --depth-noise must be >= 0 and --label-flip in [0, 1]")
-        if not 0 < self.label_scale <= 1:
-            raise ValueError(f"--label-scale must be in (0, 1], got {self.label_scale}")
-
-    def rig(self) -> Rig:
-        return make_rig(
-            self.image_width, self.image_height, self.lidar_azimuth_steps, self.lidar_max_range_m
-        )
-
-    def label_rig(self) -> Rig:
-        w = max(1, round(self.image_width * self.label_scale))
-        h = max(1, round(self.image_height * self.label_scale))
-        return make_rig(w, h, self.lidar_azimuth_steps, self.lidar_max_range_m)
-
-    def as_dict(self) -> dict[str, Any]:
-        return {"generator_version": GENERATOR_VERSION, **asdict(self)}
-
-
-def scene_name(index: int) -> str:
-    return f"scene-{index:04d}"
-
-
-def fragment_path(root: Path, index: int) -> Path:
-    return root / ".simtown" / "scenes" / f"{scene_name(index)}.json"
-
-
-def scene_rng(config: SimConfig, index: int, stream: int) -> np.random.Generator:
-    return np.random.default_rng(np.random.SeedSequence([config.seed, index, stream]))
-
-
-# ---------------------------------------------------------------------- pseudo-label noise
-def noisy_depth(depth_m: np.ndarray, sigma_inv_m: float, rng: np.random.Generator) -> np.ndarray:
-    """Additive Gaussian noise of std ``sigma_inv_m`` (1/m) on inverse depth (paper, supp.).
-
-    Pixels without depth stay 0; a perturbed inverse depth <= 1e-4 (beyond 10 km) becomes 0.
-    """
-    if sigma_inv_m <= 0:
-        return depth_m
-    valid = depth_m > 0
-    inverse = np.where(valid, 1.0 / np.where(valid, depth_m, 1.0), 0.0)
-    inverse = inverse + rng.normal(0.0, sigma_inv_m, depth_m.shape)
-    ok = valid & (inverse > 1e-4)
-    return np.where(ok, 1.0 / np.where(ok, inverse, 1.0), 0.0).astype(np.float32)
-
-
-def flip_labels(labels: np.ndarray, fraction: float, rng: np.random.Generator) -> np.ndarray:
-    """Relabel a ``fraction`` of the known pixels (!= 255) to a different random trained class."""
-    if fraction <= 0:
-        return labels
-    out = labels.copy()
-    known = np.flatnonzero(out.reshape(-1) != UNKNOWN_ID)
-    n_flip = round(fraction * len(known))
-    chosen = rng.choice(known, size=n_flip, replace=False)
-    flat = out.reshape(-1)
-    shift = rng.integers(1, NUM_TRAIN_CLASSES, size=n_flip)
-    flat[chosen] = ((flat[chosen].astype(np.int64) + shift) % NUM_TRAIN_CLASSES).astype(np.uint8)
-    return out
-
-
-# ---------------------------------------------------------------------- one scene
 def global_SE3_town(world: World) -> np.ndarray:  # noqa: N802 (frame-named transform)
     """(4, 4) town to global: the town's lower corner is the global (map) origin."""
     out = np.eye(4)
@@ -397,58 +308,3 @@ class _Clock:
         now = time.perf_counter()
         self.timings[stage] = self.timings.get(stage, 0.0) + now - self.last
         self.last = now
-
-
-# ---------------------------------------------------------------------- the whole dataset
-def load_fragment(
-    root: Path, index: int, config: SimConfig
-) -> dict[str, list[dict[str, Any]]] | None:
-    """The finished scene's rows, or None when it must be (re)generated.
-
-    A fragment made with different parameters raises: mixing two configurations in one folder
-    would silently corrupt the dataset.
-    """
-    path = fragment_path(root, index)
-    if not path.is_file():
-        return None
-    try:
-        data = json.loads(path.read_text())
-    except json.JSONDecodeError as err:
-        raise ValueError(
-            f"{path}: corrupt scene fragment ({err}); delete it to regenerate"
-        ) from err
-    if data.get("config") != config.as_dict():
-        raise ValueError(
-            f"{path}: made with parameters {data.get('config')}, not {config.as_dict()}; "
-            "use another --out folder or delete the old dataset"
-        )
-    return data["tables"]
-
-
-def finalize(
-    root: Path, config: SimConfig, fragments: list[dict[str, list[dict[str, Any]]]]
-) -> None:
-    """Write the 13 tables, splits, ``SIMTOWN.json`` and the pseudo-label manifest."""
-    tables = nw.static_tables(config.rig(), config.seed)
-    for name in nw.SCENE_TABLES:
-        tables[name] = [row for frag in fragments for row in frag[name]]
-    for name in nw.TABLE_NAMES:
-        nw.write_json(root / VERSION / f"{name}.json", tables[name])
-    names = [scene_name(i) for i in range(config.scenes)]
-    n_train = config.scenes - config.val_scenes
-    nw.write_json(root / "splits.json", {"train": names[:n_train], "val": names[n_train:]})
-    cache = PseudoLabelCache(root / "pseudolabels", DATASET_NAME)
-    count = config.scenes * config.frames * len(config.rig().cameras)
-    label_rig = config.label_rig()
-    parameters = {
-        "generator_version": GENERATOR_VERSION,
-        "seed": config.seed,
-        "depth_noise_inv_m": config.depth_noise,
-        "label_flip": config.label_flip,
-        "size_px": [label_rig.cameras[0].width_px, label_rig.cameras[0].height_px],
-    }
-    cache.record("depth", "simtown-renderer (z-depth, m)", parameters, count)
-    cache.record("semantics", "simtown-renderer (trained ids, 255 = sky)", parameters, count)
-    nw.write_json(
-        root / "SIMTOWN.json", {**config.as_dict(), "version": VERSION, "dataset": DATASET_NAME}
-    )

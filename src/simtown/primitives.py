@@ -24,7 +24,7 @@ CYLINDER: Final[int] = 1
 ELLIPSOID: Final[int] = 2
 KIND_NAMES: Final[tuple[str, ...]] = ("box", "cylinder", "ellipsoid")
 
-# Texture kinds used by the shader (see render.py); stored per primitive.
+# Texture kinds used by the shader (see shading.py); stored per primitive.
 TEX_NOISE: Final[int] = 0
 TEX_FOLIAGE: Final[int] = 1
 TEX_FACADE: Final[int] = 2

@@ -10,8 +10,9 @@ path, so that every one of the 15 trained classes is seen in every scene.
 
 Everything is drawn from one ``numpy.random.Generator``, so a world is a pure function of its
 seed and parameters. This module holds the world's data types, constants and the builder;
-:mod:`simtown.templates` the object shapes, :mod:`simtown.layout` the street
-grid and traffic (``generate_world``).
+:mod:`simtown.templates` the object shapes, :mod:`simtown.layout` the scene's town and traffic
+(``generate_world``: :mod:`simtown.streets`, :mod:`simtown.roadworks`, :mod:`simtown.blocks`,
+:mod:`simtown.traffic`).
 """
 
 from __future__ import annotations

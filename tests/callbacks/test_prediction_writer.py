@@ -10,7 +10,7 @@ import lightning.pytorch as pl
 import torch
 
 from queryocc_pl.callbacks import OccupancyPredictionWriter
-from queryocc_pl.model.lightning_module import OccupancyPrediction
+from queryocc_pl.evaluation.prediction import OccupancyPrediction
 
 
 def _make_prediction(tokens: list[str], bad_tokens: list[str]) -> OccupancyPrediction:

@@ -1,10 +1,9 @@
 """configs/demo.yaml through queryocc-cli on a tiny generated simtown: fit (an offline wandb run
-with the validation pictures), test, predict (of a checkpoint from before the prediction writer,
-into the writer's folder). ``slow`` (three runs with an offline wandb run, ~35 s of 2 cores):
-``make test`` has each part, the demo config's fit, test and predict in-process with the CSV
-logger (``tests/ops/test_scoring_runs.py``, the shared ``demo_checkpoint``), its wandb pictures
-and 3D objects (``tests/callbacks``), and the old checkpoint's hyper-parameters
-(``tests/model/test_lightning_module.py``)."""
+with the validation pictures), test, predict (into the writer's folder). ``slow`` (three runs
+with an offline wandb run, ~35 s of 2 cores): ``make test`` has each part, the demo config's fit,
+test and predict in-process with the CSV logger (``tests/ops/test_scoring_runs.py``, the shared
+``demo_checkpoint``), its wandb pictures and 3D objects (``tests/callbacks``), and the
+checkpoint's round trip (``tests/model/test_lightning_module.py``)."""
 
 from __future__ import annotations
 
@@ -13,12 +12,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 from lightning.pytorch.loggers import WandbLogger
 from PIL import Image
 
 from queryocc_pl.cli.main import cli_main
-from queryocc_pl.model.lightning_module import run_report_dir
+from queryocc_pl.evaluation.run_dir import run_report_dir
 
 CONFIG = str(Path(__file__).parents[2] / "configs" / "demo.yaml")
 
@@ -88,26 +86,18 @@ def test_demo_config_fits_tests_and_predicts(simtown_root: Path, tmp_path: Path)
         assert key in report
     assert report["source"] == {"command": "test", "occ_threshold": 0.55}
 
-    # a checkpoint from before the prediction writer (hyper-parameters with predict_dir /
-    # predict_pictures) still loads through the CLI; its predict_dir is ignored, with a warning
-    old = torch.load(last, weights_only=True)
-    old["hyper_parameters"].update(predict_dir=str(tmp_path / "ignored"), predict_pictures=False)
-    old_path = tmp_path / "old.ckpt"
-    torch.save(old, old_path)
-    out = tmp_path / "old-pred"
-    with pytest.warns(UserWarning, match="predict_dir=.* is ignored"):
-        cli_main(
-            [
-                "predict",
-                "--config",
-                CONFIG,
-                *_overrides(simtown_root, tmp_path),
-                f"--ckpt_path={old_path}",
-                "--trainer.limit_predict_batches=1",
-                f"--trainer.callbacks.output_dir={out}",
-            ]
-        )
-    assert not (tmp_path / "ignored").exists()
+    out = tmp_path / "pred"
+    cli_main(
+        [
+            "predict",
+            "--config",
+            CONFIG,
+            *_overrides(simtown_root, tmp_path),
+            f"--ckpt_path={last}",
+            "--trainer.limit_predict_batches=1",
+            f"--trainer.callbacks.output_dir={out}",
+        ]
+    )
     # the Occ3D submission files of the config's writer (its output_dir from the command line)
     files = sorted(out.glob("*.npz"))
     assert len(files) == 1

@@ -176,8 +176,14 @@ def test_hyper_parameters_the_checkpoint_replaces_are_printed(
         str(demo_checkpoint),
         "--model.init_args.occ_threshold=0.65",  # the command line wins: not replaced
     ]
+    built: dict[str, object] = {}
+
+    def stop(cli: QueryOccCLI) -> None:  # the config the model would be built from
+        built.update(cli.config["validate"]["model"]["init_args"])
+        raise _StopRunError
+
     with (
-        mock.patch.object(QueryOccCLI, "before_instantiate_classes", side_effect=_StopRunError),
+        mock.patch.object(QueryOccCLI, "instantiate_classes", autospec=True, side_effect=stop),
         mock.patch.object(sys, "argv", ["queryocc-cli", *args]),
         pytest.raises(_StopRunError),
     ):
@@ -186,6 +192,7 @@ def test_hyper_parameters_the_checkpoint_replaces_are_printed(
     assert "the checkpoint's hyper-parameters replace the config's" in err
     assert "  model.init_args.lr: config 0.002 -> checkpoint 0.005" in err.splitlines()
     assert "occ_threshold" not in err
+    assert (built["lr"], built["occ_threshold"]) == (0.005, 0.65)
 
 
 def test_checkpoint_of_another_width_names_the_setting_not_every_tensor(

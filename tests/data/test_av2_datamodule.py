@@ -31,7 +31,7 @@ from queryocc_pl.data.av2_index import (
     read_city_poses,
 )
 from queryocc_pl.geometry import project, se3_apply, se3_inverse
-from queryocc_pl.supervision.builder import SupervisionConfig
+from queryocc_pl.supervision.config import SupervisionConfig
 
 EXCERPT = Path(__file__).parent / "av2-sensor"
 LOG = "7fab2350-7eaf-3b7e-a39d-6937a4c1bede"
@@ -325,7 +325,7 @@ def test_a_quaternion_with_a_zeroed_component_is_refused(
 def test_pseudo_labels_are_taken_where_the_cache_has_them(av2_root: Path, tmp_path: Path) -> None:
     from queryocc_pl.data.keyframe_dataset import pseudo_maps
     from queryocc_pl.pseudolabels import PseudoLabelCache
-    from queryocc_pl.supervision.builder import FrameObservation
+    from queryocc_pl.supervision.frame import FrameObservation
 
     index = build_av2_index(av2_root, "val", keyframe_hz=10.0)
     cams = index.keyframes[0].cameras

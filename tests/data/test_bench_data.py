@@ -11,7 +11,7 @@ import pytest
 from queryocc_pl.bench import data as bench
 from queryocc_pl.cli.bench import main
 from queryocc_pl.pseudolabels.cache import PseudoLabelCache
-from queryocc_pl.supervision import builder
+from queryocc_pl.supervision import pseudo_points
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
@@ -19,7 +19,11 @@ CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 def test_demo_config_on_a_simtown_prints_the_json(
     simtown_root: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    originals = (builder.draw_frame_pixels, builder._lift, PseudoLabelCache.open_depth)
+    originals = (
+        pseudo_points.draw_frame_pixels,
+        pseudo_points.lift_frame_pixels,
+        PseudoLabelCache.open_depth,
+    )
     argv = ["data", "--config", str(CONFIGS / "demo.yaml"), "--dataroot", str(simtown_root)]
     assert main([*argv, "--samples", "2"]) == 0
     result = json.loads(capsys.readouterr().out)
@@ -35,7 +39,11 @@ def test_demo_config_on_a_simtown_prints_the_json(
     assert result["mb_read_per_sample"] > 0.1  # 3 frames x 6 cameras of cache + 6 JPEGs
     assert result["samples_per_s_per_core"] == pytest.approx(1.0 / result["s_per_sample"])
     # the timers are gone: training runs the plain functions again
-    assert (builder.draw_frame_pixels, builder._lift, PseudoLabelCache.open_depth) == originals
+    assert (
+        pseudo_points.draw_frame_pixels,
+        pseudo_points.lift_frame_pixels,
+        PseudoLabelCache.open_depth,
+    ) == originals
 
 
 def test_data_block_moves_the_cache_with_the_dataroot(tmp_path: Path) -> None:

@@ -25,7 +25,7 @@ from queryocc_pl.data.nuplan_datamodule import NuPlanDataModule
 from queryocc_pl.data.nuplan_dataset import NuPlanDataset, NuPlanSampleConfig, read_nuplan_lidar
 from queryocc_pl.data.nuplan_db import NUPLAN_CAMERAS, UnsafePickleError, build_nuplan_index
 from queryocc_pl.geometry import project, se3_apply, se3_inverse
-from queryocc_pl.supervision.builder import SupervisionConfig
+from queryocc_pl.supervision.config import SupervisionConfig
 
 LOG = "2021.05.12.22.00.38_veh-35_01008_01518"
 LIDAR_US = (1_620_857_000_000_000, 1_620_857_000_050_000, 1_620_857_000_100_000)

@@ -14,7 +14,7 @@ from queryocc_pl.data.nuscenes_dataset import (
 )
 from queryocc_pl.data.nuscenes_index import build_nuscenes_index, load_nuscenes
 from queryocc_pl.geometry import project, se3_apply, se3_inverse
-from queryocc_pl.supervision.builder import SupervisionConfig
+from queryocc_pl.supervision.config import SupervisionConfig
 
 ROOT = Path(__file__).parent / "nuscenes-mini-1sample"
 TOKEN = "ca9a282c9e77460f8360f564131a8af5"

@@ -32,6 +32,26 @@ def _close(onnx_value: np.ndarray, torch_value: torch.Tensor, rel: float = ATOL_
     assert float(np.abs(onnx_value - reference).max()) <= rel * scale
 
 
+def _close_but_near_the_ego(onnx_value: np.ndarray, torch_value: torch.Tensor) -> None:
+    """The paper-size BEV: the 99th percentile of the differences within 1e-4 of the range, all
+    but 0.1 % of the values within 1e-3, none beyond 5 %.
+
+    Measured at 6 x 224 x 704 (random ConvNeXt-B, this 2-core CPU): the median difference is
+    3e-6 of the range, the 99th percentile 2e-5, the 99.99th 8e-5; the largest (0.04-0.12 % in
+    three runs, 0.8 % in another) lie in cells within ~6 m of the ego, where the most lifted
+    points are summed into one cell: onnxruntime's multi-threaded scatter-add sums them in another
+    order than PyTorch, and in another order from run to run (two runs on the same input and
+    graph differ by 0.12 %); the BEV convolutions spread such a difference to the
+    cells around it. A wrong operator shifts the bulk, which the percentile catches."""
+    reference = torch_value.float().numpy()
+    scale = max(float(np.abs(reference).max()), 1e-6)
+    assert onnx_value.shape == reference.shape
+    relative = np.abs(onnx_value - reference) / scale
+    assert float(np.quantile(relative, 0.99)) <= 1e-4
+    assert float((relative > 1e-3).mean()) <= 1e-3
+    assert float(relative.max()) <= 5e-2
+
+
 @pytest.mark.slow  # the shared tiny export: ~50 s of 2 cores (make test-all)
 def test_sidecar_states_inputs_dynamic_axes_and_contract(tiny_export: Path) -> None:
     sidecar = DeploySidecar.read(tiny_export)
@@ -183,7 +203,7 @@ def test_paper_config_exports_at_224x704_and_matches_pytorch(
     rig = make_rig(batch=1, cameras=cameras, image_hw=image_hw, seed=7)
     torch_bev = SceneEncoderGraph(module)(*rig)
     bev = model.encode(rig_feeds(rig))
-    _close(bev, torch_bev, rel=1e-3)
+    _close_but_near_the_ego(bev, torch_bev)
     queries = torch.randn(1, 2000, 4) * 30.0
     out = model.decode(bev, queries.numpy())
     expected = module.network.decoder(torch.from_numpy(bev), queries)

@@ -24,7 +24,7 @@ from queryocc_pl.classes import OCC3D_FREE_ID
 from queryocc_pl.cli.evaluate import main
 from queryocc_pl.cli.prediction_folder import EvaluationInputError
 from queryocc_pl.cli.viz_inputs import index_gt_scenes
-from queryocc_pl.model.lightning_module import OccupancyPrediction
+from queryocc_pl.evaluation.prediction import OccupancyPrediction
 
 LABELS = Path(__file__).resolve().parents[1] / (
     "data/occ3d-sample/gts/scene-1077/29796060110c4163b07f06eff4af0753/labels.npz"

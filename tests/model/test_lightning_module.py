@@ -17,7 +17,8 @@ from queryocc_pl.callbacks import OccupancyPredictionWriter
 from queryocc_pl.classes import OCC3D_CLASS_NAMES, TRAIN_TO_OCC3D
 from queryocc_pl.data.camera_rig import CameraRig
 from queryocc_pl.metrics.report import SCALAR_KEYS
-from queryocc_pl.model.lightning_module import NonFiniteLossError, QueryOccModule
+from queryocc_pl.model.lightning_module import QueryOccModule
+from queryocc_pl.model.nonfinite import NonFiniteLossError
 from queryocc_pl.supervision.losses import LossOutput
 
 
@@ -180,31 +181,23 @@ def test_undefined_metrics_are_null_in_the_report_and_not_logged(
     assert set(report["per_class"]) == set(OCC3D_CLASS_NAMES)
 
 
-def test_checkpoints_with_the_moved_predict_arguments_still_load(tmp_path: Path) -> None:
-    """``predict_dir`` / ``predict_pictures`` moved to OccupancyPredictionWriter: hyper-parameters
-    that still list them load (a warning when set), and new checkpoints no longer save them."""
-    module = QueryOccModule(network=_make_network_config())
-    assert "predict_dir" not in module.hparams
-    assert "predict_pictures" not in module.hparams
-    old = {
+def test_checkpoints_hold_the_network_only_and_load_back(tmp_path: Path) -> None:
+    """The evaluators' metric states are not persistent: a checkpoint's state_dict holds the
+    network's tensors alone (as before evaluation moved into ``StageEvaluator``), and loads back
+    with ``weights_only`` to identical tensors."""
+    module = QueryOccModule(network=_make_network_config(), threshold_sweep=[0.3, 0.5])
+    assert all(name.startswith("network.") for name in module.state_dict())
+    checkpoint = {
         "state_dict": module.state_dict(),
-        "hyper_parameters": {
-            **module.hparams,
-            "predict_dir": "old/preds",
-            "predict_pictures": True,
-        },
+        "hyper_parameters": dict(module.hparams),
         "pytorch-lightning_version": pl.__version__,
     }
-    path = tmp_path / "old.ckpt"
-    torch.save(old, path)
-    with pytest.warns(UserWarning, match=r"predict_dir='old/preds'\) is ignored") as caught:
-        loaded = QueryOccModule.load_from_checkpoint(path, weights_only=True)
-    assert any("OccupancyPredictionWriter; set its pictures" in str(w.message) for w in caught)
-    assert "predict_dir" not in loaded.hparams
-    for name, tensor in module.state_dict().items():
-        assert torch.equal(loaded.state_dict()[name], tensor), name
-    old["hyper_parameters"].update(predict_dir=None, predict_pictures=False)  # the old defaults
-    torch.save(old, path)
+    path = tmp_path / "module.ckpt"
+    torch.save(checkpoint, path)
     with warnings.catch_warnings():
         warnings.simplefilter("error", UserWarning)
-        QueryOccModule.load_from_checkpoint(path, weights_only=True)
+        loaded = QueryOccModule.load_from_checkpoint(path, weights_only=True)
+    assert loaded.hparams.threshold_sweep == [0.3, 0.5]
+    assert loaded.state_dict().keys() == module.state_dict().keys()
+    for name, tensor in module.state_dict().items():
+        assert torch.equal(loaded.state_dict()[name], tensor), name

@@ -21,7 +21,7 @@ from queryocc_pl.data.nuscenes_dataset import NuScenesDataset, NuScenesSampleCon
 from queryocc_pl.data.nuscenes_index import build_nuscenes_index, load_nuscenes
 from queryocc_pl.pixel_maps import shuffled_bytes
 from queryocc_pl.pseudolabels import PseudoLabelCache, PseudoLabelMissingError
-from queryocc_pl.supervision.builder import SupervisionConfig
+from queryocc_pl.supervision.config import SupervisionConfig
 
 EXCERPT = Path(__file__).parents[1] / "data" / "nuscenes-mini-1sample"
 

@@ -20,7 +20,7 @@ from queryocc_pl.callbacks import OccupancyPredictionWriter
 from queryocc_pl.data import BadSample, QueryOccSample
 from queryocc_pl.data.nuscenes_datamodule import NuScenesDataModule
 from queryocc_pl.model.lightning_module import QueryOccModule
-from queryocc_pl.supervision.builder import SupervisionConfig
+from queryocc_pl.supervision.config import SupervisionConfig
 
 HERE = Path(__file__).parent
 BAD_ITEM = 1  # of the 4 keyframes of simtown's val scene (the test split)

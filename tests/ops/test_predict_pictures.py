@@ -16,7 +16,8 @@ from PIL import Image
 
 from queryocc_pl.callbacks import OccupancyPredictionWriter
 from queryocc_pl.classes import TRAIN_TO_OCC3D
-from queryocc_pl.model.lightning_module import OccupancyPrediction, QueryOccModule
+from queryocc_pl.evaluation.prediction import OccupancyPrediction
+from queryocc_pl.model.lightning_module import QueryOccModule
 from queryocc_pl.viz import semantic_top_view
 
 CHUNK = 320_000

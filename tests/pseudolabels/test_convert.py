@@ -17,7 +17,7 @@ from queryocc_pl.pseudolabels import PseudoLabelCache
 from queryocc_pl.pseudolabels import convert as convert_module
 from queryocc_pl.pseudolabels.convert import convert_cache
 from queryocc_pl.pseudolabels.images import PrepError
-from queryocc_pl.supervision.builder import SupervisionConfig
+from queryocc_pl.supervision.config import SupervisionConfig
 
 
 def _as_raster(world: Path) -> Path:

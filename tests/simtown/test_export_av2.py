@@ -14,9 +14,9 @@ from queryocc_pl.data.av2_dataset import read_av2_sweep
 from queryocc_pl.data.av2_index import AV2_RING_CAMERAS, build_av2_index
 from queryocc_pl.geometry import project, se3_apply, se3_inverse
 from queryocc_pl.pseudolabels import PseudoLabelCache
-from queryocc_pl.supervision.builder import SupervisionConfig
+from queryocc_pl.supervision.config import SupervisionConfig
+from simtown.config import SimConfig
 from simtown.export_av2 import av2_log_id, export_av2
-from simtown.pipeline import SimConfig
 
 REAL_LOG = (
     Path(__file__).parents[1] / "data" / "av2-sensor" / "7fab2350-7eaf-3b7e-a39d-6937a4c1bede"

@@ -14,9 +14,9 @@ from queryocc_pl.data.nuplan_dataset import read_nuplan_lidar, read_pcd
 from queryocc_pl.data.nuplan_db import NUPLAN_CAMERAS, build_nuplan_index
 from queryocc_pl.geometry import project, se3_apply, se3_inverse
 from queryocc_pl.pseudolabels import PseudoLabelCache
-from queryocc_pl.supervision.builder import SupervisionConfig
+from queryocc_pl.supervision.config import SupervisionConfig
+from simtown.config import SimConfig
 from simtown.export_nuplan import export_nuplan
-from simtown.pipeline import SimConfig
 
 CONFIG = SimConfig(
     scenes=1, frames=2, seed=5, image_width=160, image_height=90, val_scenes=0,

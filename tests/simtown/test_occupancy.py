@@ -7,9 +7,10 @@ from _helpers import make_forward_camera, make_ground, make_prims, make_wall_wor
 
 from queryocc_pl.classes import OCC3D_CLASS_NAMES, OCC3D_FREE_ID
 from queryocc_pl.geometry import OCC3D_GRID
+from simtown.camera_render import render_camera
+from simtown.lidar_render import render_lidar
 from simtown.occupancy import camera_visibility, lidar_visibility, occupancy_semantics
 from simtown.primitives import BOX, CYLINDER
-from simtown.render import render_camera, render_lidar
 from simtown.rig import make_rig
 from simtown.world import GROUND_SIDEWALK
 

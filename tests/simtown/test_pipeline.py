@@ -13,10 +13,11 @@ from queryocc_pl.classes import OCC3D_FREE_ID, TRAIN_TO_OCC3D
 from queryocc_pl.pseudolabels import PseudoLabelCache
 from simtown import nuscenes_writer as nw
 from simtown.cli import main
+from simtown.config import SimConfig
 from simtown.generate import write_world
 from simtown.layout import generate_world
 from simtown.occupancy import occupancy_semantics
-from simtown.pipeline import SimConfig, flip_labels, noisy_depth
+from simtown.pseudo_noise import flip_labels, noisy_depth
 from simtown.rig import quaternion_wxyz_to_matrix, se3_matrix
 from simtown.world import KEYFRAME_PERIOD_S
 

@@ -6,16 +6,11 @@ import numpy as np
 import pytest
 from _helpers import TID, make_forward_camera, make_ground, make_prims, make_wall_world
 
+from simtown.camera_render import camera_rays, render_camera
 from simtown.layout import generate_world
+from simtown.lidar_render import lidar_rays, render_lidar
 from simtown.primitives import BOX, intersect_all
-from simtown.render import (
-    GROUND_INDEX,
-    UNKNOWN_ID,
-    camera_rays,
-    lidar_rays,
-    render_camera,
-    render_lidar,
-)
+from simtown.raycast import GROUND_INDEX, UNKNOWN_ID
 from simtown.rig import make_rig
 
 

@@ -9,11 +9,9 @@ import pytest
 import torch
 
 from queryocc_pl.supervision import PointCloud, free_space_queries
-from queryocc_pl.supervision.builder import (
-    FrameObservation,
-    SupervisionConfig,
-    build_supervision,
-)
+from queryocc_pl.supervision.builder import build_supervision
+from queryocc_pl.supervision.config import SupervisionConfig
+from queryocc_pl.supervision.frame import FrameObservation
 
 WALL_X_M = 10.0
 

@@ -11,11 +11,9 @@ import torch
 
 from queryocc_pl.classes import NUM_TRAIN_CLASSES
 from queryocc_pl.pixel_maps import RasterPixelMap, ShuffledPixelMap, shuffled_bytes
-from queryocc_pl.supervision.builder import (
-    FrameObservation,
-    SupervisionConfig,
-    build_supervision,
-)
+from queryocc_pl.supervision.builder import build_supervision
+from queryocc_pl.supervision.config import SupervisionConfig
+from queryocc_pl.supervision.frame import FrameObservation
 from queryocc_pl.supervision.label_noise import (
     MIN_INVERSE_DEPTH_PER_M,
     FlippedLabelMap,

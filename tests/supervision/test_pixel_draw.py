@@ -15,13 +15,11 @@ import torch
 from queryocc_pl.classes import DYNAMIC_TRAIN_IDS
 from queryocc_pl.pixel_maps import RasterPixelMap, ShuffledPixelMap, shuffled_bytes
 from queryocc_pl.supervision import PointCloud, lift_depth_map, subsample
-from queryocc_pl.supervision.builder import (
-    FrameObservation,
-    SupervisionConfig,
-    build_supervision,
-    pseudo_points,
-)
+from queryocc_pl.supervision.builder import build_supervision
+from queryocc_pl.supervision.config import SupervisionConfig
+from queryocc_pl.supervision.frame import FrameObservation
 from queryocc_pl.supervision.pixel_draw import draw_frame_pixels
+from queryocc_pl.supervision.pseudo_points import pseudo_points
 
 SIZES = [(60, 100), (45, 80), (60, 100)]  # (h, w) per camera: unequal cameras
 MAX_DEPTH_M = 60.0

@@ -160,6 +160,7 @@ def test_max_range_drops_far_queries_as_rejection_sampling(sampling: str) -> Non
         None,
         ranged.point_index[head],
         ranged.ray_r[head],
+        n_negatives=100_000 - head.start,
     )
     assert torch.allclose(_reference_queries(cloud, subset).float(), subset.queries, atol=1e-4)
     kept = _in_square(plain.queries, 15.0)

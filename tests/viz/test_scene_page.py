@@ -1,25 +1,37 @@
-"""The viewer page's contents without a browser: panels, traces per keyframe, the encoding of
-arrays, and the size of a dense full Occ3D grid (the figure of docs/commands.md, "The 3D viewer")."""
+"""The viewer page's contents without a browser: panels, traces per keyframe (filled by name),
+the encoding of arrays, the page's files (the script and template of ``viz/assets``, shipped in
+the wheel), and the size of a dense full Occ3D grid (the figure of docs/commands.md, "The 3D
+viewer")."""
 
 from __future__ import annotations
 
 import base64
 import json
 import re
+from importlib.resources import files
+from pathlib import Path
+from string import Template
 
 import numpy as np
 import pytest
+import tomllib
 
 from queryocc_pl.classes import OCC3D_CLASS_NAMES
+from queryocc_pl.viz import scene_page
 from queryocc_pl.viz.occupancy_errors import ERROR_KINDS
+from queryocc_pl.viz.scene_figure import figure_traces
 from queryocc_pl.viz.scene_page import (
     DRAWN_CLASSES,
     KeyframeView,
     build_scene_page,
+    page_asset,
     panels_of,
     typed_array,
 )
 from queryocc_pl.viz.supervision_view import SupervisionView
+from queryocc_pl.viz.volume_scene import FACE_DIRECTIONS
+
+REPO = Path(__file__).parents[2]
 
 NAMES = {name: i for i, name in enumerate(OCC3D_CLASS_NAMES)}
 
@@ -127,3 +139,98 @@ def test_dense_full_grid_size() -> None:
     assert stats.triangles[0] < 3.5 * occupied
     assert solid.triangles[0] < stats.triangles[0]
     assert stats.page_bytes < 7e6  # plotly.js (~4.8 MB) + this keyframe
+
+
+def _make_small_views() -> list[KeyframeView]:
+    labels = np.full((200, 200, 16), 17, dtype=np.uint8)
+    labels[10:14, 20:23, 0:2] = NAMES["car"]
+    pred = labels.copy()
+    pred[30:32, 30:32, 3] = NAMES["manmade"]
+    return [KeyframeView("a", gt=labels, pred=pred, supervision=_make_supervision())]
+
+
+def test_the_page_holds_the_viewer_script_and_the_face_table() -> None:
+    """The page's script is the package's ``viewer.js``, verbatim, and the face directions it
+    meshes with are the page's data, written from ``FACE_DIRECTIONS`` (no copy in the script)."""
+    assets = files("queryocc_pl.viz") / "assets"
+    script = (assets / "viewer.js").read_text(encoding="utf-8")
+    page, _ = build_scene_page(_make_small_views(), "scene-x", notes=["a < b"])
+    assert f'<script type="text/javascript">\n{script}</script>' in page
+    data = _frames(page)
+    assert data["face_directions"] == [[0, 1], [0, -1], [1, 1], [1, -1], [2, 1], [2, -1]]
+    assert data["face_directions"] == [list(direction) for direction in FACE_DIRECTIONS]
+    assert "const DIRS = DATA.face_directions;" in script
+    assert "[[0, 1]" not in script
+    # the template's placeholders are string.Template's, every one filled
+    template = (assets / "scene_page.html").read_text(encoding="utf-8")
+    placeholders = {m.group("named") for m in Template.pattern.finditer(template)}
+    assert placeholders == {
+        "title",
+        "background",
+        "plotly_js",
+        "last",
+        "notes",
+        "data",
+        "viewer_js",
+    }
+    assert re.findall(r"\{\w+\}", template + script) == []  # no str.format field
+    assert "<title>scene-x</title>" in page
+    assert '<div id="queryocc-notes">a &lt; b</div>' in page
+    assert 'max="0"' in page
+
+
+def test_the_wheel_ships_the_page_assets() -> None:
+    """Every file of ``viz/assets`` is matched by a ``[tool.setuptools.package-data]`` glob
+    (what puts it in the wheel and the sdist), and the page is built from the package's copy."""
+    package_dir = REPO / "src" / "queryocc_pl"
+    project = tomllib.loads((REPO / "pyproject.toml").read_text())
+    globs = project["tool"]["setuptools"]["package-data"]["queryocc_pl"]
+    shipped = {path for pattern in globs for path in package_dir.glob(pattern) if path.is_file()}
+    assets = sorted(p for p in (package_dir / "viz" / "assets").iterdir() if p.is_file())
+    assert [p.name for p in assets] == ["scene_page.html", "viewer.js"]
+    assert set(assets) <= shipped
+    for path in assets:
+        assert page_asset(path.name) == path.read_text(encoding="utf-8")
+
+
+def test_no_viz_module_holds_javascript() -> None:
+    """The viewer's JavaScript lives in ``viz/assets/viewer.js`` only."""
+    modules = sorted((REPO / "src" / "queryocc_pl" / "viz").glob("**/*.py"))
+    assert len(modules) >= 10
+    for path in modules:
+        text = path.read_text(encoding="utf-8")
+        assert not re.search(r"\bfunction\s*\w*\s*\(|=>\s*\{", text), path
+
+
+def test_keyframe_data_follows_the_trace_names() -> None:
+    """Each trace's data is the one of its name: looked up by ``uid``, not by position."""
+    html, _ = build_scene_page(_make_small_views(), "scene-x", layout="side-by-side")
+    data = _frames(html)
+    uids = [t["uid"] for t in data["traces"]]
+    assert len(uids) == len(set(uids)) == 2 * (len(DRAWN_CLASSES) + 2) + 5 + 2
+    frame = dict(zip(uids, data["frames"][0]["traces"], strict=True))
+
+    def cells(uid: str) -> int:
+        return len(base64.b64decode(frame[uid]["quads"]["cells"]["bdata"])) // 4  # uint32
+
+    # a 4 x 3 x 2 car box shows 2 (4 3 + 4 2 + 3 2) = 52 faces in both panels; manmade is in the
+    # prediction only: 2 x 2 x 1, 2 (2 2 + 2 1 + 2 1) = 16 faces
+    assert cells("gt/car") == cells("pred/car") == 52
+    assert (cells("gt/manmade"), cells("pred/manmade")) == (0, 16)
+    assert frame["gt/car"]["quads"]["grid"] == "occ3d"
+    assert frame["gt/cameras"] == frame["supervision/cameras"] == {"x": [], "y": [], "z": []}
+    assert len(base64.b64decode(frame["supervision/origins"]["x"]["bdata"])) == 4  # one float32
+    assert "marker" not in frame["supervision/origins"]
+    assert frame["supervision/positives"]["marker"]["cmin"] == -0.5
+    assert len(base64.b64decode(frame["supervision/lidar_points"]["x"]["bdata"])) == 4
+
+
+def test_a_trace_without_data_fails_the_build(monkeypatch: pytest.MonkeyPatch) -> None:
+    def with_extra(panels: list[str]) -> dict:
+        traces = figure_traces(panels)
+        traces["gt/extra"] = {"type": "scatter3d", "uid": "gt/extra"}
+        return traces
+
+    monkeypatch.setattr(scene_page, "figure_traces", with_extra)
+    with pytest.raises(RuntimeError, match=r"keyframe a: traces without data \['gt/extra'\]"):
+        build_scene_page(_make_small_views(), "scene-x")

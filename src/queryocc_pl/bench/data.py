@@ -39,26 +39,28 @@ import yaml
 from queryocc_pl.data import keyframe_dataset
 from queryocc_pl.data.base_datamodule import QueryOccDataModule
 from queryocc_pl.pseudolabels.cache import PseudoLabelCache
-from queryocc_pl.supervision import builder
+from queryocc_pl.supervision import builder, pseudo_points
 
 #: stage -> (object, attribute) of the training code timed in place (none calls another)
 STAGES: dict[str, tuple[Any, str]] = {
     "pseudo_read": (PseudoLabelCache, "open_depth"),
     "pseudo_read_semantics": (PseudoLabelCache, "open_semantics"),
     "pseudo_read_vfm": (PseudoLabelCache, "read_vfm"),
-    "draw": (builder, "draw_frame_pixels"),
-    "lift": (builder, "_lift"),
+    "draw": (pseudo_points, "draw_frame_pixels"),
+    "lift": (pseudo_points, "lift_frame_pixels"),
     "lidar_label": (builder, "lidar_cloud"),
     "subsample": (builder, "subsample"),
+    "subsample_pseudo": (pseudo_points, "subsample"),
     "queries": (builder, "generate_queries"),
     "queries_free_space": (builder, "free_space_queries"),
-    "depth_targets": (builder, "_input_depth_targets"),
+    "depth_targets": (builder, "pseudo_depth_targets"),
     "depth_targets_lidar": (builder, "depth_targets"),
 }
-#: stages reported together (the reads of one cache, the two query draws)
+#: stages reported together (the reads of one cache, the two subsample calls, the two query draws)
 MERGED: dict[str, str] = {
     "pseudo_read_semantics": "pseudo_read",
     "pseudo_read_vfm": "pseudo_read",
+    "subsample_pseudo": "subsample",
     "queries_free_space": "queries",
     "depth_targets_lidar": "depth_targets",
 }

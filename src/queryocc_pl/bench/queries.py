@@ -40,11 +40,9 @@ from queryocc_pl.geometry import (
     se3_inverse,
 )
 from queryocc_pl.pseudolabels.cache import PseudoLabelCache
-from queryocc_pl.supervision.builder import (
-    FrameObservation,
-    SupervisionConfig,
-    build_supervision,
-)
+from queryocc_pl.supervision.builder import build_supervision
+from queryocc_pl.supervision.config import SupervisionConfig
+from queryocc_pl.supervision.frame import FrameObservation
 from queryocc_pl.supervision.queries import DEFAULT_DELTA_M
 
 CAMERA_HEIGHT_M: Final[float] = 1.6

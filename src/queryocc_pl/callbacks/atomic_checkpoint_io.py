@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any, Final
 
 import torch
-from lightning.fabric.utilities.cloud_io import _is_local_file_protocol
+from fsspec.utils import get_protocol
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 
 from queryocc_pl.atomic_io import atomic_path
@@ -77,7 +77,7 @@ class AtomicCheckpointIO(TorchCheckpointIO):
                 "AtomicCheckpointIO.save_checkpoint takes no storage_options, got "
                 f"{storage_options!r}"
             )
-        if not _is_local_file_protocol(path):
+        if get_protocol(str(path)) != "file":  # s3://, gs://, ...: Lightning's fsspec write
             super().save_checkpoint(checkpoint, path)
             return
         target = Path(path)

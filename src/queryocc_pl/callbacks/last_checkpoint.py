@@ -21,6 +21,8 @@ from __future__ import annotations
 from lightning.pytorch import LightningModule, Trainer
 from lightning.pytorch.callbacks import ModelCheckpoint
 
+from queryocc_pl.errors import ConfigError
+
 
 class LastCheckpoint(ModelCheckpoint):
     """Writes ``<dirpath>/last.ckpt`` every ``every_n_train_steps`` steps and at the end.
@@ -32,7 +34,7 @@ class LastCheckpoint(ModelCheckpoint):
 
     def __init__(self, every_n_train_steps: int = 1000, dirpath: str | None = None) -> None:
         if every_n_train_steps < 1:
-            raise ValueError(
+            raise ConfigError(
                 f"LastCheckpoint: every_n_train_steps must be >= 1, got {every_n_train_steps}"
             )
         super().__init__(

@@ -31,6 +31,7 @@ from lightning.pytorch import Callback, LightningModule, Trainer
 from lightning.pytorch.loggers import TensorBoardLogger, WandbLogger
 
 from queryocc_pl.data.batch import QueryOccBatch
+from queryocc_pl.errors import ConfigError
 from queryocc_pl.model.network import SceneEncoding
 from queryocc_pl.viz import (
     pca_picture,
@@ -91,7 +92,7 @@ class OccupancyPictures(Callback):
     ) -> None:
         super().__init__()
         if every_n_steps < 0 or panel_px < 8:
-            raise ValueError(
+            raise ConfigError(
                 f"OccupancyPictures: every_n_steps must be >= 0 and panel_px >= 8, got "
                 f"{every_n_steps} and {panel_px}"
             )

@@ -1,5 +1,5 @@
 """``OccupancyPredictionWriter``: the files of ``predict``, written from what ``predict_step``
-returns (:class:`~queryocc_pl.model.lightning_module.OccupancyPrediction`).
+returns (:class:`~queryocc_pl.evaluation.prediction.OccupancyPrediction`).
 
 Into its folder (``output_dir``; default ``<trainer.log_dir>/predictions``) it writes, per sample:
 
@@ -35,8 +35,9 @@ from lightning.pytorch.callbacks import BasePredictionWriter
 
 from queryocc_pl.atomic_io import atomic_path, atomic_write_text
 from queryocc_pl.data.batch import QueryOccBatch
+from queryocc_pl.evaluation.prediction import OccupancyPrediction
+from queryocc_pl.evaluation.tally import EvalTally, gather_tallies
 from queryocc_pl.metrics.report import PREDICT_REPORT_NAME
-from queryocc_pl.model.lightning_module import EvalTally, OccupancyPrediction, gather_tallies
 
 log = logging.getLogger(__name__)
 

@@ -40,6 +40,8 @@ from lightning.pytorch import Callback, LightningModule, Trainer
 from lightning.pytorch.trainer.states import TrainerFn
 from lightning.pytorch.utilities.data import extract_batch_size
 
+from queryocc_pl.errors import ConfigError
+
 log = logging.getLogger(__name__)
 
 
@@ -63,9 +65,9 @@ class ProgressLog(Callback):
     ) -> None:
         super().__init__()
         if every_n_steps < 0 or every_n_seconds < 0:
-            raise ValueError(
-                f"every_n_steps and every_n_seconds must be >= 0, got {every_n_steps} and "
-                f"{every_n_seconds}"
+            raise ConfigError(
+                "ProgressLog: every_n_steps and every_n_seconds must be >= 0, got "
+                f"{every_n_steps} and {every_n_seconds}"
             )
         self.every_n_steps = int(every_n_steps)
         self.every_n_seconds = float(every_n_seconds)

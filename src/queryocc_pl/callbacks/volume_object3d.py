@@ -26,6 +26,7 @@ from lightning.pytorch.loggers import WandbLogger
 
 from queryocc_pl.callbacks.pictures import predict_first_sample
 from queryocc_pl.classes import OCC3D_CLASS_NAMES, OCC3D_FREE_ID
+from queryocc_pl.errors import ConfigError
 from queryocc_pl.geometry.voxel_grid import OCC3D_GRID
 from queryocc_pl.viz.palette import OCC3D_PALETTE
 from queryocc_pl.viz.rig_view import ego_box_corners
@@ -80,7 +81,7 @@ class VolumeObject3D(Callback):
     def __init__(self, max_points: int = DEFAULT_MAX_POINTS, every_n_validations: int = 1) -> None:
         super().__init__()
         if max_points < 1 or every_n_validations < 1:
-            raise ValueError(
+            raise ConfigError(
                 "VolumeObject3D: max_points and every_n_validations must be >= 1, got "
                 f"{max_points} and {every_n_validations}"
             )

@@ -4,7 +4,6 @@ hyper-parameters that replace the config's, and a checkpoint whose tensors do no
 
 from __future__ import annotations
 
-import re
 import zipfile
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -16,10 +15,6 @@ from queryocc_pl.errors import CheckpointError
 
 #: how many differing settings a mismatch message lists
 MAX_LISTED: Final[int] = 8
-_SIZE_MISMATCH: Final[re.Pattern[str]] = re.compile(
-    r"size mismatch for ([\w.]+): copying a param with shape torch\.Size\((\[[^\]]*\])\) from "
-    r"checkpoint, the shape in current model is torch\.Size\((\[[^\]]*\])\)"
-)
 
 
 def read_checkpoint(path: Path) -> dict[str, Any]:
@@ -86,11 +81,25 @@ def override_lines(given_model: Any, merged_model: Any) -> list[str]:
     ]
 
 
-def size_mismatch_message(error: str, path: Path, hparams: Any, init_args: Any) -> str | None:
-    """One message for ``load_state_dict``'s size-mismatch error: the settings in which the
-    checkpoint's hyper-parameters and the configured model differ, the count of tensors that do
-    not fit and the first one; None when ``error`` is no size mismatch."""
-    mismatches = _SIZE_MISMATCH.findall(error)
+def size_mismatch_message(
+    checkpoint_state: Mapping[str, Any],
+    model_state: Mapping[str, Any],
+    path: Path,
+    hparams: Any,
+    init_args: Any,
+) -> str | None:
+    """One message for a checkpoint whose tensors do not fit the model (instead of
+    ``load_state_dict``'s line per tensor): the settings in which the checkpoint's
+    hyper-parameters and the configured model differ, the count of tensors that do not fit and
+    the first one (in the model's order); None when every shared tensor fits."""
+    mismatches = [
+        (name, list(checkpoint_state[name].shape), list(value.shape))
+        for name, value in model_state.items()
+        if name in checkpoint_state
+        and hasattr(checkpoint_state[name], "shape")
+        and hasattr(value, "shape")
+        and tuple(checkpoint_state[name].shape) != tuple(value.shape)
+    ]
     if not mismatches:
         return None
     settings = [

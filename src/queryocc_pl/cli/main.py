@@ -10,7 +10,11 @@ of the project — or of a user's package — can be chosen from YAML alone::
 With ``--ckpt_path``, LightningCLI 2.6 replaces the model's configuration by the hyper-parameters
 saved in the checkpoint, command line included. Here ``--model.<key>`` arguments given on the
 command line are applied again afterwards, so that evaluation settings can be changed at test
-time (``test --ckpt_path C --model.init_args.occ_threshold 0.6``).
+time (``test --ckpt_path C --model.init_args.occ_threshold 0.6``). The class uses LightningCLI's
+public hooks only (``parse_arguments``, ``before_instantiate_classes``, ``instantiate_classes``,
+``before_<subcommand>``); it relies on LightningCLI merging the checkpoint's hyper-parameters
+between the first two, which the CLI tests check (the replaced settings are printed, the command
+line's value wins).
 
 ``--ckpt_path last`` means the newest ``last*.ckpt`` of any run in the config's output folder
 (:mod:`queryocc_pl.cli.run_folders`); ``fit`` then continues that run: same logger version, and
@@ -43,6 +47,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from jsonargparse import Namespace
 from lightning.pytorch import LightningDataModule, LightningModule
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 
@@ -78,26 +83,31 @@ class QueryOccCLI(LightningCLI):
     """LightningCLI with the project's defaults (subclass mode for model and data)."""
 
     def parse_arguments(self, parser: LightningArgumentParser, args: Any) -> None:
-        self._command_line = list(sys.argv[1:]) if args is None else args
-        if isinstance(self._command_line, list):
-            check_config_files(self._command_line)
+        """Parse, then resolve ``--ckpt_path last|best`` to a file, before LightningCLI reads the
+        checkpoint's hyper-parameters into the config; the parsed model config is kept so that
+        :meth:`before_instantiate_classes` can apply the command line's ``--model.*`` again."""
+        command_line = list(sys.argv[1:]) if args is None else args
+        if isinstance(command_line, list):
+            check_config_files(command_line)
         super().parse_arguments(parser, args)
-
-    def _parse_ckpt_path(self) -> None:
-        """``last`` resolved over the config's runs, then the checkpoint's hyper-parameters
-        (Lightning), then the command line's ``--model.*``."""
+        self.override_keys = (
+            model_override_keys(command_line) if isinstance(command_line, list) else []
+        )
+        self.config_before_checkpoint = None
         subcommand = self.config.get("subcommand")
         if subcommand:
             self._resolve_ckpt_path(subcommand)
-        command_line = getattr(self, "_command_line", None)
-        keys = model_override_keys(command_line) if isinstance(command_line, list) else []
-        if not subcommand or not self.config[subcommand].get("ckpt_path"):
-            super()._parse_ckpt_path()
+            if self.config[subcommand].get("ckpt_path"):
+                self.config_before_checkpoint = self.config[subcommand].clone()
+
+    def _apply_command_line_over_checkpoint(self, subcommand: str) -> None:
+        """``--model.*`` of the command line wins over the checkpoint's hyper-parameters, and the
+        settings the checkpoint replaced are printed."""
+        given = self.config_before_checkpoint
+        if given is None:
             return
-        given = self.config[subcommand].clone()  # parsed from the files and the command line
-        super()._parse_ckpt_path()
         merged = self.config[subcommand]
-        for key in keys:
+        for key in self.override_keys:
             # `--model.occ_threshold` is shorthand for `--model.init_args.occ_threshold`
             candidates = [key, key.replace("model.", "model.init_args.", 1)]
             found = next((k for k in candidates if k in given), None)
@@ -163,31 +173,48 @@ class QueryOccCLI(LightningCLI):
             _say(f"{subcommand}: checkpoint {path} (step {step})")
 
     def before_instantiate_classes(self) -> None:
-        """The strides and (without a checkpoint) the backbone weights are checked before any
-        model or data is built."""
+        """After LightningCLI merged the checkpoint's hyper-parameters: the command line's
+        ``--model.*`` again; then the strides and (without a checkpoint) the backbone weights are
+        checked before any model or data is built."""
         subcommand = self.config.get("subcommand")
         if not subcommand:
             return
+        self._apply_command_line_over_checkpoint(subcommand)
         config = self.config[subcommand]
         check_strides(config.get("model"), config.get("data"))
         if not config.get("ckpt_path"):
             _check_weights(config.get("model"), subcommand)
 
-    def _run_subcommand(self, subcommand: str) -> None:
-        """A checkpoint whose tensors do not fit the model: one message in config keys."""
-        try:
-            super()._run_subcommand(subcommand)
-        except RuntimeError as err:
-            ckpt_path = self.config[subcommand].get("ckpt_path")
-            if not ckpt_path or "size mismatch for" not in str(err):
-                raise
-            hparams = read_checkpoint(Path(ckpt_path)).get("hyper_parameters")
-            model = self.config[subcommand].get("model")
-            init_args = model.get("init_args") if hasattr(model, "get") else None
-            message = size_mismatch_message(str(err), Path(ckpt_path), hparams, init_args)
-            if message is None:
-                raise
-            raise CheckpointError(message) from err
+    def before_fit(self) -> None:
+        self._check_checkpoint_fits("fit")
+
+    def before_validate(self) -> None:
+        self._check_checkpoint_fits("validate")
+
+    def before_test(self) -> None:
+        self._check_checkpoint_fits("test")
+
+    def before_predict(self) -> None:
+        self._check_checkpoint_fits("predict")
+
+    def _check_checkpoint_fits(self, subcommand: str) -> None:
+        """A checkpoint whose tensors do not fit the built model: one message in config keys
+        (instead of ``load_state_dict``'s line per tensor)."""
+        ckpt_path = self.config[subcommand].get("ckpt_path")
+        if not ckpt_path:
+            return
+        checkpoint = read_checkpoint(Path(ckpt_path))
+        model = self.config[subcommand].get("model")
+        init_args = model.get("init_args") if isinstance(model, Namespace) else None
+        message = size_mismatch_message(
+            checkpoint["state_dict"],
+            self.model.state_dict(),
+            Path(ckpt_path),
+            checkpoint.get("hyper_parameters"),
+            init_args,
+        )
+        if message is not None:
+            raise CheckpointError(message)
 
     def instantiate_classes(self) -> None:
         """With a checkpoint, backbones skip their pretrained weights (the checkpoint has them)."""
@@ -226,16 +253,12 @@ def _set_logger_version(trainer: Any, key: str, version: str) -> None:
             class_path = f"{TensorBoardLogger.__module__}.TensorBoardLogger"
         except ImportError:
             class_path = f"{CSVLogger.__module__}.CSVLogger"
-        from jsonargparse import Namespace
-
         root = trainer.get("default_root_dir") or "."
         trainer["logger"] = Namespace(
             class_path=class_path, init_args=Namespace(save_dir=root, version=version)
         )
         return
     if not hasattr(logger, "init_args") or logger.init_args is None:
-        from jsonargparse import Namespace
-
         logger.init_args = Namespace()
     logger.init_args[key] = version
 

@@ -4,7 +4,7 @@ LightningCLI's ``SaveConfigCallback`` writes into ``trainer.log_dir``: a CSV or 
 ``version_N`` folder, but under a ``WandbLogger`` the ``save_dir`` that every run shares, so a
 second run overwrote the first one's config (``overwrite=True``) or refused to start (``False``).
 :class:`RunConfigCallback` writes into the run's own folder instead
-(:func:`~queryocc_pl.model.lightning_module.run_report_dir`: ``<save_dir>/<project>/<run id>``
+(:func:`~queryocc_pl.evaluation.run_dir.run_report_dir`: ``<save_dir>/<project>/<run id>``
 under wandb, the folder of its checkpoints and ``test_metrics.json``). A folder that already
 holds a different ``config.yaml`` (a resumed run given other settings, or a logger version
 given twice) keeps it: this run's goes to ``config.1.yaml``, ``config.2.yaml``, ...
@@ -19,7 +19,7 @@ from lightning.pytorch import LightningModule, Trainer
 from lightning.pytorch.cli import SaveConfigCallback
 
 from queryocc_pl.atomic_io import atomic_write_text
-from queryocc_pl.model.lightning_module import run_report_dir
+from queryocc_pl.evaluation.run_dir import run_report_dir
 
 log = logging.getLogger(__name__)
 

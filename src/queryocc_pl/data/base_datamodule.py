@@ -23,7 +23,8 @@ from torch.utils.data import DataLoader, Dataset
 
 from queryocc_pl.data.batch import collate_samples
 from queryocc_pl.data.sampling import EpochIndexSampler, ResumableDataLoader, ResumableSampler
-from queryocc_pl.supervision.builder import SupervisionConfig
+from queryocc_pl.errors import ConfigError
+from queryocc_pl.supervision.config import SupervisionConfig
 
 # the sets each Lightning stage needs (``None``: every set)
 STAGE_SETS: dict[str | None, tuple[str, ...]] = {
@@ -44,7 +45,7 @@ def spread_items(n_keyframes: int, limit: int | None) -> list[int] | None:
     if limit is None:
         return None
     if limit < 1:
-        raise ValueError(f"max_*_samples must be >= 1 or null, got {limit}")
+        raise ConfigError(f"max_*_samples must be >= 1 or null, got {limit}")
     if limit >= n_keyframes:
         return list(range(n_keyframes))
     return [i * n_keyframes // limit for i in range(limit)]
@@ -88,7 +89,7 @@ class QueryOccDataModule(LightningDataModule):
     ) -> None:
         super().__init__()
         if batch_size < 1 or eval_batch_size < 1 or num_workers < 0:
-            raise ValueError("batch_size and eval_batch_size must be >= 1 and num_workers >= 0")
+            raise ConfigError("batch_size and eval_batch_size must be >= 1 and num_workers >= 0")
         self.batch_size, self.eval_batch_size = batch_size, eval_batch_size
         self.num_workers = num_workers
         self.persistent_workers = persistent_workers
@@ -146,7 +147,7 @@ class QueryOccDataModule(LightningDataModule):
         if not train and len(dataset) < world_size:  # type: ignore[arg-type]
             # a rank without a batch would skip the loop and leave the others waiting in the
             # metrics' all-gather: fail on every rank alike instead of hanging
-            raise ValueError(
+            raise ConfigError(
                 f"{type(self).__name__}: the {stage} set has {len(dataset)} sample(s) for "  # type: ignore[arg-type]
                 f"{world_size} processes; every rank needs at least one under DDP: evaluate "
                 "more samples (e.g. data.init_args.max_val_samples) or on fewer devices"

@@ -1,96 +1,81 @@
 """The unified batch: the contract between every datamodule and the model.
 
-Its keys as a table for readers: ``docs/architecture.md``, "The unified batch"; the specification
-below (``_SAMPLE_SPEC``) is the contract itself.
+Its keys are declared once, in :data:`queryocc_pl.data.batch_fields.FIELDS` (dtype, symbolic
+shape, optional, group, collate rule, meaning; the table in ``docs/architecture.md``, "The
+unified batch", is generated from it). This module turns the table into the two dataclasses,
+their validation and the collate:
 
-A datamodule's ``Dataset`` returns one :class:`QueryOccSample` per item; :func:`collate_samples`
-pads cameras (recording real ones in ``camera_mask``) and stacks the fixed-size query tensors into
-a :class:`QueryOccBatch`. Both validate shapes and dtypes on construction and raise a
-``ValueError`` that names the offending key, so a bad loader fails at its source, not deep inside
-the model.
+* :class:`QueryOccSample` and :class:`QueryOccBatch` are ordinary frozen dataclasses whose fields
+  come from a base made by :func:`dataclasses.make_dataclass` from the table, so a new key is one
+  row, not an edit of each class; the class statements keep the checks, properties and methods,
+  a module-level name (picklable for DataLoader workers) and the suite's jaxtyping hook.
+* Both validate shapes and dtypes on construction and raise a ``ValueError`` that names the
+  offending key, so a bad loader fails at its source, not deep inside the model.
+* A datamodule's ``Dataset`` returns one :class:`QueryOccSample` per item; :func:`collate_samples`
+  combines each key by its row's rule: cameras padded to the batch's largest rig (real ones in
+  ``camera_mask``), fixed-size tensors stacked (zeros and a false mask where an optional
+  distillation target is absent from a sample), per-sample sizes kept as lists.
 
 Unreadable samples in evaluation (``on_bad_sample: skip``): an evaluation set returns a
 :class:`BadSample` marker instead of substituting another sample (which would count that one
 twice in the metrics); :func:`collate_samples` drops the markers and lists their tokens in the
 batch's ``bad_tokens``, and a batch of markers only becomes a :class:`SkippedBatch`, which the
 evaluation steps record and otherwise ignore.
-
-Dimension names: ``b`` batch, ``n`` cameras, ``h w`` image pixels, ``hf wf`` feature-stride
-pixels, ``q`` queries, ``d`` VFM feature width, ``k`` RayIoU origins, ``x y z`` Occ3D voxels,
-``lp`` the keyframe's lidar points of the lidar-segmentation evaluation.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass, field, fields, replace
-from typing import Any
+from dataclasses import dataclass, fields, make_dataclass, replace
+from typing import Any, Final
 
 import torch
 from torch import Tensor
 
+from queryocc_pl.data.batch_fields import (
+    FIELDS,
+    SIZE_NOUNS,
+    BatchField,
+    Collate,
+    attributes_doc,
+    dataclass_fields,
+)
 from queryocc_pl.data.camera_rig import CameraRig
 
-# key -> (dtype, symbolic shape) of one sample; ``None`` entries of the shape are free.
-_SAMPLE_SPEC: dict[str, tuple[torch.dtype, tuple[str, ...]]] = {
-    "images": (torch.float32, ("n", "3", "h", "w")),
-    "intrinsics": (torch.float32, ("n", "3", "3")),
-    "ego_SE3_cam": (torch.float32, ("n", "4", "4")),
-    "cam_time_s": (torch.float32, ("n",)),
-    "queries": (torch.float32, ("q", "4")),
-    "occ": (torch.float32, ("q",)),
-    "sem": (torch.int64, ("q",)),
-    "depth": (torch.float32, ("n", "hf", "wf")),
-    "vfm": (torch.float32, ("q", "d")),
-    "vfm_mask": (torch.bool, ("q",)),
-    "occ3d_semantics": (torch.uint8, ("200", "200", "16")),
-    "mask_camera": (torch.bool, ("200", "200", "16")),
-    "ray_origins": (torch.float64, ("k", "3")),  # float64 as SparseOcc, for ray-exact RayIoU
-    "render_rays": (torch.float32, ("rend", "8")),
-    "render_sem": (torch.int64, ("rend",)),
-    "render_vfm": (torch.float32, ("rend", "d")),
-    "render_vfm_mask": (torch.bool, ("rend",)),
-    "lidarseg_points": (torch.float32, ("lp", "3")),
-    "lidarseg_labels": (torch.int64, ("lp", "2")),  # ground truth, pseudo-labels
+_SAMPLE_ROWS: Final = tuple(row for row in FIELDS if row.in_sample)
+_TENSOR_ROWS: Final = tuple(row for row in _SAMPLE_ROWS if row.is_tensor)
+_STR_ROWS: Final = tuple(row for row in _SAMPLE_ROWS if not row.is_tensor)
+#: group -> its keys, in table order
+_GROUPS: Final = {
+    group: tuple(row.name for row in FIELDS if row.group == group)
+    for group in dict.fromkeys(row.group for row in FIELDS if row.group is not None)
 }
-_LIDARSEG_KEYS = ("lidarseg_points", "lidarseg_labels")
-_RENDER_KEYS = ("render_rays", "render_sem")
-_OPTIONAL_KEYS = (
-    "vfm",
-    *_RENDER_KEYS,
-    "render_vfm",
-    "render_vfm_mask",
-    "vfm_mask",
-    "occ3d_semantics",
-    "mask_camera",
-    "ray_origins",
-    *_LIDARSEG_KEYS,
-)
-_EVAL_KEYS = ("occ3d_semantics", "mask_camera", "ray_origins", *_LIDARSEG_KEYS)
-#: keys whose size differs per sample: a batch holds them as lists of per-sample tensors
-_LIST_KEYS = ("ray_origins", *_LIDARSEG_KEYS)
+#: groups whose "given together" message joins the keys with "and" (the wording the
+#: distillation pair has always had; users and tests match on these messages)
+_AND_JOINED_GROUPS: Final = frozenset({"vfm"})
 
 
-def _present_keys(record: Any) -> Iterator[tuple[str, Any]]:
-    """The contract keys ``record`` (a sample or a batch) holds, in contract order; a missing
+def _present(record: Any) -> Iterator[tuple[BatchField, Any]]:
+    """The tensor rows ``record`` (a sample or a batch) holds, in table order; a missing
     required key raises."""
-    for key in _SAMPLE_SPEC:
-        value = getattr(record, key)
+    for row in _TENSOR_ROWS:
+        value = getattr(record, row.name)
         if value is None:
-            if key not in _OPTIONAL_KEYS:
-                raise ValueError(f"batch key {key!r} is required but missing")
+            if not row.optional:
+                raise ValueError(f"batch key {row.name!r} is required but missing")
             continue
-        yield key, value
+        yield row, value
 
 
-def _check(key: str, value: Tensor, sizes: dict[str, int], leading: tuple[str, ...] = ()) -> None:
-    """Check one tensor against the spec, binding symbolic sizes in ``sizes`` as it goes."""
-    dtype, shape = _SAMPLE_SPEC[key]
-    shape = leading + shape
+def _check(
+    row: BatchField, value: Tensor, sizes: dict[str, int], leading: tuple[str, ...] = ()
+) -> None:
+    """Check one tensor against its row, binding symbolic sizes in ``sizes`` as it goes."""
+    key, shape = row.name, leading + row.shape
     if not isinstance(value, Tensor):
         raise ValueError(f"batch key {key!r}: expected a torch.Tensor, got {type(value).__name__}")
-    if value.dtype != dtype:
-        raise ValueError(f"batch key {key!r}: expected dtype {dtype}, got {value.dtype}")
+    if value.dtype != row.dtype:
+        raise ValueError(f"batch key {key!r}: expected dtype {row.dtype}, got {value.dtype}")
     if value.ndim != len(shape):
         raise ValueError(
             f"batch key {key!r}: expected {len(shape)} dims ({', '.join(shape)}), got shape "
@@ -109,11 +94,13 @@ def _check(key: str, value: Tensor, sizes: dict[str, int], leading: tuple[str, .
             )
 
 
-def _check_together(record: Any, keys: tuple[str, ...]) -> None:
-    """``keys`` are all present or all absent in ``record``."""
-    present = [getattr(record, key) is not None for key in keys]
-    if any(present) and not all(present):
-        raise ValueError(f"batch keys {', '.join(map(repr, keys))} must be given together")
+def _check_groups(record: Any) -> None:
+    """The keys of each group are all present or all absent in ``record``."""
+    for group, keys in _GROUPS.items():
+        present = [getattr(record, key) is not None for key in keys]
+        if any(present) and not all(present):
+            names = (" and " if group in _AND_JOINED_GROUPS else ", ").join(map(repr, keys))
+            raise ValueError(f"batch keys {names} must be given together")
 
 
 def _map_tensors(obj: Any, fn: Any) -> Any:
@@ -128,74 +115,31 @@ def _map_tensors(obj: Any, fn: Any) -> Any:
     return replace(obj, **changes)
 
 
+# the fields of the two classes below (``namespace`` names this module as theirs, so they pickle)
+_SampleFields = make_dataclass(
+    "_SampleFields", dataclass_fields(batch=False), namespace={"__module__": __name__}, frozen=True
+)
+_BatchFields = make_dataclass(
+    "_BatchFields", dataclass_fields(batch=True), namespace={"__module__": __name__}, frozen=True
+)
+
+
 @dataclass(frozen=True)
-class QueryOccSample:
-    """One training or evaluation sample, all geometry in the ego frame at t0.
-
-    Attributes:
-        images: ``(n, 3, h, w)`` normalised images.
-        intrinsics: ``(n, 3, 3)`` pinhole intrinsics of the resized/cropped images, px.
-        ego_SE3_cam: ``(n, 4, 4)`` camera -> ego(t0).
-        cam_time_s: ``(n,)`` capture time minus t0.
-        queries: ``(q, 4)`` x, y, z in metres (ego t0) and t in seconds.
-        occ: ``(q,)`` 1 occupied, 0 free.
-        sem: ``(q,)`` trained class id 0..14, -1 where unknown or free.
-        depth: ``(n, hf, wf)`` depth target at the feature stride in metres, 0 = none.
-        dataset, token: provenance.
-        vfm, vfm_mask: ``(q, d)`` and ``(q,)`` distillation target and where it is valid.
-        occ3d_semantics, mask_camera: ``(200, 200, 16)`` Occ3D GT (eval only).
-        ray_origins: ``(k, 3)`` RayIoU origins in metres, ego t0 (eval only).
-        render_rays, render_sem: ``(r, 8)`` camera rays of the rendering supervision (origin xyz
-            m, unit direction xyz, time s, depth target m along the ray; 0 = none) and their
-            ``(r,)`` trained id (-1 none), :mod:`queryocc_pl.supervision.render_rays`.
-        render_vfm, render_vfm_mask: ``(r, d)`` and ``(r,)`` their VFM target and where valid.
-        lidarseg_points, lidarseg_labels: the lidar-segmentation evaluation (``lidarseg: true``
-            in the nuScenes datamodule): every point of the keyframe's LIDAR_TOP sweep in file
-            order, ``(lp, 3)`` metres in ego t0 (a non-finite point is 0, 0, 0 and not
-            evaluated), and ``(lp, 2)`` int64 trained ids: its nuScenes-lidarseg label (column 0)
-            and the pseudo-labels' id for it (column 1: projection into the keyframe's semantic
-            maps, as the lidar source labels points); -1 = not evaluated / none.
+class QueryOccSample(_SampleFields):  # type: ignore[misc, valid-type]
+    """One training or evaluation sample, all geometry in the ego frame at t0; its keys are the
+    rows of :data:`~queryocc_pl.data.batch_fields.FIELDS` that a sample holds.
     """
-
-    images: Tensor
-    intrinsics: Tensor
-    ego_SE3_cam: Tensor
-    cam_time_s: Tensor
-    queries: Tensor
-    occ: Tensor
-    sem: Tensor
-    depth: Tensor
-    dataset: str
-    token: str
-    # distillation targets
-    vfm: Tensor | None = None
-    vfm_mask: Tensor | None = None
-    # evaluation: Occ3D mIoU and RayIoU
-    occ3d_semantics: Tensor | None = None
-    mask_camera: Tensor | None = None
-    ray_origins: Tensor | None = None
-    # rendering supervision
-    render_rays: Tensor | None = None
-    render_sem: Tensor | None = None
-    render_vfm: Tensor | None = None
-    render_vfm_mask: Tensor | None = None
-    # evaluation: lidar segmentation
-    lidarseg_points: Tensor | None = None
-    lidarseg_labels: Tensor | None = None
 
     def __post_init__(self) -> None:
         sizes: dict[str, int] = {}
-        for key, value in _present_keys(self):
-            _check(key, value, sizes)
-        if (self.vfm is None) != (self.vfm_mask is None):
-            raise ValueError("batch keys 'vfm' and 'vfm_mask' must be given together")
-        _check_together(self, _LIDARSEG_KEYS)
-        _check_together(self, _RENDER_KEYS)
-        _check_together(self, ("render_vfm", "render_vfm_mask"))
-        for key in ("dataset", "token"):
-            if not isinstance(getattr(self, key), str):
+        for row, value in _present(self):
+            _check(row, value, sizes)
+        _check_groups(self)
+        for row in _STR_ROWS:
+            value = getattr(self, row.name)
+            if not isinstance(value, str):
                 raise ValueError(
-                    f"batch key {key!r}: expected str, got {type(getattr(self, key)).__name__}"
+                    f"batch key {row.name!r}: expected str, got {type(value).__name__}"
                 )
 
     @property
@@ -207,8 +151,9 @@ class QueryOccSample:
 
 
 @dataclass(frozen=True)
-class QueryOccBatch:
-    """A collated batch: the fields of :class:`QueryOccSample` with a leading ``b`` dimension.
+class QueryOccBatch(_BatchFields):  # type: ignore[misc, valid-type]
+    """A collated batch: the keys of :class:`QueryOccSample` with a leading ``b`` dimension,
+    combined by their rows' collate rules (:data:`~queryocc_pl.data.batch_fields.FIELDS`).
 
     Cameras are padded to the batch's largest rig; ``camera_mask`` ``(b, n)`` marks real ones
     (padded cameras have zero images, identity extrinsics and intrinsics, zero depth targets).
@@ -218,51 +163,21 @@ class QueryOccBatch:
     (evaluation with ``on_bad_sample: skip``; they are not among the ``b`` samples).
     """
 
-    # per camera, padded to the batch's largest rig: the network input (QueryOccBatch.cameras)
-    # and the depth targets
-    images: Tensor
-    camera_mask: Tensor
-    intrinsics: Tensor
-    ego_SE3_cam: Tensor
-    cam_time_s: Tensor
-    depth: Tensor
-    # per query, stacked (every sample has the same query count)
-    queries: Tensor
-    occ: Tensor
-    sem: Tensor
-    # provenance, one entry per sample
-    dataset: list[str]
-    token: list[str]
-    vfm: Tensor | None = None
-    vfm_mask: Tensor | None = None
-    occ3d_semantics: Tensor | None = None
-    mask_camera: Tensor | None = None
-    ray_origins: list[Tensor] | None = None
-    render_rays: Tensor | None = None
-    render_sem: Tensor | None = None
-    render_vfm: Tensor | None = None
-    render_vfm_mask: Tensor | None = None
-    lidarseg_points: list[Tensor] | None = None
-    lidarseg_labels: list[Tensor] | None = None
-    bad_tokens: list[str] = field(default_factory=list)
-
     def __post_init__(self) -> None:
         sizes: dict[str, int] = {}
         per_sample: list[dict[str, int]] = []
-        for key, value in _present_keys(self):
-            if key in _LIST_KEYS:
+        for row, value in _present(self):
+            if row.collate is Collate.LIST:
                 if not isinstance(value, list) or len(value) != sizes["b"]:
                     raise ValueError(
-                        f"batch key {key!r}: expected a list with one tensor per sample"
+                        f"batch key {row.name!r}: expected a list with one tensor per sample"
                     )
                 per_sample = per_sample or [{} for _ in value]
                 for tensor, sample_sizes in zip(value, per_sample, strict=True):
-                    _check(key, tensor, sample_sizes)
+                    _check(row, tensor, sample_sizes)
                 continue
-            _check(key, value, sizes, leading=("b",))
-        _check_together(self, _LIDARSEG_KEYS)
-        _check_together(self, _RENDER_KEYS)
-        _check_together(self, ("render_vfm", "render_vfm_mask"))
+            _check(row, value, sizes, leading=("b",))
+        _check_groups(self)
         if self.camera_mask.dtype != torch.bool or tuple(self.camera_mask.shape) != (
             sizes["b"],
             sizes["n"],
@@ -271,9 +186,9 @@ class QueryOccBatch:
                 f"batch key 'camera_mask': expected bool (b, n) = ({sizes['b']}, {sizes['n']}), got "
                 f"{self.camera_mask.dtype} {tuple(self.camera_mask.shape)}"
             )
-        for key in ("dataset", "token"):
-            if len(getattr(self, key)) != sizes["b"]:
-                raise ValueError(f"batch key {key!r}: expected {sizes['b']} entries")
+        for row in _STR_ROWS:
+            if len(getattr(self, row.name)) != sizes["b"]:
+                raise ValueError(f"batch key {row.name!r}: expected {sizes['b']} entries")
 
     @property
     def batch_size(self) -> int:
@@ -297,6 +212,10 @@ class QueryOccBatch:
     def pin_memory(self) -> QueryOccBatch:
         """Page-lock every tensor; called by ``DataLoader(pin_memory=True)``."""
         return _map_tensors(self, lambda t: t.pin_memory())
+
+
+QueryOccSample.__doc__ = f"{QueryOccSample.__doc__}{attributes_doc(batch=False)}"
+QueryOccBatch.__doc__ = f"{QueryOccBatch.__doc__}{attributes_doc(batch=True)}"
 
 
 @dataclass(frozen=True)
@@ -360,14 +279,16 @@ def _pad_cameras(values: list[Tensor], n_max: int, fill: Tensor | float) -> Tens
 def collate_samples(
     items: Sequence[QueryOccSample | BadSample],
 ) -> QueryOccBatch | SkippedBatch:
-    """Collate samples of possibly different camera rigs into one :class:`QueryOccBatch`.
+    """Collate samples of possibly different camera rigs into one :class:`QueryOccBatch`, each
+    key by its row's :class:`~queryocc_pl.data.batch_fields.Collate` rule.
 
     :class:`BadSample` markers are dropped and their tokens listed in ``bad_tokens``; when every
     item is one, the result is a :class:`SkippedBatch`.
 
     Raises:
-        ValueError: on an empty list, differing image sizes or query counts (named by key), or
-            evaluation targets present in some samples only.
+        ValueError: on an empty list, differing image sizes, query or ray counts or feature
+            widths (named by key), or evaluation or rendering targets present in some samples
+            only.
     """
     if not items:
         raise ValueError("collate_samples: empty list of samples")
@@ -376,104 +297,54 @@ def collate_samples(
     bad_tokens = [s.token for s in bad]
     if not samples:
         return SkippedBatch(dataset=[s.dataset for s in bad], bad_tokens=bad_tokens)
-    for key in ("images", "depth"):
-        shapes = {tuple(s.__getattribute__(key).shape[1:]) for s in samples}
-        if len(shapes) > 1:
-            raise ValueError(
-                f"batch key {key!r}: samples have different per-camera shapes {sorted(shapes)}; "
-                "configure the datamodules to one input size"
-            )
-    for key in ("queries", "occ", "sem"):
-        counts = {s.__getattribute__(key).shape[0] for s in samples}
-        if len(counts) > 1:
-            raise ValueError(
-                f"batch key {key!r}: samples have different query counts {sorted(counts)}"
-            )
     n_max = max(s.num_cameras for s in samples)
-    eye4 = torch.eye(4)
-    eye3 = torch.eye(3)
+    collated: dict[str, Any] = {}
+    for row in _SAMPLE_ROWS:
+        value = _collate_key(row, [getattr(s, row.name) for s in samples], n_max)
+        if value is not None:
+            collated[row.name] = value
     camera_mask = torch.zeros(len(samples), n_max, dtype=torch.bool)
     for i, s in enumerate(samples):
         camera_mask[i, : s.num_cameras] = True
+    return QueryOccBatch(**collated, camera_mask=camera_mask, bad_tokens=bad_tokens)
 
-    vfm = vfm_mask = None
-    if any(s.vfm is not None for s in samples):
-        widths = {s.vfm.shape[1] for s in samples if s.vfm is not None}
-        if len(widths) > 1:
+
+def _collate_key(row: BatchField, values: list[Any], n_max: int) -> Tensor | list[Any] | None:
+    """One key of the batch from the samples' ``values`` (``None`` where every sample lacks
+    it); a required key is in every sample (the samples checked that)."""
+    present = [value for value in values if value is not None]
+    if not present:
+        return None
+    if row.collate is not Collate.STACK_OR_ZERO and len(present) < len(values):
+        raise ValueError(
+            f"batch key {row.name!r}: present in some samples of the batch but not all"
+        )
+    if row.collate is Collate.LIST:
+        return values
+    _check_same_sizes(row, present)
+    if row.collate is Collate.PAD_CAMERAS:
+        fill = torch.eye(int(row.shape[-1])) if row.fill == "identity" else row.fill
+        return _pad_cameras(values, n_max, fill)
+    if row.collate is Collate.STACK_OR_ZERO:
+        zeros = torch.zeros(present[0].shape, dtype=row.dtype)  # type: ignore[arg-type]
+        values = [zeros if value is None else value for value in values]
+    return torch.stack(values)
+
+
+def _check_same_sizes(row: BatchField, values: list[Tensor]) -> None:
+    """The samples' ``values`` of one key can be stacked (cameras: after padding)."""
+    if row.collate is Collate.PAD_CAMERAS:
+        shapes = {tuple(value.shape[1:]) for value in values}
+        if len(shapes) > 1:
             raise ValueError(
-                f"batch key 'vfm': samples have different feature widths {sorted(widths)}"
+                f"batch key {row.name!r}: samples have different per-camera shapes "
+                f"{sorted(shapes)}; configure the datamodules to one input size"
             )
-        (width,) = widths
-        q = samples[0].queries.shape[0]
-        vfm = torch.stack([s.vfm if s.vfm is not None else torch.zeros(q, width) for s in samples])
-        vfm_mask = torch.stack(
-            [
-                s.vfm_mask if s.vfm_mask is not None else torch.zeros(q, dtype=torch.bool)
-                for s in samples
-            ]
-        )
-
-    render_fields = _collate_render_rays(samples)
-    eval_fields: dict[str, Any] = {}
-    for key in _EVAL_KEYS:
-        present = [getattr(s, key) is not None for s in samples]
-        if any(present) and not all(present):
-            raise ValueError(f"batch key {key!r}: present in some samples of the batch but not all")
-        if all(present):
-            values = [getattr(s, key) for s in samples]
-            eval_fields[key] = values if key in _LIST_KEYS else torch.stack(values)
-
-    return QueryOccBatch(
-        images=_pad_cameras([s.images for s in samples], n_max, 0.0),
-        camera_mask=camera_mask,
-        intrinsics=_pad_cameras([s.intrinsics for s in samples], n_max, eye3),
-        ego_SE3_cam=_pad_cameras([s.ego_SE3_cam for s in samples], n_max, eye4),
-        cam_time_s=_pad_cameras([s.cam_time_s for s in samples], n_max, 0.0),
-        queries=torch.stack([s.queries for s in samples]),
-        occ=torch.stack([s.occ for s in samples]),
-        sem=torch.stack([s.sem for s in samples]),
-        depth=_pad_cameras([s.depth for s in samples], n_max, 0.0),
-        dataset=[s.dataset for s in samples],
-        token=[s.token for s in samples],
-        vfm=vfm,
-        vfm_mask=vfm_mask,
-        bad_tokens=bad_tokens,
-        **render_fields,
-        **eval_fields,
-    )
-
-
-def _collate_render_rays(samples: list[QueryOccSample]) -> dict[str, Tensor]:
-    """The stacked ``render_*`` keys (all samples or none; a sample without VFM targets gets
-    zeros and a false mask)."""
-    present = [s.render_rays is not None for s in samples]
-    if not any(present):
-        return {}
-    if not all(present):
-        raise ValueError(
-            "batch key 'render_rays': present in some samples of the batch but not all"
-        )
-    counts = {s.render_rays.shape[0] for s in samples if s.render_rays is not None}
-    if len(counts) > 1:
-        raise ValueError(
-            f"batch key 'render_rays': samples have different ray counts {sorted(counts)}"
-        )
-    fields = {
-        "render_rays": torch.stack([s.render_rays for s in samples]),  # type: ignore[misc]
-        "render_sem": torch.stack([s.render_sem for s in samples]),  # type: ignore[misc]
-    }
-    if any(s.render_vfm is not None for s in samples):
-        (r,) = counts
-        (width,) = {s.render_vfm.shape[1] for s in samples if s.render_vfm is not None}
-        fields["render_vfm"] = torch.stack(
-            [s.render_vfm if s.render_vfm is not None else torch.zeros(r, width) for s in samples]
-        )
-        fields["render_vfm_mask"] = torch.stack(
-            [
-                s.render_vfm_mask
-                if s.render_vfm_mask is not None
-                else torch.zeros(r, dtype=torch.bool)
-                for s in samples
-            ]
-        )
-    return fields
+        return
+    for axis, dim in enumerate(row.shape):
+        sizes = {value.shape[axis] for value in values}
+        if len(sizes) > 1:
+            noun = SIZE_NOUNS.get(dim, f"sizes of {dim!r}")
+            raise ValueError(
+                f"batch key {row.name!r}: samples have different {noun} {sorted(sizes)}"
+            )

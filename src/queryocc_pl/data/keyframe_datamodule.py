@@ -18,7 +18,7 @@ from queryocc_pl.data.base_datamodule import (
     spread_items,
 )
 from queryocc_pl.data.keyframe_dataset import KeyframeDataset, SampleConfig
-from queryocc_pl.supervision.builder import SupervisionConfig
+from queryocc_pl.supervision.config import SupervisionConfig
 
 
 class KeyframeDataModule(QueryOccDataModule):

@@ -23,16 +23,14 @@ from torch import Tensor
 from torch.utils.data import Dataset
 
 from queryocc_pl.data.batch import BadSample, QueryOccSample
+from queryocc_pl.data.batch_fields import FIELDS
 from queryocc_pl.data.image_transform import ResizeCrop, normalise, read_rgb, reduced_size
 from queryocc_pl.data.sampling import unpack_index
 from queryocc_pl.errors import InputFileMissingError, QueryOccInputError
 from queryocc_pl.pseudolabels.cache import PseudoLabelCache
-from queryocc_pl.supervision.builder import (
-    FrameObservation,
-    SupervisionConfig,
-    SupervisionTargets,
-    build_supervision,
-)
+from queryocc_pl.supervision.builder import SupervisionTargets, build_supervision
+from queryocc_pl.supervision.config import SupervisionConfig
+from queryocc_pl.supervision.frame import FrameObservation
 
 log = logging.getLogger(__name__)
 
@@ -150,17 +148,18 @@ def read_camera_image(path: Path, cam: Any, recorded: str, reduction: int = 1) -
     return image
 
 
-def render_fields(targets: SupervisionTargets) -> dict[str, Tensor | None]:
-    """The ``render_*`` sample keys of ``targets`` (none without render rays)."""
-    if targets.render is None:
-        return {}
-    render = targets.render
-    return {
-        "render_rays": render.rays,
-        "render_sem": render.sem,
-        "render_vfm": render.vfm,
-        "render_vfm_mask": render.vfm_mask,
-    }
+def supervision_fields(targets: SupervisionTargets) -> dict[str, Tensor | None]:
+    """The sample keys the supervision makes: each row of the batch's field table with a
+    ``source`` read from ``targets`` along that attribute path (``None`` where a step of it is,
+    e.g. the ``render_*`` keys without render rays)."""
+    out: dict[str, Tensor | None] = {}
+    for row in FIELDS:
+        if row.source is not None:
+            value: Any = targets
+            for attribute in row.source.split("."):
+                value = None if value is None else getattr(value, attribute)
+            out[row.name] = value
+    return out
 
 
 def sample_seed(seed: int, epoch: int, keyframe: int) -> int:
@@ -402,13 +401,7 @@ class KeyframeDataset(Dataset[QueryOccSample]):
             intrinsics=input_intrinsics,
             ego_SE3_cam=current.ego_SE3_cam,
             cam_time_s=current.cam_time_s.float(),
-            queries=targets.queries,
-            occ=targets.occ,
-            sem=targets.sem,
-            depth=targets.depth,
-            vfm=targets.vfm,
-            vfm_mask=targets.vfm_mask,
-            **render_fields(targets),
+            **supervision_fields(targets),
             dataset=self.dataset_name,
             token=info.token,
             **self._eval_fields(i, current),

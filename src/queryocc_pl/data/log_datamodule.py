@@ -13,7 +13,7 @@ from typing import Any
 from queryocc_pl.data.av2_dataset import LIDAR_SUPERVISION
 from queryocc_pl.data.keyframe_datamodule import KeyframeDataModule, stage_table
 from queryocc_pl.data.nuplan_db import read_log_list
-from queryocc_pl.supervision.builder import SupervisionConfig
+from queryocc_pl.supervision.config import SupervisionConfig
 
 
 class LogDataModule(KeyframeDataModule):

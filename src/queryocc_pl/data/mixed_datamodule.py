@@ -38,6 +38,7 @@ from torch.utils.data import DataLoader
 
 from queryocc_pl.data.base_datamodule import QueryOccDataModule
 from queryocc_pl.data.mixed_sampler import MixedDataset, WeightedMixSampler
+from queryocc_pl.errors import ConfigError
 
 log = logging.getLogger(__name__)
 
@@ -75,37 +76,37 @@ class MixedDataModule(QueryOccDataModule):
     ) -> None:
         super().__init__(**loader)
         if not datasets:
-            raise ValueError("MixedDataModule: 'datasets' is empty; give at least one datamodule")
+            raise ConfigError("MixedDataModule: 'datasets' is empty; give at least one datamodule")
         for i, dm in enumerate(datasets):
             if not isinstance(dm, QueryOccDataModule):
-                raise ValueError(
+                raise ConfigError(
                     f"MixedDataModule: datasets[{i}] is a {type(dm).__name__}, expected a "
                     "QueryOccDataModule"
                 )
         weights = [1.0] * len(datasets) if weights is None else [float(w) for w in weights]
         if len(weights) != len(datasets):
-            raise ValueError(
+            raise ConfigError(
                 f"MixedDataModule: {len(datasets)} datasets but {len(weights)} weights"
             )
         if any(not w >= 0 for w in weights) or sum(weights) <= 0:
-            raise ValueError(f"MixedDataModule: weights must be >= 0 and not all 0, got {weights}")
+            raise ConfigError(f"MixedDataModule: weights must be >= 0 and not all 0, got {weights}")
         if not 0 <= eval_dataset < len(datasets):
-            raise ValueError(
+            raise ConfigError(
                 f"MixedDataModule: eval_dataset={eval_dataset} but there are {len(datasets)} datasets"
             )
         if samples_per_epoch is not None and samples_per_epoch < 1:
-            raise ValueError(
+            raise ConfigError(
                 f"MixedDataModule: samples_per_epoch must be >= 1, got {samples_per_epoch}"
             )
         sizes = {}
         for i, dm in enumerate(datasets):
             size = getattr(dm, "image_size", None)
             if size is None:
-                raise ValueError(f"MixedDataModule: {_describe(dm, i)} has no 'image_size'")
+                raise ConfigError(f"MixedDataModule: {_describe(dm, i)} has no 'image_size'")
             sizes[_describe(dm, i)] = (int(size[0]), int(size[1]))
         if len(set(sizes.values())) > 1:
             listing = ", ".join(f"{k}: {list(v)}" for k, v in sizes.items())
-            raise ValueError(
+            raise ConfigError(
                 "MixedDataModule: all datasets must have the same image_size so that their "
                 f"samples batch together; got {listing}"
             )
@@ -129,7 +130,7 @@ class MixedDataModule(QueryOccDataModule):
                 _describe(dm, i) for i, dm in enumerate(self.datasets) if dm.train_set is None
             ]
             if missing:
-                raise ValueError(f"MixedDataModule: no training samples in {missing}")
+                raise ConfigError(f"MixedDataModule: no training samples in {missing}")
             self.train_set = MixedDataset([dm.train_set for dm in self.datasets])  # type: ignore[misc]
             self.val_set = evaluator.val_set
         if stage == "validate":

@@ -28,7 +28,8 @@ from queryocc_pl.data.image_transform import ResizeCrop
 from queryocc_pl.data.keyframe_dataset import KeyframeDataset, SampleConfig, sensor_to_ego_t0
 from queryocc_pl.data.nuplan_db import NuPlanKeyframe
 from queryocc_pl.errors import InputFileMissingError, QueryOccInputError
-from queryocc_pl.supervision.builder import FrameObservation, SupervisionConfig
+from queryocc_pl.supervision.config import SupervisionConfig
+from queryocc_pl.supervision.frame import FrameObservation
 
 #: PCD ``TYPE`` letter -> numpy kind.
 _PCD_KINDS: Final[dict[str, str]] = {"F": "f", "I": "i", "U": "u"}

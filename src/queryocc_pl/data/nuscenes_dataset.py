@@ -25,7 +25,8 @@ from queryocc_pl.data.nuscenes_index import KeyframeInfo
 from queryocc_pl.errors import InputFileMissingError, QueryOccInputError
 from queryocc_pl.lidarseg_labels import read_lidarseg_bin
 from queryocc_pl.occ3d import load_occ3d_labels, rayiou_origins_from_poses
-from queryocc_pl.supervision.builder import FrameObservation, lidar_cloud
+from queryocc_pl.supervision.frame import FrameObservation
+from queryocc_pl.supervision.lidar_points import lidar_cloud
 
 log = logging.getLogger(__name__)
 
@@ -128,7 +129,7 @@ class NuScenesDataset(KeyframeDataset):
 
     def _lidarseg_fields(self, i: int, current: FrameObservation) -> dict[str, Tensor]:
         """The keyframe sweep's points in ego t0, their lidarseg labels as trained ids, and the
-        pseudo-labels' ids for them (:func:`~queryocc_pl.supervision.builder.lidar_cloud`: the
+        pseudo-labels' ids for them (:func:`~queryocc_pl.supervision.lidar_points.lidar_cloud`: the
         lidar source's projection into the keyframe's semantic maps; -1 without semantics)."""
         info = self.index.keyframes[i]
         table = self.index.lidarseg_train_ids

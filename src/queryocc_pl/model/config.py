@@ -23,6 +23,7 @@ from typing import Any, Literal
 
 import yaml
 
+from queryocc_pl.errors import ConfigError
 from queryocc_pl.geometry.strides import FEATURE_STRIDES
 
 
@@ -170,25 +171,25 @@ class NetworkConfig:
 
     def __post_init__(self) -> None:
         if self.hidden_dim <= 0:
-            raise ValueError(f"network.hidden_dim must be positive, got {self.hidden_dim}")
+            raise ConfigError(f"network.hidden_dim must be positive, got {self.hidden_dim}")
         if self.lcs.depth_bins not in ("log_linear", "uniform"):
-            raise ValueError(
+            raise ConfigError(
                 f"network.lcs.depth_bins must be 'log_linear' or 'uniform', got "
                 f"{self.lcs.depth_bins!r}"
             )
         if self.lcs.out_of_range not in ("clamp", "drop"):
-            raise ValueError(
+            raise ConfigError(
                 f"network.lcs.out_of_range must be 'clamp' or 'drop', got {self.lcs.out_of_range!r}"
             )
         if self.lcs.grid_size < 8:
-            raise ValueError(f"network.lcs.grid_size must be >= 8, got {self.lcs.grid_size}")
+            raise ConfigError(f"network.lcs.grid_size must be >= 8, got {self.lcs.grid_size}")
         if self.encoder.feature_stride not in FEATURE_STRIDES:
-            raise ValueError(
+            raise ConfigError(
                 f"network.encoder.feature_stride must be one of {FEATURE_STRIDES}, got "
                 f"{self.encoder.feature_stride}"
             )
         if self.bev.n_deformable_layers > 0 and self.hidden_dim % self.bev.n_heads != 0:
-            raise ValueError(
+            raise ConfigError(
                 f"network.hidden_dim ({self.hidden_dim}) must be divisible by "
                 f"network.bev.n_heads ({self.bev.n_heads})"
             )
@@ -211,7 +212,7 @@ def load_network_config(path: str | Path) -> NetworkConfig:
     try:
         network = document["init_args"]["network"]
     except (KeyError, TypeError) as err:
-        raise ValueError(
+        raise ConfigError(
             f"{path}: expected a LightningCLI model block with 'init_args: network: ...'"
         ) from err
     if network is None:
@@ -224,4 +225,4 @@ def load_network_config(path: str | Path) -> NetworkConfig:
         instantiate = getattr(parser, "instantiate", None) or parser.instantiate_classes
         return instantiate(namespace).network
     except Exception as err:  # jsonargparse raises its own ArgumentError subclasses
-        raise ValueError(f"{path}: invalid 'init_args.network': {err}") from err
+        raise ConfigError(f"{path}: invalid 'init_args.network': {err}") from err

@@ -26,12 +26,9 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from queryocc_pl.atomic_io import atomic_write_bytes
 from queryocc_pl.pixel_maps import shuffled_bytes
-from queryocc_pl.pseudolabels.cache import (
-    SHUFFLED_PRODUCTS,
-    PseudoLabelCache,
-    atomic_write_bytes,
-)
+from queryocc_pl.pseudolabels.cache import SHUFFLED_PRODUCTS, PseudoLabelCache
 from queryocc_pl.pseudolabels.images import PrepError
 
 

@@ -40,8 +40,9 @@ from jaxtyping import Float, UInt8
 from torch import Tensor
 from tqdm import tqdm
 
+from queryocc_pl.atomic_io import atomic_write_bytes
 from queryocc_pl.data.image_transform import read_rgb
-from queryocc_pl.pseudolabels.cache import PseudoLabelCache, atomic_write_bytes
+from queryocc_pl.pseudolabels.cache import PseudoLabelCache
 from queryocc_pl.pseudolabels.images import ImageRecord, PrepError
 from queryocc_pl.pseudolabels.runner import ProductSpec, RunStats, Shard, run_resumable
 

@@ -1,11 +1,13 @@
 """Self-supervision: window frames -> 4D queries and targets, and the multi-task loss.
 
 The one training path is :func:`queryocc_pl.supervision.builder.build_supervision` (every
-dataset hands it ``FrameObservation`` s already in ego t0): sources (``pseudo_source``,
-``lidar_source``) make each frame's :class:`PointCloud`, ``subsample`` keeps N points per frame,
-``generate_queries`` draws the balanced 4D queries, ``depth_targets`` gives the depth-bin
-targets; :class:`QueryOccLoss` combines the terms; ``queryocc-bench queries`` times the builder.
-The builder is imported from its module, not re-exported here (it imports this package).
+dataset hands it ``FrameObservation`` s already in ego t0, ``frame``; its settings are
+``config.SupervisionConfig``): the sources (``pseudo_points`` over ``pseudo_source``'s lift,
+``lidar_points`` over ``lidar_source``) make each frame's :class:`PointCloud`, ``subsample``
+keeps N points per frame, ``generate_queries`` draws the balanced 4D queries, ``depth_targets``
+gives the depth-bin targets; :class:`QueryOccLoss` combines the terms; ``queryocc-bench queries``
+times the builder. The builder is imported from its module, not re-exported here (it imports
+this package); so are ``frame``, ``config`` and the two frame sources.
 """
 
 from queryocc_pl.supervision.class_weights import class_weights, log_frequency_weights

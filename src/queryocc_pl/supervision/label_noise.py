@@ -16,7 +16,7 @@ uniform draw by windows, the depth-bin targets and the lidar labelling reading w
   (Bernoulli), so the realised share varies around ``fraction`` by the binomial spread.
 
 Every value is a function of ``(seed, frame, camera, raster pixel index)`` only (splitmix64
-hashes, :func:`queryocc_pl.pixel_maps._mix64`), not of a random stream: a pixel read twice in a
+hashes, :func:`queryocc_pl.pixel_maps.mix64`), not of a random stream: a pixel read twice in a
 sample (by a window and by a whole-map read) has one value, and the draw of *which* pixels are
 read is untouched. The builder keys the noise by its per-sample generator's seed
 (``torch.Generator.initial_seed``: read, not drawn from, so the same pixels are drawn as without
@@ -35,7 +35,7 @@ import numpy as np
 from jaxtyping import Float, Float32, Integer, Real, UInt64
 
 from queryocc_pl.classes import NUM_TRAIN_CLASSES
-from queryocc_pl.pixel_maps import PixelMap, _mix64
+from queryocc_pl.pixel_maps import PixelMap, mix64
 
 #: a perturbed inverse depth at or below this (1/m; 10 km) leaves the pixel without depth
 MIN_INVERSE_DEPTH_PER_M: Final[float] = 1e-4
@@ -51,14 +51,14 @@ def map_key(seed: int, stream: int, frame: int, camera: int) -> int:
     key = np.array([(seed ^ stream) & _MASK64], dtype=np.uint64)
     with np.errstate(over="ignore"):
         for part in (frame, camera):
-            key = _mix64(key + np.uint64(part & _MASK64) * _GOLDEN)
+            key = mix64(key + np.uint64(part & _MASK64) * _GOLDEN)
     return int(key[0])
 
 
 def pixel_hashes(key: int, index: Integer[np.ndarray, "*batch"]) -> UInt64[np.ndarray, "*batch"]:
     """One uint64 hash per raster pixel index of the map keyed ``key``."""
     with np.errstate(over="ignore"):
-        return _mix64(index.astype(np.uint64) * _GOLDEN + np.uint64(key))
+        return mix64(index.astype(np.uint64) * _GOLDEN + np.uint64(key))
 
 
 def standard_normal(hashes: UInt64[np.ndarray, "*batch"]) -> Float[np.ndarray, "*batch"]:
@@ -103,7 +103,7 @@ def flipped_labels(
     known_mask = (known >= 0) & (known < NUM_TRAIN_CLASSES)
     flip = known_mask & (unit_uniform(hashes) < fraction)
     with np.errstate(over="ignore"):
-        second = _mix64(hashes ^ _SECOND)
+        second = mix64(hashes ^ _SECOND)
     shift = 1 + (second % np.uint64(NUM_TRAIN_CLASSES - 1)).astype(np.int64)  # 1..14
     out = labels.copy()
     out[flip] = ((known[flip] + shift[flip]) % NUM_TRAIN_CLASSES).astype(labels.dtype)

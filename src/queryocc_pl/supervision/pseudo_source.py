@@ -7,28 +7,73 @@ centre as its ray origin. Semantic pseudo-labels (GroundedSAM, 255 = unknown) an
 are read at the same pixel, whatever their own resolution.
 
 Depth is z-depth along the optical axis (Metric3D and the cache store it this way).
+
+:func:`lift_pixels` is that lift, once, in NumPy over raster pixel indices: the training path's
+pseudo-point source (:mod:`.pseudo_points`, ~84 calls per sample, where the per-call overhead of
+small torch ops would dominate) and :func:`lift_depth_map` (a whole map) both call it.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
 import torch
-from jaxtyping import Float
+from jaxtyping import Float, Float32, Integer
 from torch import Tensor
 
-from queryocc_pl.geometry import se3_apply, se3_translation, unproject
 from queryocc_pl.supervision.image_sampling import (
     as_tensor,
     sample_features,
     sample_nearest,
     semantic_ids_from_map,
 )
+from queryocc_pl.supervision.pixel_draw import normalised_coords
 from queryocc_pl.supervision.point_cloud import PointCloud
 
 ArrayLike = Tensor | np.ndarray
+
+
+class LiftedPixels(NamedTuple):
+    """Pixels of one camera's map lifted to the ego frame (:func:`lift_pixels`).
+
+    Attributes:
+        points_ego: ``(p, 3)`` float32 points in the ego frame, metres.
+        origin_ego: ``(3,)`` float32 the camera centre in the ego frame (every ray's origin), m.
+        uv_px: ``(p, 2)`` float32 the pixel centres ``(u + 0.5, v + 0.5)`` in the map, px.
+    """
+
+    points_ego: Float32[np.ndarray, "p 3"]
+    origin_ego: Float32[np.ndarray, "3"]
+    uv_px: Float32[np.ndarray, "p 2"]
+
+
+def lift_pixels(
+    pixel: Integer[np.ndarray, " p"],
+    map_hw: tuple[int, int],
+    z_m: Float32[np.ndarray, " p"],
+    intrinsics: Float[Tensor, "3 3"],
+    ego_SE3_cam: Float[Tensor, "4 4"],
+) -> LiftedPixels:
+    """The pinhole lift: pixel centres at z-depth ``z_m``, camera -> ego.
+
+    Args:
+        pixel: ``(p,)`` raster indices ``row * w + col`` into a map of ``map_hw``.
+        map_hw: ``(h, w)`` of the map, px.
+        z_m: ``(p,)`` z-depth along the optical axis, metres.
+        intrinsics: ``(3, 3)`` pinhole intrinsics of the map's resolution (``K[2] = (0, 0, 1)``),
+            px, on the CPU.
+        ego_SE3_cam: ``(4, 4)`` camera -> ego, on the CPU.
+
+    Returns:
+        The points, the camera centre and the pixel centres, float32.
+    """
+    row, col, x_n, y_n = normalised_coords(pixel, map_hw, intrinsics.numpy())
+    uv_px = np.stack([col + 0.5, row + 0.5], axis=1).astype(np.float32)
+    pose = ego_SE3_cam.numpy().astype(np.float32)
+    points_cam = np.stack([x_n * z_m, y_n * z_m, z_m], axis=1)
+    return LiftedPixels(points_cam @ pose[:3, :3].T + pose[:3, 3], pose[:3, 3], uv_px)
 
 
 def lift_depth_map(
@@ -87,11 +132,17 @@ def lift_depth_map(
         keep = keep.sort().values.to(device)  # keep raster order: deterministic, cache friendly
         row_idx, col_idx = row_idx[keep], col_idx[keep]
     z_m = depth_grid[row_idx, col_idx]
-    uv_px = torch.stack([cols[col_idx].float() + 0.5, rows[row_idx].float() + 0.5], dim=-1)
-    points_cam = unproject(uv_px, z_m, intrinsics.float().to(device))
-    ego_SE3_cam = ego_SE3_cam.float().to(device)
-    points_ego = se3_apply(ego_SE3_cam, points_cam)
-    origins_ego = se3_translation(ego_SE3_cam).expand_as(points_ego).contiguous()
+    pixel = rows[row_idx] * w + cols[col_idx]
+    lifted = lift_pixels(
+        pixel.cpu().numpy(),
+        (h, w),
+        z_m.cpu().numpy(),
+        intrinsics.detach().float().cpu(),
+        ego_SE3_cam.detach().float().cpu(),
+    )
+    points_ego = torch.from_numpy(lifted.points_ego).to(device)
+    origins_ego = torch.from_numpy(lifted.origin_ego).to(device).expand_as(points_ego).contiguous()
+    uv_px = torch.from_numpy(lifted.uv_px).to(device)
 
     if semantics is None:
         sem = torch.full((z_m.numel(),), -1, dtype=torch.int64, device=device)

@@ -6,9 +6,10 @@ For a point ``p`` observed from origin ``o`` at time ``t``:
 * a positive (occupied) query is ``p + r (p - o) / ||p - o||``, ``r ~ U(0, delta)`` (open): a
   buffer of length ``delta`` behind the surface, where the sensor saw matter;
 
-both at time ``t``. Exactly ``Q // 2`` negatives come first, then ``Q - Q // 2`` positives, each
-half from points drawn uniformly with replacement from the cloud, so every sample has the same
-``Q`` and batches stack. Positives take the point's semantic id and VFM feature; negatives take
+both at time ``t``. Exactly ``Q // 2`` negatives, then ``Q - Q // 2`` positives (the rows
+:attr:`QueryTargets.negatives` and :attr:`QueryTargets.positives` name), each half from points
+drawn uniformly with replacement from the cloud, so every sample has the same ``Q`` and batches
+stack. Positives take the point's semantic id and VFM feature; negatives take
 ``sem = -1`` and no feature.
 
 Default ``delta`` = 0.2 m (the paper does not state it): half an Occ3D voxel (0.4 m), so positives
@@ -66,6 +67,8 @@ class QueryTargets:
             and debugging.
         ray_r: ``(q,)`` float32 the sampled ``r``: ray fraction (negatives) or metres behind the
             point (positives).
+        n_negatives: the rows ``[:n_negatives]`` are the negatives (free), the rest positives
+            (:attr:`negatives`, :attr:`positives`).
     """
 
     queries: Float[Tensor, "q 4"]
@@ -75,10 +78,21 @@ class QueryTargets:
     vfm_mask: Bool[Tensor, " q"] | None
     point_index: Int[Tensor, " q"]
     ray_r: Float[Tensor, " q"]
+    n_negatives: int
 
     @property
     def num_queries(self) -> int:
         return self.queries.shape[0]
+
+    @property
+    def negatives(self) -> slice:
+        """The rows of the negative (free) queries."""
+        return slice(0, self.n_negatives)
+
+    @property
+    def positives(self) -> slice:
+        """The rows of the positive (occupied) queries."""
+        return slice(self.n_negatives, self.num_queries)
 
     def sample_fields(self) -> dict[str, Tensor | None]:
         """The ``queries, occ, sem, vfm, vfm_mask`` keyword arguments of ``QueryOccSample``."""
@@ -299,6 +313,7 @@ def generate_queries(
         vfm_mask=vfm_mask,
         point_index=point_index,
         ray_r=r,
+        n_negatives=n_neg,
     )
 
 

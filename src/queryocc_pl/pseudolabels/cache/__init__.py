@@ -1,0 +1,43 @@
+"""The on-disk pseudo-label cache, below both the datasets that read it and the providers that
+write it.
+
+:mod:`.layout` the folder layout, the manifest and its lock (:class:`CacheFolder`);
+:mod:`.checks` the checks of stored entries; :mod:`.entries` the readers and writers
+(:class:`PseudoLabelCache`, the class callers use).
+"""
+
+from queryocc_pl.pseudolabels.cache.checks import (
+    PseudoLabelMissingError,
+    check_depth_values,
+    check_map_shape,
+    check_semantic_ids,
+)
+from queryocc_pl.pseudolabels.cache.entries import PseudoLabelCache
+from queryocc_pl.pseudolabels.cache.layout import (
+    CACHE_FORMAT,
+    CACHE_VERSION,
+    DEFAULT_LAYOUT,
+    LAYOUTS,
+    PRODUCTS,
+    SHUFFLED_PRODUCTS,
+    UNKNOWN_SEMANTIC,
+    CacheFolder,
+    product_suffix,
+)
+
+__all__ = [
+    "CACHE_FORMAT",
+    "CACHE_VERSION",
+    "DEFAULT_LAYOUT",
+    "LAYOUTS",
+    "PRODUCTS",
+    "SHUFFLED_PRODUCTS",
+    "UNKNOWN_SEMANTIC",
+    "CacheFolder",
+    "PseudoLabelCache",
+    "PseudoLabelMissingError",
+    "check_depth_values",
+    "check_map_shape",
+    "check_semantic_ids",
+    "product_suffix",
+]
