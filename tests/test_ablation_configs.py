@@ -326,7 +326,7 @@ def _probe_lcs(lcs: Any) -> tuple[int, dict[float, tuple[int, int] | None], bool
     The splat is replaced by a recorder of the ranks ``forward`` computed (the dense BEV of a
     1250-cell grid would be ~1 GB).
     """
-    from queryocc_pl.data.camera_rig import CameraRig
+    from queryocc_pl.geometry.camera_rig import CameraRig
     from queryocc_pl.model import lift_contract_splat
 
     n, c, d, stride = len(PROBE_X_M), lcs.channels, lcs.depth_bins_m.numel(), lcs.feature_stride

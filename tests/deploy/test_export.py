@@ -12,11 +12,11 @@ import pytest
 import torch
 from torch import nn
 
-from queryocc_pl.data.camera_rig import CameraRig
 from queryocc_pl.deploy.export import GraphExportError, export_graph, export_model, file_sha256
 from queryocc_pl.deploy.graphs import SceneEncoderGraph, VoxelGridGraph
 from queryocc_pl.deploy.sidecar import SIDECAR_NAME, DeploySidecar
 from queryocc_pl.errors import QueryOccInputError
+from queryocc_pl.geometry.camera_rig import CameraRig
 from queryocc_pl.model.config import load_network_config
 from queryocc_pl.model.rendering import RenderingConfig
 

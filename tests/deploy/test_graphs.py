@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import torch
 
-from queryocc_pl.data.camera_rig import CameraRig
 from queryocc_pl.deploy.graphs import (
     QueryDecoderGraph,
     SceneEncoderGraph,
     VoxelGridGraph,
     decoder_outputs,
 )
+from queryocc_pl.geometry.camera_rig import CameraRig
 from queryocc_pl.metrics.threshold_sweep import occupied_labels
 from queryocc_pl.model.rendering import RenderingConfig
 

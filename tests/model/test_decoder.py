@@ -6,7 +6,7 @@ from collections.abc import Callable
 
 import torch
 
-from queryocc_pl.data.camera_rig import CameraRig
+from queryocc_pl.geometry.camera_rig import CameraRig
 from queryocc_pl.model.config import DecoderConfig
 from queryocc_pl.model.decoder import QueryDecoder, sample_bev
 from queryocc_pl.model.network import QueryOccNetwork, SceneEncoding

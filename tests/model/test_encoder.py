@@ -8,7 +8,7 @@ import pytest
 import timm
 import torch
 
-from queryocc_pl.data.camera_rig import CameraRig
+from queryocc_pl.geometry.camera_rig import CameraRig
 from queryocc_pl.model.config import EncoderConfig
 from queryocc_pl.model.encoder import (
     CalibrationFiLM,

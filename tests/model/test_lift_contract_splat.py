@@ -7,7 +7,7 @@ from dataclasses import replace
 import pytest
 import torch
 
-from queryocc_pl.data.camera_rig import CameraRig
+from queryocc_pl.geometry.camera_rig import CameraRig
 from queryocc_pl.model.config import LCSConfig
 from queryocc_pl.model.lift_contract_splat import LiftContractSplat, make_depth_bins
 from queryocc_pl.model.splat import BEVGridSpec

@@ -15,7 +15,7 @@ from ops_synthetic import SyntheticDataModule, _make_network_config, _make_sampl
 
 from queryocc_pl.callbacks import OccupancyPredictionWriter
 from queryocc_pl.classes import OCC3D_CLASS_NAMES, TRAIN_TO_OCC3D
-from queryocc_pl.data.camera_rig import CameraRig
+from queryocc_pl.geometry.camera_rig import CameraRig
 from queryocc_pl.metrics.report import SCALAR_KEYS
 from queryocc_pl.model.lightning_module import QueryOccModule
 from queryocc_pl.model.nonfinite import NonFiniteLossError

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from queryocc_pl.data.camera_rig import CameraRig
+from queryocc_pl.geometry.camera_rig import CameraRig
 from queryocc_pl.model.config import load_network_config
 from queryocc_pl.model.network import QueryOccNetwork
 from queryocc_pl.model.pretrained import skip_pretrained_weights

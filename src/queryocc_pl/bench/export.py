@@ -79,8 +79,8 @@ def worker(backend: str, model_dir: Path, ckpt: str | None, repeats: int, thread
     else:
         import torch
 
-        from queryocc_pl.data.camera_rig import CameraRig
         from queryocc_pl.deploy.export import example_rig
+        from queryocc_pl.geometry.camera_rig import CameraRig
         from queryocc_pl.model.lightning_module import QueryOccModule
         from queryocc_pl.model.pretrained import skip_pretrained_weights
 

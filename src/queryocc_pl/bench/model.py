@@ -27,7 +27,7 @@ from typing import Any
 
 import torch
 
-from queryocc_pl.data.camera_rig import CameraRig
+from queryocc_pl.geometry.camera_rig import CameraRig
 from queryocc_pl.model.config import NetworkConfig, load_network_config
 from queryocc_pl.model.network import QueryOccNetwork, SceneEncoding
 from queryocc_pl.model.pretrained import skip_pretrained_weights

@@ -40,7 +40,7 @@ from queryocc_pl.data.batch_fields import (
     attributes_doc,
     dataclass_fields,
 )
-from queryocc_pl.data.camera_rig import CameraRig
+from queryocc_pl.geometry.camera_rig import CameraRig
 
 _SAMPLE_ROWS: Final = tuple(row for row in FIELDS if row.in_sample)
 _TENSOR_ROWS: Final = tuple(row for row in _SAMPLE_ROWS if row.is_tensor)

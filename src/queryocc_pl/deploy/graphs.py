@@ -34,8 +34,8 @@ import torch
 from jaxtyping import Float, UInt8
 from torch import Tensor, nn
 
-from queryocc_pl.data.camera_rig import CameraRig
 from queryocc_pl.geometry import OCC3D_GRID
+from queryocc_pl.geometry.camera_rig import CameraRig
 from queryocc_pl.metrics.threshold_sweep import occupied_labels
 from queryocc_pl.model.encoder import CalibrationFiLM
 

@@ -23,7 +23,7 @@ import torch.nn.functional as F
 from jaxtyping import Float
 from torch import Tensor, nn
 
-from queryocc_pl.data.camera_rig import CameraRig
+from queryocc_pl.geometry.camera_rig import CameraRig
 from queryocc_pl.geometry.strides import DEFAULT_FEATURE_STRIDE
 from queryocc_pl.model.config import EncoderConfig
 from queryocc_pl.model.pretrained import (

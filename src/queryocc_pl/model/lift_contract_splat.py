@@ -21,13 +21,13 @@ import torch
 from jaxtyping import Float
 from torch import Tensor, nn
 
-from queryocc_pl.data.camera_rig import CameraRig
 from queryocc_pl.geometry import (
     log_linear_depth_bins,
     se3_apply,
     uniform_depth_bins,
     unproject,
 )
+from queryocc_pl.geometry.camera_rig import CameraRig
 from queryocc_pl.geometry.strides import DEFAULT_FEATURE_STRIDE
 from queryocc_pl.model.config import LCSConfig
 from queryocc_pl.model.encoder import group_norm

@@ -1,7 +1,7 @@
 """``QueryOccNetwork``: E (image encoder) -> G (lift-contract-splat) -> H (BEV) -> D (decoder).
 
 The plain ``nn.Module`` the Lightning module wraps. Its input is the batch's cameras, one
-:class:`~queryocc_pl.data.camera_rig.CameraRig` (``QueryOccBatch.cameras``, shapes checked
+:class:`~queryocc_pl.geometry.camera_rig.CameraRig` (``QueryOccBatch.cameras``, shapes checked
 there), and the queries; padded cameras (``camera_mask`` False) contribute nothing. The stages are exposed separately (:meth:`encode_images`, :meth:`lift`,
 :meth:`process_bev`, :meth:`decode`) for the benchmark and for visualisation.
 """
@@ -14,7 +14,7 @@ import torch
 from jaxtyping import Float
 from torch import Tensor, nn
 
-from queryocc_pl.data.camera_rig import CameraRig
+from queryocc_pl.geometry.camera_rig import CameraRig
 from queryocc_pl.model.bev import BEVProcessor
 from queryocc_pl.model.config import NetworkConfig
 from queryocc_pl.model.decoder import QueryDecoder
