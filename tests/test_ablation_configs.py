@@ -458,7 +458,7 @@ def _built_model(model_yaml: str) -> BuiltModel:
         backbone=backbone,
         stage_depths=depths,
         stage_channels=channels,
-        vfm_width=outputs["vfm"].shape[-1] if "vfm" in outputs else 0,
+        vfm_width=outputs.vfm.shape[-1] if outputs.vfm is not None else 0,
         loss_terms=_probe_loss(module),
         class_weight=module.loss.class_weight.clone(),
     )

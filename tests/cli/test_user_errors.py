@@ -129,6 +129,46 @@ def test_stride_mismatch_is_refused_before_the_model_is_built(
     assert not built.called
 
 
+@pytest.mark.parametrize(
+    ("override", "expected"),
+    [
+        ("--model.init_args.lr=abc", "model.init_args.lr: expected float, got value: abc"),
+        (
+            "--model.init_args.network.hidden_dim=wide",
+            "model.init_args.network.hidden_dim: expected int, got value: wide",
+        ),
+        ("--trainer.max_stepz=3", "unrecognized arguments: --trainer.max_stepz=3"),
+    ],
+    ids=["model-value", "nested-dataclass-value", "unknown-key"],
+)
+def test_a_value_the_parser_refuses_is_one_line_naming_the_key(
+    simtown_root: Path,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    override: str,
+    expected: str,
+) -> None:
+    """Not jsonargparse's usage (60 lines) and tree of union subtypes."""
+    code, err = _main(_demo_fit(simtown_root, tmp_path, override), capsys)
+    _assert_input_error(code, err, expected)
+    assert "Union subtypes" not in err, err
+    assert "usage:" not in err, err
+    assert len(err.strip().splitlines()) <= MAX_ERROR_LINES, err
+
+
+def test_the_parser_error_in_full_with_the_debug_env(
+    simtown_root: Path,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.setenv("QUERYOCC_DEBUG", "1")
+    code, err = _main(_demo_fit(simtown_root, tmp_path, "--model.init_args.lr=abc"), capsys)
+    assert code == 2
+    assert "Union subtypes" in err, err  # jsonargparse's own message, with the usage
+    assert "usage:" in err, err
+
+
 def test_lidar_source_with_render_rays_names_both_settings(
     simtown_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

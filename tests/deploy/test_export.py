@@ -95,7 +95,7 @@ def test_graphs_in_onnxruntime_answer_as_pytorch_at_other_batch_and_camera_count
     out = model.decode(bev, queries.numpy())
     expected = tiny_module.network.decoder(torch.from_numpy(bev), queries)
     for name in ("occ_logit", "sem_logits", "vfm"):
-        _close(out[name], expected[name])
+        _close(out[name], getattr(expected, name))
     prob, labels = model.voxels(bev[:1])
     torch_prob, torch_labels = VoxelGridGraph(tiny_module)(torch.from_numpy(bev[:1]))
     _close(prob, torch_prob)
@@ -208,4 +208,4 @@ def test_paper_config_exports_at_224x704_and_matches_pytorch(
     out = model.decode(bev, queries.numpy())
     expected = module.network.decoder(torch.from_numpy(bev), queries)
     for name in ("occ_logit", "sem_logits"):
-        _close(out[name], expected[name], rel=1e-3)
+        _close(out[name], getattr(expected, name), rel=1e-3)

@@ -52,7 +52,7 @@ def test_voxel_graph_equals_predict_voxels_and_decoder_graph_equals_decode(
     values = QueryDecoderGraph(tiny_module)(scene.bev, queries)
     assert decoder_outputs(tiny_module) == ("occ_logit", "sem_logits", "vfm")
     for name, value in zip(decoder_outputs(tiny_module), values, strict=True):
-        assert torch.equal(value, out[name]), name
+        assert torch.equal(value, getattr(out, name)), name
 
 
 @torch.no_grad()
@@ -65,6 +65,6 @@ def test_rendering_mode_semantics_come_from_the_rendering_mlp(make_module, make_
     _occ, sem_logits, _vfm = QueryDecoderGraph(module)(scene.bev, queries)
     _prob, ids = module.field_outputs(scene, queries)
     assert torch.equal(sem_logits.argmax(-1), ids)
-    head = module.network.decode(scene, queries)["sem_logits"]
+    head = module.network.decode(scene, queries).sem_logits
     assert not torch.equal(head.argmax(-1), ids)  # the other head would answer differently
     assert torch.equal(VoxelGridGraph(module)(scene.bev)[1], module.predict_voxels(scene))

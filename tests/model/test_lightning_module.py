@@ -20,6 +20,7 @@ from queryocc_pl.metrics.report import SCALAR_KEYS
 from queryocc_pl.model.lightning_module import QueryOccModule
 from queryocc_pl.model.nonfinite import NonFiniteLossError
 from queryocc_pl.supervision.losses import LossOutput
+from queryocc_pl.supervision.model_outputs import QueryOutputs
 
 
 def _make_trainer(tmp_path: Path, **kw) -> pl.Trainer:
@@ -93,7 +94,7 @@ def test_predict_voxels_thresholds_occupancy_and_maps_classes(
         x = queries[..., 0]
         sem = torch.zeros(*x.shape, 15)
         sem[..., 3] = 1.0  # trained id 3 = car
-        return {"occ_logit": torch.where(x > 0, 5.0, -5.0), "sem_logits": sem}
+        return QueryOutputs(occ_logit=torch.where(x > 0, 5.0, -5.0), sem_logits=sem)
 
     monkeypatch.setattr(module.network, "decode", fake_decode)
     labels = module.predict_voxels(scene)

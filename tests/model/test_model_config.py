@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
 from jsonargparse import ArgumentParser
 
-from queryocc_pl.model.config import NetworkConfig, load_network_config
+from queryocc_pl.errors import ConfigError
+from queryocc_pl.model.config import LCSConfig, NetworkConfig, load_network_config
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs" / "model"
 
@@ -89,3 +91,32 @@ def test_lss_config_drops_features_beyond_its_grid() -> None:
     # the original LSS and the paper's short-range rows: nothing beyond ±40 m is splatted
     assert load_network_config(CONFIGS / "lss.yaml").lcs.out_of_range == "drop"
     assert load_network_config(CONFIGS / "tiny.yaml").lcs.out_of_range == "clamp"
+
+
+@pytest.mark.usefixtures("hand_checks")
+@pytest.mark.parametrize(
+    ("overrides", "expected"),
+    [
+        ({"depth_bins": "cubic"}, "network.lcs.depth_bins must be 'log_linear' or 'uniform'"),
+        ({"n_depth_bins": 3}, "n_depth_bins must be >= 4 for log_linear bins, got 3"),
+        ({"depth_bins": "uniform", "n_depth_bins": 1}, "n_depth_bins must be >= 2 for uniform"),
+        ({"d_min_m": 50.0}, "0 < d_min_m < d_near_m < d_far_m < infinity_m, got 50.0"),
+        ({"infinity_m": 90.0}, "0 < d_min_m < d_near_m < d_far_m < infinity_m"),
+        ({"alpha": 1.5}, r"network.lcs.alpha must lie in \[0, 1\], got 1.5"),
+        ({"depth_bins": "uniform", "d_max_m": 0.5}, "0 < d_min_m < d_max_m for uniform bins"),
+    ],
+    ids=["layout", "log-linear-count", "uniform-count", "order", "infinity", "alpha", "uniform"],
+)
+def test_depth_bins_are_checked_when_the_config_is_built(
+    overrides: dict[str, object], expected: str
+) -> None:
+    """Every depth-bin parameter is refused at construction, before any network is built."""
+    with pytest.raises(ConfigError, match=expected):
+        LCSConfig(**overrides)  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match=expected):
+        NetworkConfig(lcs=replace(LCSConfig(), **overrides))  # type: ignore[arg-type]
+
+
+def test_the_uniform_layout_ignores_the_log_linear_parameters() -> None:
+    lcs = LCSConfig(depth_bins="uniform", n_depth_bins=5, d_near_m=1.0, d_max_m=41.0)
+    assert lcs.d_max_m == 41.0

@@ -2,18 +2,27 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 import torch
+from torch import Tensor
 
 from queryocc_pl.geometry.camera_rig import CameraRig
 from queryocc_pl.model.config import load_network_config
 from queryocc_pl.model.network import QueryOccNetwork
 from queryocc_pl.model.pretrained import skip_pretrained_weights
+from queryocc_pl.supervision.model_outputs import QueryOutputs
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs" / "model"
+
+
+def _heads(out: QueryOutputs) -> dict[str, Tensor]:
+    """The fields of ``out`` that hold a tensor, by name."""
+    values = {f.name: getattr(out, f.name) for f in dataclasses.fields(out)}
+    return {name: value for name, value in values.items() if value is not None}
 
 
 def _pad_with_garbage_camera(
@@ -49,8 +58,9 @@ def test_padded_camera_changes_nothing(
     assert torch.allclose(scene6.lifted_bev, scene7.lifted_bev, atol=1e-5)
     assert torch.allclose(scene6.bev, scene7.bev, atol=1e-5)
     assert torch.allclose(scene6.depth_logits, scene7.depth_logits[:, :6], atol=1e-5)
-    for key in out6:
-        assert torch.allclose(out6[key], out7[key], atol=1e-5)
+    assert set(_heads(out6)) == set(_heads(out7))
+    for key, value in _heads(out6).items():
+        assert torch.allclose(value, getattr(out7, key), atol=1e-5)
 
 
 def test_batch_mixes_six_and_seven_camera_rigs(
@@ -65,11 +75,11 @@ def test_batch_mixes_six_and_seven_camera_rigs(
     with torch.no_grad():
         scene, out = network(CameraRig(**batch), queries)
         alone, out_alone = network(CameraRig(**rig7), queries[1:])
-    assert out["occ_logit"].shape == (2, 20)
-    assert out["sem_logits"].shape == (2, 20, 15)
-    assert out["vfm"].shape == (2, 20, 4)
+    assert out.occ_logit.shape == (2, 20)
+    assert out.sem_logits.shape == (2, 20, 15)
+    assert out.vfm.shape == (2, 20, 4)
     assert torch.allclose(scene.bev[1:], alone.bev, atol=1e-5)
-    assert torch.allclose(out["occ_logit"][1:], out_alone["occ_logit"], atol=1e-5)
+    assert torch.allclose(out.occ_logit[1:], out_alone.occ_logit, atol=1e-5)
 
 
 def test_every_parameter_of_tiny_config_gets_a_gradient(
@@ -85,8 +95,8 @@ def test_every_parameter_of_tiny_config_gets_a_gradient(
     hf, wf = 64 // network.feature_stride, 128 // network.feature_stride
     depth_target = torch.randint(0, 24, (1, 6, hf, wf), generator=torch.Generator().manual_seed(2))
     loss = (
-        torch.nn.functional.binary_cross_entropy_with_logits(out["occ_logit"], occ)
-        + torch.nn.functional.cross_entropy(out["sem_logits"].flatten(0, 1), sem.flatten())
+        torch.nn.functional.binary_cross_entropy_with_logits(out.occ_logit, occ)
+        + torch.nn.functional.cross_entropy(out.sem_logits.flatten(0, 1), sem.flatten())
         + torch.nn.functional.cross_entropy(
             scene.depth_logits.flatten(0, 1), depth_target.flatten(0, 1)
         )
@@ -133,7 +143,7 @@ def test_bf16_autocast_forward_is_finite(
     with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
         scene, out = network(CameraRig(**make_rig(cameras=2)), make_queries(n=30))
     assert scene.lifted_bev.dtype == torch.float32  # the splat accumulates in float32
-    assert all(bool(v.float().isfinite().all()) for v in out.values())
+    assert all(bool(v.float().isfinite().all()) for v in _heads(out).values())
 
 
 def test_paper_config_builds_with_expected_size() -> None:
@@ -163,7 +173,7 @@ def test_config_forward_with_far_queries_is_finite(
     with torch.no_grad():
         scene, out = network(CameraRig(**make_rig(cameras=2, height=32, width=64)), queries)
     assert scene.bev.shape == (1, 32, 96, 96)
-    assert all(bool(v.isfinite().all()) for v in out.values())
+    assert all(bool(v.isfinite().all()) for v in _heads(out).values())
     assert bool(scene.lifted_bev.isfinite().all())
 
 
@@ -178,7 +188,7 @@ def test_feature_stride_8_lifts_four_times_the_cells(
     scene, out = network(CameraRig(**make_rig(cameras=6)), make_queries(n=50))
     assert scene.depth_logits.shape == (1, 6, 8, 8, 16)  # 64 x 128 input at stride 8
     assert scene.bev.shape == (1, 16, 32, 32)
-    assert out["occ_logit"].shape == (1, 50)
+    assert out.occ_logit.shape == (1, 50)
     # denser lifting: strictly more BEV cells receive frustum points than at stride 16
     torch.manual_seed(0)
     network16 = QueryOccNetwork(make_tiny_config()).eval()

@@ -17,6 +17,7 @@ from queryocc_pl.model.rendering import (
     importance_depths,
     log_spaced_depths,
 )
+from queryocc_pl.supervision.model_outputs import QueryOutputs, RenderedRays
 from queryocc_pl.supervision.rendering_loss import RenderingLoss
 
 WALL_X_M = 12.0
@@ -25,14 +26,15 @@ WALL_X_M = 12.0
 def _wall_decoder(channels: int = 5):
     """An analytic field: occupied beyond x = 12 m (soft edge), features = (x, y, z, t, 1)."""
 
-    def decode(queries: torch.Tensor) -> dict[str, torch.Tensor]:
+    def decode(queries: torch.Tensor) -> QueryOutputs:
         x = queries[..., 0]
         feats = torch.cat([queries, torch.ones_like(x)[..., None]], dim=-1)[..., :channels]
-        return {
-            "occ_logit": 4.0 * (x - WALL_X_M),
-            "features": feats,
-            "vfm": feats[..., :2] * 2.0,
-        }
+        return QueryOutputs(
+            occ_logit=4.0 * (x - WALL_X_M),
+            sem_logits=torch.zeros(*x.shape, 15),  # not rendered: the MLP reads the features
+            vfm=feats[..., :2] * 2.0,
+            features=feats,
+        )
 
     return decode
 
@@ -57,8 +59,8 @@ def _loop_render(decode, ray: torch.Tensor, depths: list[float], far_m: float):
     for d in depths:
         point = ray[:3] + d * ray[3:6]
         out = decode(torch.cat([point, ray[6:7]])[None, None])
-        o = float(torch.sigmoid(out["occ_logit"]).item())
-        f = out["features"][0, 0]
+        o = float(torch.sigmoid(out.occ_logit).item())
+        f = out.features[0, 0]
         feature = transmittance * o * f if feature is None else feature + transmittance * o * f
         depth += transmittance * o * d
         transmittance *= 1.0 - o
@@ -83,22 +85,23 @@ def test_rendered_features_and_depth_match_a_per_ray_loop() -> None:
     rays = _rays()
     rendered = renderer(decode, rays)
     depths = log_spaced_depths(0.5, 60.0, 24).tolist()
-    features = (rendered["weights"][..., None] * decode_features(decode, rays, rendered)).sum(-2)
+    features = (rendered.weights[..., None] * decode_features(decode, rays, rendered)).sum(-2)
     for r in range(rays.shape[1]):
         feature, depth, opacity = _loop_render(decode, rays[0, r], depths, 60.0)
         torch.testing.assert_close(features[0, r], feature, rtol=1e-5, atol=1e-5)
-        assert rendered["depth_m"][0, r].item() == pytest.approx(depth, rel=1e-5)
-        assert rendered["opacity"][0, r].item() == pytest.approx(opacity, rel=1e-5)
+        assert rendered.depth_m[0, r].item() == pytest.approx(depth, rel=1e-5)
+        assert rendered.opacity[0, r].item() == pytest.approx(opacity, rel=1e-5)
     # the rendered VFM is the composite of the decoder's VFM
-    torch.testing.assert_close(rendered["vfm"], features[..., :2] * 2.0, rtol=1e-5, atol=1e-5)
-    assert rendered["sem_logits"].shape == (1, rays.shape[1], 15)
+    torch.testing.assert_close(rendered.vfm, features[..., :2] * 2.0, rtol=1e-5, atol=1e-5)
+    assert rendered.sem_logits.shape == (1, rays.shape[1], 15)
 
 
-def decode_features(decode, rays: torch.Tensor, rendered: dict[str, torch.Tensor]) -> torch.Tensor:
-    depths = rendered["depths_m"]
+def decode_features(decode, rays: torch.Tensor, rendered: RenderedRays) -> torch.Tensor:
+    depths = rendered.depths_m
     points = rays[..., None, 0:3] + depths[..., None] * rays[..., None, 3:6]
     times = rays[..., None, 6:7].expand(*depths.shape, 1)
-    return decode(torch.cat([points, times], dim=-1))["features"]
+    queries = torch.cat([points, times], dim=-1).flatten(1, 2)  # (b, r * s, 4)
+    return decode(queries).features.unflatten(1, depths.shape[1:])
 
 
 def test_semantic_mlp_has_six_layers_of_64() -> None:
@@ -123,22 +126,25 @@ def test_importance_sampling_follows_the_weights_and_finds_the_wall() -> None:
     renderer = RayRenderer(RenderingConfig(coarse_samples=16, importance_samples=32), channels=5)
     rays = _rays(n=5)
     rendered = renderer(_wall_decoder(), rays)
-    along = rendered["depths_m"][0]
+    along = rendered.depths_m[0]
     assert (along.diff(dim=-1) >= 0).all()  # sorted
     wall_m = (WALL_X_M - rays[0, :, 0]) / rays[0, :, 3]  # where each ray meets the wall
     near_wall = ((along > wall_m[:, None] / 1.5) & (along < wall_m[:, None] * 1.5)).sum(dim=-1)
     coarse = log_spaced_depths(0.5, 100.0, 16)
     coarse_near = ((coarse > wall_m[:, None] / 1.5) & (coarse < wall_m[:, None] * 1.5)).sum(-1)
     assert (near_wall - coarse_near >= 18).all()  # most of the 32 importance samples are there
-    assert (rendered["depth_m"][0] - wall_m).abs().max() < 1.5
+    assert (rendered.depth_m[0] - wall_m).abs().max() < 1.5
 
 
 def test_rendering_loss_masks_and_clamps() -> None:
     loss = RenderingLoss(class_weights="none", far_m=50.0)
-    rendered = {
-        "depth_m": torch.tensor([[10.0, 50.0, 3.0]], requires_grad=True),
-        "sem_logits": torch.zeros(1, 3, 15, requires_grad=True),
-    }
+    rendered = RenderedRays(
+        depth_m=torch.tensor([[10.0, 50.0, 3.0]], requires_grad=True),
+        opacity=torch.ones(1, 3),  # the loss reads depth and semantics only
+        sem_logits=torch.zeros(1, 3, 15, requires_grad=True),
+        weights=torch.ones(1, 3, 1),
+        depths_m=torch.tensor([[[10.0], [50.0], [3.0]]]),
+    )
     depth = torch.tensor([[20.0, 120.0, 0.0]])  # 120 m is beyond far: rendered 50 m is right
     sem = torch.tensor([[2, -1, -1]])
     out = loss(rendered, depth, sem)
@@ -146,7 +152,7 @@ def test_rendering_loss_masks_and_clamps() -> None:
     assert out.present["render_sem"]
     assert not out.present["render_vfm"]
     out.total.backward()
-    assert rendered["depth_m"].grad[0, 2] == 0.0  # no target, no gradient
+    assert rendered.depth_m.grad[0, 2] == 0.0  # no target, no gradient
 
 
 def _batch(make_rig, rays: torch.Tensor, q: int = 32) -> QueryOccBatch:
@@ -213,9 +219,9 @@ def test_rendering_mode_reads_semantics_through_its_mlp(make_tiny_config, make_r
     queries = batch.queries[:, :20]
     prob, ids = module.field_outputs(scene, queries)
     out = module.network.decode(scene, queries, with_features=True)
-    torch.testing.assert_close(prob, torch.sigmoid(out["occ_logit"]))
-    assert torch.equal(ids, module.renderer.sem_mlp(out["features"]).argmax(dim=-1))
+    torch.testing.assert_close(prob, torch.sigmoid(out.occ_logit))
+    assert torch.equal(ids, module.renderer.sem_mlp(out.features).argmax(dim=-1))
     both = QueryOccModule(network=make_tiny_config(), supervision_mode="query+rendering").eval()
     scene = both.encode(batch)
-    head = both.network.decode(scene, queries)["sem_logits"].argmax(dim=-1)
+    head = both.network.decode(scene, queries).sem_logits.argmax(dim=-1)
     assert torch.equal(both.field_outputs(scene, queries)[1], head)  # the query-trained head

@@ -17,6 +17,7 @@ from torch.utils.data import Dataset
 from queryocc_pl.data import QueryOccSample
 from queryocc_pl.data.base_datamodule import QueryOccDataModule
 from queryocc_pl.data.sampling import unpack_index
+from queryocc_pl.errors import InputFileMissingError
 from queryocc_pl.model.config import (
     BEVConfig,
     DecoderConfig,
@@ -136,6 +137,23 @@ class SyntheticDataModule(QueryOccDataModule):
         self.val_set = SyntheticDataset(self.n_val, 100, eval_targets=True)
         self.test_set = SyntheticDataset(self.n_test, 200, eval_targets=True)
         self.predict_set = SyntheticDataset(self.n_test, 200, eval_targets=False)
+
+
+class UnreadableOnRankOne(SyntheticDataModule):
+    """``SyntheticDataModule`` whose training samples cannot be read on global rank 1 (an
+    :class:`~queryocc_pl.errors.InputFileMissingError` naming the file, as a dataset raises for
+    a missing image); rank 0 reads its own: the error path of one rank under DDP."""
+
+    def setup(self, stage: str | None = None) -> None:
+        super().setup(stage)
+        if self.trainer is not None and self.trainer.global_rank == 1:
+            self.train_set = _UnreadableDataset(self.n_train, 0, eval_targets=False)
+
+
+class _UnreadableDataset(SyntheticDataset):
+    def __getitem__(self, item: int | tuple[int, int]) -> QueryOccSample:
+        index, _ = unpack_index(item)
+        raise InputFileMissingError(f"image file missing: /data/samples/CAM_FRONT/{index}.jpg")
 
 
 class NonFiniteOnRankOne(QueryOccModule):

@@ -24,7 +24,7 @@ import pytest
 import torch
 import yaml
 from ops_synthetic import TrainingRecord
-from shipped_runs import run_torchrun
+from shipped_runs import run_torchrun, tail
 
 from queryocc_pl.cli.main import cli_main
 from queryocc_pl.data.sampling import EpochIndexSampler
@@ -222,3 +222,28 @@ def test_a_non_finite_loss_on_one_rank_skips_the_step_on_every_rank(tmp_path: Pa
     assert "rank 0: global_step 2" in result.stdout, result.stdout[-2000:]
     assert "rank 1: global_step 2" in result.stdout, result.stdout[-2000:]
     assert result.stderr.count("non-finite loss at step 0") == 2, result.stderr[-4000:]
+
+
+@pytest.mark.slow
+def test_an_input_error_on_one_rank_ends_the_launch_with_its_one_line_message(
+    tmp_path: Path,
+) -> None:
+    """Rank 1 cannot read its training samples, rank 0 can: rank 1 exits 2 with the one-line
+    message naming the file and its rank, torchrun ends rank 0 (no hang, bounded by the
+    timeout) and the launch fails."""
+    config_path = _make_config(tmp_path / "bad", devices=2)
+    config = yaml.safe_load(config_path.read_text())
+    config["data"]["class_path"] = "ops_synthetic.UnreadableOnRankOne"
+    config_path.write_text(yaml.safe_dump(config))
+    result = run_torchrun(["-m", "queryocc_pl.cli.main", "fit", "--config", str(config_path)])
+    assert result.returncode != 0, tail(result)
+    errors = [line for line in result.stderr.splitlines() if ": error" in line]
+    assert len(errors) == 1, tail(result)
+    assert errors[0].startswith(
+        "queryocc-cli fit: error (rank 1): image file missing: /data/samples/CAM_FRONT/"
+    ), tail(result)
+    assert "exitcode  : 2" in result.stderr, tail(result)  # torchrun's summary of rank 1
+    # rank 0, whose collective failed when rank 1 went away: one line, no traceback
+    assert "[rank0]: Traceback" not in result.stderr, tail(result)
+    stopped = [line for line in result.stderr.splitlines() if ": stopped (rank 0)" in line]
+    assert len(stopped) <= 1, tail(result)  # none when torchrun ended it first

@@ -49,8 +49,8 @@ def _reference_labels(
             scene = module.encode(batch)
             queries = module.voxel_queries.unsqueeze(0).expand(batch.batch_size, -1, -1)
             out = module.network.decode(scene, queries, chunk_size=CHUNK)
-            occupied = torch.sigmoid(out["occ_logit"].float()).numpy() > 0.5
-            semantic = train_to_occ3d[out["sem_logits"].numpy().argmax(axis=-1)]
+            occupied = torch.sigmoid(out.occ_logit.float()).numpy() > 0.5
+            semantic = train_to_occ3d[out.sem_logits.numpy().argmax(axis=-1)]
             grids = np.where(occupied, semantic, 17).astype(np.uint8).reshape(-1, 200, 200, 16)
             labels.update(zip(batch.token, grids, strict=True))
     module.train()

@@ -4,6 +4,7 @@ import os
 import numpy as np
 import pytest
 
+from queryocc_pl.errors import QueryOccInputError
 from queryocc_pl.pseudolabels import PseudoLabelCache, PseudoLabelMissingError
 
 REL = "samples/CAM_FRONT/n015__CAM_FRONT__1.jpg"
@@ -48,6 +49,18 @@ def test_manifest_records_products_and_checks_dataset(tmp_path) -> None:
     (tmp_path / "manifest.json").write_text("{broken")
     with pytest.raises(ValueError, match="not valid JSON"):
         cache.manifest()
+
+
+def test_an_unknown_layout_is_refused_by_argument_and_by_manifest(tmp_path) -> None:
+    with pytest.raises(QueryOccInputError, match=r"cache layout must be one of .*, got 'tiled'"):
+        PseudoLabelCache(tmp_path, layout="tiled")
+    cache = PseudoLabelCache(tmp_path)
+    with pytest.raises(QueryOccInputError, match=r"cache layout must be one of .*, got 'tiled'"):
+        cache.set_layout("tiled")
+    manifest = {"format": "queryocc-pseudolabels", "version": 2, "layout": "tiled"}
+    (tmp_path / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(QueryOccInputError, match=r"manifest.json: layout must be one of"):
+        _ = PseudoLabelCache(tmp_path).layout
 
 
 def test_version_1_manifest_reads_as_raster(tmp_path) -> None:

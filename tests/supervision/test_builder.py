@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from queryocc_pl.errors import ConfigError
 from queryocc_pl.supervision import PointCloud, free_space_queries
 from queryocc_pl.supervision.builder import build_supervision
 from queryocc_pl.supervision.config import SupervisionConfig
@@ -143,6 +144,12 @@ def test_lidar_source_has_no_sky_depth_target() -> None:
 def test_depth_stride_must_be_an_encoder_stride() -> None:
     with pytest.raises(ValueError, match="depth_stride must be 8 or 16"):
         SupervisionConfig(depth_stride=32)
+
+
+@pytest.mark.usefixtures("hand_checks")
+def test_unknown_negative_sampling_is_refused_at_construction() -> None:
+    with pytest.raises(ConfigError, match=r"supervision\.negative_sampling must be 'ray' or"):
+        SupervisionConfig(negative_sampling="sphere")  # type: ignore[arg-type]
 
 
 def test_far_pixels_train_the_infinity_bin_only_with_far_depth_targets() -> None:

@@ -5,19 +5,23 @@ import torch.nn.functional as F
 from queryocc_pl.geometry import depth_to_bin, uniform_depth_bins
 from queryocc_pl.supervision.class_weights import class_weights
 from queryocc_pl.supervision.losses import QueryOccLoss
+from queryocc_pl.supervision.model_outputs import QueryOutputs
 
 B, Q, D, N, K, HF, WF = 2, 12, 4, 3, 8, 2, 3
 
 
-def _make_outputs(seed: int = 0, with_vfm: bool = True) -> dict[str, torch.Tensor]:
+def _make_outputs(seed: int = 0, with_vfm: bool = True) -> QueryOutputs:
     g = torch.Generator().manual_seed(seed)
-    outputs = {
-        "occ_logit": torch.randn(B, Q, generator=g),
-        "sem_logits": torch.randn(B, Q, 15, generator=g),
-    }
-    if with_vfm:
-        outputs["vfm"] = torch.randn(B, Q, D, generator=g)
-    return {k: v.requires_grad_() for k, v in outputs.items()}
+    occ_logit = torch.randn(B, Q, generator=g).requires_grad_()
+    sem_logits = torch.randn(B, Q, 15, generator=g).requires_grad_()
+    vfm = torch.randn(B, Q, D, generator=g).requires_grad_() if with_vfm else None
+    return QueryOutputs(occ_logit, sem_logits, vfm)
+
+
+def _heads(outputs: QueryOutputs) -> list[torch.Tensor]:
+    """The output tensors of ``outputs`` (the VFM head when there is one)."""
+    heads = [outputs.occ_logit, outputs.sem_logits, outputs.vfm]
+    return [head for head in heads if head is not None]
 
 
 def _make_targets(seed: int = 1) -> dict[str, torch.Tensor]:
@@ -42,14 +46,14 @@ def _make_targets(seed: int = 1) -> dict[str, torch.Tensor]:
 
 
 def _reference(
-    outputs: dict[str, torch.Tensor], t: dict[str, torch.Tensor], weights: torch.Tensor
+    outputs: QueryOutputs, t: dict[str, torch.Tensor], weights: torch.Tensor
 ) -> dict[str, float]:
-    occ = F.binary_cross_entropy_with_logits(outputs["occ_logit"], t["occ"]).item()
+    occ = F.binary_cross_entropy_with_logits(outputs.occ_logit, t["occ"]).item()
     sem = F.cross_entropy(
-        outputs["sem_logits"].reshape(-1, 15), t["sem"].reshape(-1), weight=weights, ignore_index=-1
+        outputs.sem_logits.reshape(-1, 15), t["sem"].reshape(-1), weight=weights, ignore_index=-1
     ).item()
     m = t["vfm_mask"]
-    vfm = (outputs["vfm"][m] - t["vfm"][m]).abs().mean().item()
+    vfm = (outputs.vfm[m] - t["vfm"][m]).abs().mean().item()
     total, count = 0.0, 0
     for b in range(B):
         for n in range(N):
@@ -80,7 +84,7 @@ def test_all_terms_match_the_reference() -> None:
     assert out.per_sample.shape == (B,)
     assert not out.per_sample.requires_grad
     out.total.backward()
-    assert all(v.grad is not None and v.grad.abs().sum() > 0 for v in outputs.values())
+    assert all(v.grad is not None and v.grad.abs().sum() > 0 for v in _heads(outputs))
 
 
 def test_absent_semantics_contribute_exactly_zero_and_a_zero_gradient() -> None:
@@ -95,9 +99,9 @@ def test_absent_semantics_contribute_exactly_zero_and_a_zero_gradient() -> None:
     assert out.present["vfm"]
     assert out.present["depth"]
     out.total.backward()
-    assert outputs["sem_logits"].grad is not None
-    assert outputs["sem_logits"].grad.abs().sum().item() == 0.0
-    assert outputs["occ_logit"].grad.abs().sum().item() > 0
+    assert outputs.sem_logits.grad is not None
+    assert outputs.sem_logits.grad.abs().sum().item() == 0.0
+    assert outputs.occ_logit.grad.abs().sum().item() > 0
 
 
 def test_absent_vfm_and_depth() -> None:
@@ -113,7 +117,7 @@ def test_absent_vfm_and_depth() -> None:
     assert out.terms["depth"].item() == 0.0
     assert out.finite
     out.total.backward()
-    for grad in (outputs["vfm"].grad, t["depth_logits"].grad):
+    for grad in (outputs.vfm.grad, t["depth_logits"].grad):
         assert grad is not None
         assert grad.abs().sum().item() == 0.0
     # No VFM head and no VFM targets at all is fine too.
@@ -127,21 +131,21 @@ def test_a_sample_without_labels_gets_zero_gradient_and_does_not_dilute() -> Non
     outputs, t = _make_outputs(), _make_targets()
     t["sem"][1] = -1  # e.g. an AV2 sample in a mixed batch
     out = loss(outputs, occ=t["occ"], sem=t["sem"])
-    only_first = F.cross_entropy(outputs["sem_logits"][0], t["sem"][0], ignore_index=-1)
+    only_first = F.cross_entropy(outputs.sem_logits[0], t["sem"][0], ignore_index=-1)
     assert out.terms["sem"].item() == pytest.approx(0.5 * only_first.item(), rel=1e-6)
     out.total.backward()
-    grad = outputs["sem_logits"].grad
+    grad = outputs.sem_logits.grad
     assert grad is not None
     assert grad[1].abs().sum().item() == 0.0
     assert grad[0].abs().sum().item() > 0
-    occ_only = F.binary_cross_entropy_with_logits(outputs["occ_logit"][1], t["occ"][1]).item()
+    occ_only = F.binary_cross_entropy_with_logits(outputs.occ_logit[1], t["occ"][1]).item()
     assert out.per_sample[1].item() == pytest.approx(occ_only, rel=1e-6)
 
 
 def test_per_sample_of_identical_samples_equals_total() -> None:
     loss = QueryOccLoss()
     outputs, t = _make_outputs(), _make_targets()
-    for v in (*outputs.values(), *t.values()):
+    for v in (*_heads(outputs), *t.values()):
         if v.ndim >= 2 and v.shape[0] == B:
             v.data[1] = v.data[0]
     t["camera_mask"][:] = True
@@ -152,14 +156,14 @@ def test_per_sample_of_identical_samples_equals_total() -> None:
 def test_non_finite_terms_do_not_propagate() -> None:
     loss = QueryOccLoss()
     outputs, t = _make_outputs(), _make_targets()
-    outputs["occ_logit"].data[0, 0] = float("nan")
+    outputs.occ_logit.data[0, 0] = float("nan")
     out = loss(outputs, **t)
     assert not out.finite
     assert out.total.item() == 0.0
     assert out.total.grad_fn is not None
     assert torch.isnan(out.terms["occ"])
     out.total.backward()
-    for grad in (*(v.grad for v in outputs.values()), t["depth_logits"].grad):
+    for grad in (*(v.grad for v in _heads(outputs)), t["depth_logits"].grad):
         assert grad is not None  # every head takes part (DDP), with an exactly zero gradient
         assert grad.abs().sum().item() == 0.0
 
@@ -168,9 +172,7 @@ def test_non_finite_terms_do_not_propagate() -> None:
 def test_bad_inputs_raise_clear_errors() -> None:
     loss = QueryOccLoss()
     outputs, t = _make_outputs(with_vfm=False), _make_targets()
-    with pytest.raises(
-        ValueError, match=r"outputs\['vfm'\] is missing \(the batch has VFM targets\)"
-    ):
+    with pytest.raises(ValueError, match=r"outputs\.vfm is missing \(the batch has VFM targets\)"):
         loss(outputs, occ=t["occ"], sem=t["sem"], vfm=t["vfm"], vfm_mask=t["vfm_mask"])
     with pytest.raises(ValueError, match="depth_logits, depth_target_m and depth_bins_m together"):
         loss(outputs, occ=t["occ"], sem=t["sem"], depth_logits=t["depth_logits"])
@@ -179,5 +181,5 @@ def test_bad_inputs_raise_clear_errors() -> None:
         loss(_make_outputs(), **coarse)
     with pytest.raises(ValueError, match=r"sem must have shape \(2, 12\)"):
         loss(outputs, occ=t["occ"], sem=t["sem"][:, :5])
-    with pytest.raises(ValueError, match=r"outputs\['sem_logits'\] is missing"):
-        loss({"occ_logit": outputs["occ_logit"]}, occ=t["occ"], sem=t["sem"])
+    with pytest.raises(TypeError, match="sem_logits"):  # the type has no answer without it
+        QueryOutputs(occ_logit=outputs.occ_logit)  # type: ignore[call-arg]

@@ -3,7 +3,14 @@ import torch
 
 from queryocc_pl.data.batch import QueryOccSample
 from queryocc_pl.supervision.point_cloud import PointCloud
-from queryocc_pl.supervision.queries import DEFAULT_DELTA_M, QueryTargets, generate_queries
+from queryocc_pl.supervision.queries import (
+    DEFAULT_DELTA_M,
+    MIN_RAY_LENGTH_M,
+    QueryDraws,
+    QueryTargets,
+    draw_queries,
+    generate_queries,
+)
 
 DELTA_M = 0.3
 
@@ -25,31 +32,49 @@ def _make_cloud(with_vfm: bool = True) -> PointCloud:
     )
 
 
-def _generate(n: int = 10_000, seed: int = 0, **kwargs: object) -> tuple[PointCloud, QueryTargets]:
+def _draws(
+    cloud: PointCloud,
+    n: int,
+    seed: int,
+    max_range_m: float | None = None,
+    sampling: str = "ray",
+    delta_m: float = DELTA_M,
+) -> QueryDraws:
+    """The point index and r of every query ``generate_queries`` makes with the same arguments
+    and seed: its first step is this call of ``draw_queries``, on a fresh generator."""
+    ray = cloud.points_ego - cloud.origins_ego
+    usable = ray.norm(dim=-1) >= MIN_RAY_LENGTH_M
+    generator = torch.Generator().manual_seed(seed)
+    return draw_queries(cloud, ray, usable, n, delta_m, generator, max_range_m, sampling)  # type: ignore[arg-type]
+
+
+def _generate(
+    n: int = 10_000, seed: int = 0, **kwargs: object
+) -> tuple[PointCloud, QueryTargets, QueryDraws]:
     cloud = _make_cloud()
     targets = generate_queries(
         cloud, n, delta_m=DELTA_M, generator=torch.Generator().manual_seed(seed), **kwargs
     )  # type: ignore[arg-type]
-    return cloud, targets
+    return cloud, targets, _draws(cloud, n, seed, **kwargs)  # type: ignore[arg-type]
 
 
-def _reference_queries(cloud: PointCloud, targets: QueryTargets) -> torch.Tensor:
-    """Eqs. 3 and 4 written plainly, from the stored point index and r."""
+def _reference_queries(cloud: PointCloud, occ: torch.Tensor, draws: QueryDraws) -> torch.Tensor:
+    """Eqs. 3 and 4 written plainly, from the drawn point index and r."""
     out = []
-    for i in range(targets.num_queries):
-        j = int(targets.point_index[i])
+    for i in range(occ.shape[0]):
+        j = int(draws.point_index[i])
         p, o, r = (
             cloud.points_ego[j].double(),
             cloud.origins_ego[j].double(),
-            float(targets.ray_r[i]),
+            float(draws.ray_r[i]),
         )
-        xyz = o + r * (p - o) if targets.occ[i] == 0 else p + r * (p - o) / (p - o).norm()
+        xyz = o + r * (p - o) if occ[i] == 0 else p + r * (p - o) / (p - o).norm()
         out.append(torch.cat([xyz, cloud.time_s[j].double().view(1)]))
     return torch.stack(out)
 
 
 def test_shapes_and_exact_balance() -> None:
-    _, targets = _generate(10_001)
+    _, targets, _ = _generate(10_001)
     assert targets.queries.shape == (10_001, 4)
     assert targets.queries.dtype == torch.float32
     assert targets.occ.dtype == torch.float32
@@ -59,9 +84,9 @@ def test_shapes_and_exact_balance() -> None:
 
 
 def test_negatives_lie_strictly_between_origin_and_point() -> None:
-    cloud, targets = _generate()
+    cloud, targets, draws = _generate()
     neg = targets.occ == 0
-    j = targets.point_index[neg]
+    j = draws.point_index[neg]
     q = targets.queries[neg, :3].double()
     p, o = cloud.points_ego[j].double(), cloud.origins_ego[j].double()
     ray = p - o
@@ -71,15 +96,15 @@ def test_negatives_lie_strictly_between_origin_and_point() -> None:
     r = ((q - o) * ray).sum(dim=1) / (ray * ray).sum(dim=1)
     assert r.min().item() > 0.0
     assert r.max().item() < 1.0
-    assert torch.allclose(r, targets.ray_r[neg].double(), atol=1e-6)
-    assert targets.ray_r[neg].min().item() > 0.0
-    assert targets.ray_r[neg].max().item() < 1.0
+    assert torch.allclose(r, draws.ray_r[neg].double(), atol=1e-6)
+    assert draws.ray_r[neg].min().item() > 0.0
+    assert draws.ray_r[neg].max().item() < 1.0
 
 
 def test_positives_lie_within_delta_behind_the_point() -> None:
-    cloud, targets = _generate()
+    cloud, targets, draws = _generate()
     pos = targets.occ == 1
-    j = targets.point_index[pos]
+    j = draws.point_index[pos]
     q = targets.queries[pos, :3].double()
     p, o = cloud.points_ego[j].double(), cloud.origins_ego[j].double()
     unit = (p - o) / (p - o).norm(dim=1, keepdim=True)
@@ -88,27 +113,28 @@ def test_positives_lie_within_delta_behind_the_point() -> None:
     assert torch.linalg.cross(behind, unit).norm(dim=1).max().item() < 1e-5  # same ray
     assert along.min().item() > 0.0
     assert along.max().item() <= DELTA_M + 1e-5
-    assert torch.allclose(along, targets.ray_r[pos].double(), atol=1e-5)
+    assert torch.allclose(along, draws.ray_r[pos].double(), atol=1e-5)
     # r is spread over the whole buffer, not stuck at one end.
     assert along.mean().item() == pytest.approx(DELTA_M / 2, abs=0.02)
 
 
 def test_fast_path_matches_the_plain_equations() -> None:
-    cloud, targets = _generate(400)
-    assert torch.allclose(targets.queries.double(), _reference_queries(cloud, targets), atol=1e-5)
+    cloud, targets, draws = _generate(400)
+    reference = _reference_queries(cloud, targets.occ, draws)
+    assert torch.allclose(targets.queries.double(), reference, atol=1e-5)
 
 
 def test_targets_follow_the_points() -> None:
-    cloud, targets = _generate()
+    cloud, targets, draws = _generate()
     pos = targets.occ == 1
-    assert torch.equal(targets.sem[pos], cloud.sem[targets.point_index[pos]])
+    assert torch.equal(targets.sem[pos], cloud.sem[draws.point_index[pos]])
     assert (targets.sem[~pos] == -1).all()
-    assert torch.equal(targets.queries[:, 3], cloud.time_s[targets.point_index])
+    assert torch.equal(targets.queries[:, 3], cloud.time_s[draws.point_index])
     assert targets.vfm is not None
     assert targets.vfm_mask is not None
-    expected_mask = pos & (targets.point_index != 3)
+    expected_mask = pos & (draws.point_index != 3)
     assert torch.equal(targets.vfm_mask, expected_mask)
-    assert torch.equal(targets.vfm[expected_mask], cloud.vfm[targets.point_index[expected_mask]])
+    assert torch.equal(targets.vfm[expected_mask], cloud.vfm[draws.point_index[expected_mask]])
     assert targets.vfm[~expected_mask].abs().sum().item() == 0.0
     no_vfm = generate_queries(_make_cloud(with_vfm=False), 100)
     assert no_vfm.vfm is None
@@ -116,19 +142,19 @@ def test_targets_follow_the_points() -> None:
 
 
 def test_points_are_drawn_uniformly_for_each_half() -> None:
-    _, targets = _generate(40_000)
-    for half in (targets.point_index[:20_000], targets.point_index[20_000:]):
+    _, _, draws = _generate(40_000)
+    for half in (draws.point_index[:20_000], draws.point_index[20_000:]):
         counts = torch.bincount(half, minlength=4).float()
         # 5000 expected per point; binomial std ~ 61.
         assert (counts - 5000).abs().max().item() < 300
 
 
 def test_deterministic_for_a_seed() -> None:
-    _, a = _generate(seed=7)
-    _, b = _generate(seed=7)
-    _, c = _generate(seed=8)
+    _, a, a_draws = _generate(seed=7)
+    _, b, b_draws = _generate(seed=7)
+    _, c, _ = _generate(seed=8)
     assert torch.equal(a.queries, b.queries)
-    assert torch.equal(a.point_index, b.point_index)
+    assert torch.equal(a_draws.point_index, b_draws.point_index)
     assert not torch.equal(a.queries, c.queries)
 
 
@@ -147,45 +173,43 @@ def test_max_range_drops_far_queries_as_rejection_sampling(sampling: str) -> Non
     plain = generate_queries(
         cloud, 400_000, DELTA_M, torch.Generator().manual_seed(2), None, sampling
     )
+    ranged_draws = _draws(cloud, 200_000, 1, 15.0, sampling)
+    plain_draws = _draws(cloud, 400_000, 2, None, sampling)
     assert ranged.num_queries == 200_000
     assert ranged.occ.sum().item() == 100_000
     assert bool(_in_square(ranged.queries, 15.0 + 1e-4).all())
     # geometry: each query is eq. 3 / 4 of its point and r
     head = slice(99_900, 100_100)
-    subset = QueryTargets(
-        ranged.queries[head],
-        ranged.occ[head],
-        ranged.sem[head],
-        None,
-        None,
-        ranged.point_index[head],
-        ranged.ray_r[head],
+    subset = QueryDraws(
+        ranged_draws.point_index[head],
+        ranged_draws.ray_r[head],
         n_negatives=100_000 - head.start,
     )
-    assert torch.allclose(_reference_queries(cloud, subset).float(), subset.queries, atol=1e-4)
+    reference = _reference_queries(cloud, ranged.occ[head], subset).float()
+    assert torch.allclose(reference, ranged.queries[head], atol=1e-4)
     kept = _in_square(plain.queries, 15.0)
     for occupied in (0.0, 1.0):
-        mine = ranged.point_index[ranged.occ == occupied]
+        mine = ranged_draws.point_index[ranged.occ == occupied]
         ref_rows = kept & (plain.occ == occupied)
-        ref = plain.point_index[ref_rows]
+        ref = plain_draws.point_index[ref_rows]
         share = torch.bincount(mine, minlength=4).double() / mine.numel()
         ref_share = torch.bincount(ref, minlength=4).double() / ref.numel()
         assert torch.allclose(share, ref_share, atol=0.01), (occupied, share, ref_share)
         for j in range(4):  # r within each point: same mean and spread as the rejected draw
-            r_mine = ranged.ray_r[ranged.occ == occupied][mine == j]
-            r_ref = plain.ray_r[ref_rows][ref == j]
+            r_mine = ranged_draws.ray_r[ranged.occ == occupied][mine == j]
+            r_ref = plain_draws.ray_r[ref_rows][ref == j]
             if r_ref.numel() < 1000:
                 assert r_mine.numel() < 0.01 * mine.numel()
                 continue
             assert abs(r_mine.mean().item() - r_ref.mean().item()) < 0.01
             assert abs(r_mine.std().item() - r_ref.std().item()) < 0.01
-    negatives = ranged.point_index[ranged.occ == 0]
+    negatives = ranged_draws.point_index[ranged.occ == 0]
     assert set(negatives.tolist()) == {0, 1, 2, 3}  # far points keep their near free space
-    assert set(ranged.point_index[ranged.occ == 1].tolist()) == {0, 2}
+    assert set(ranged_draws.point_index[ranged.occ == 1].tolist()) == {0, 2}
     pos = ranged.occ == 1
     assert set(ranged.sem[pos].tolist()) == {3, 14}
     # the in-range share of point 1's ray (y from 0 to -20, cut at -15) is 0.75
-    r1 = ranged.ray_r[:100_000][negatives == 1]
+    r1 = ranged_draws.ray_r[:100_000][negatives == 1]
     assert r1.max().item() <= 0.75 + 1e-6
     with pytest.raises(ValueError, match="no point's buffer"):
         generate_queries(cloud, 10, max_range_m=1.0)
@@ -226,7 +250,8 @@ def test_zero_length_rays_are_never_used() -> None:
         ]
     )
     targets = generate_queries(degenerate, 2000, generator=torch.Generator().manual_seed(0))
-    assert 4 not in targets.point_index.tolist()
+    draws = _draws(degenerate, 2000, 0, delta_m=DEFAULT_DELTA_M)
+    assert 4 not in draws.point_index.tolist()
     assert torch.isfinite(targets.queries).all()
 
 
@@ -239,7 +264,7 @@ def test_bad_arguments() -> None:
 
 
 def test_targets_fill_a_batch_sample() -> None:
-    _, targets = _generate(64)
+    _, targets, _ = _generate(64)
     sample = QueryOccSample(
         images=torch.zeros(1, 3, 16, 32),
         intrinsics=torch.eye(3).unsqueeze(0),
@@ -248,7 +273,11 @@ def test_targets_fill_a_batch_sample() -> None:
         depth=torch.zeros(1, 1, 2),
         dataset="synthetic",
         token="t0",
-        **targets.sample_fields(),  # type: ignore[arg-type]
+        queries=targets.queries,
+        occ=targets.occ,
+        sem=targets.sem,
+        vfm=targets.vfm,
+        vfm_mask=targets.vfm_mask,
     )
     assert sample.queries.shape == (64, 4)
     assert sample.vfm is not None

@@ -186,7 +186,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             sync()
             marks.append(time.perf_counter())
         if args.train_step:
-            loss = sum(v.float().mean() for v in out.values()) + depth_logits.float().mean()
+            heads = (out.occ_logit, out.sem_logits, out.vfm)
+            loss = sum(v.float().mean() for v in heads if v is not None)
+            loss = loss + depth_logits.float().mean()
             loss.backward()
             sync()
         marks.append(time.perf_counter())

@@ -19,7 +19,7 @@ from typing import Any
 import yaml
 
 from queryocc_pl.errors import ConfigError
-from queryocc_pl.geometry.strides import DEFAULT_FEATURE_STRIDE
+from queryocc_pl.geometry.strides import check_feature_stride
 
 
 def config_files(args: list[str]) -> list[Path]:
@@ -83,14 +83,13 @@ def _get(node: Any, *keys: str) -> Any:
 def check_strides(model: Any, data: Any) -> None:
     """Raise :class:`ConfigError` when ``data``'s ``image_size`` (each dataset's, for a
     mixture) is not divisible by the encoder's stride, or its ``supervision.depth_stride``
-    differs from ``model``'s ``network.encoder.feature_stride``. Values that are not set (another
-    model or datamodule class) are not checked."""
+    differs from ``model``'s ``network.encoder.feature_stride``
+    (:func:`~queryocc_pl.geometry.strides.check_feature_stride` on each datamodule block). Values
+    that are not set (another model or datamodule class) are not checked."""
     feature_stride = _get(model, "init_args", "network", "encoder", "feature_stride")
     if not isinstance(feature_stride, int):
         return
     feature_key = "model.init_args.network.encoder.feature_stride"
-    # the backbone's stride-32 stage is upsampled onto the stride-16 map: 16 divides every size
-    divisor = max(feature_stride, DEFAULT_FEATURE_STRIDE)
     children = _get(data, "init_args", "datasets")
     blocks = [("data.init_args", _get(data, "init_args"))]
     if isinstance(children, list):
@@ -101,16 +100,11 @@ def check_strides(model: Any, data: Any) -> None:
     for where, block in blocks:
         size = _get(block, "image_size")
         sized = isinstance(size, (list, tuple)) and all(isinstance(v, int) for v in size)
-        if sized and len(size) == 2 and (size[0] % divisor or size[1] % divisor):
-            fitting = [size[0] // divisor * divisor, size[1] // divisor * divisor]
-            raise ConfigError(
-                f"{where}.image_size {list(size)} (h, w) is not divisible by {divisor}: the "
-                f"encoder ({feature_key} {feature_stride}) needs h and w divisible by "
-                f"{divisor}; e.g. {fitting}"
-            )
         depth_stride = _get(block, "supervision", "depth_stride")
-        if isinstance(depth_stride, int) and depth_stride != feature_stride:
-            raise ConfigError(
-                f"{where}.supervision.depth_stride {depth_stride} differs from {feature_key} "
-                f"{feature_stride}: the depth targets must have the encoder's feature cells"
-            )
+        check_feature_stride(
+            feature_stride,
+            size if sized and len(size) == 2 else None,
+            depth_stride if isinstance(depth_stride, int) else None,
+            feature_key,
+            where,
+        )

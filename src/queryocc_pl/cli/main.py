@@ -51,6 +51,7 @@ from jsonargparse import Namespace
 from lightning.pytorch import LightningDataModule, LightningModule
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 
+from queryocc_pl.cli.argument_errors import QueryOccArgumentParser
 from queryocc_pl.cli.checkpoint_checks import (
     override_lines,
     read_checkpoint,
@@ -65,7 +66,13 @@ from queryocc_pl.cli.run_folders import (
     run_folders,
     version_of_checkpoint,
 )
-from queryocc_pl.cli.user_errors import debug_requested, input_error_of, report_input_error
+from queryocc_pl.cli.user_errors import (
+    debug_requested,
+    input_error_of,
+    peer_failure_of,
+    report_input_error,
+    report_peer_failure,
+)
 from queryocc_pl.console import configure_logging, global_rank, version_string
 from queryocc_pl.errors import CheckpointError
 
@@ -308,6 +315,7 @@ def cli_main(args: list[str] | dict[str, Any] | None = None, run: bool = True) -
         subclass_mode_model=True,
         subclass_mode_data=True,
         save_config_callback=RunConfigCallback,
+        parser_class=QueryOccArgumentParser,  # a bad value: one line naming the key
         parser_kwargs={"version": version_string()},  # jsonargparse prefixes the prog
         args=args,
         run=run,
@@ -327,10 +335,15 @@ def main() -> int:
     try:
         cli_main()
     except Exception as err:
-        found = input_error_of(err)
-        if found is None or debug_requested():
+        if debug_requested():
             raise
-        return report_input_error(found, sys.argv[1:])
+        found = input_error_of(err)
+        if found is not None:
+            return report_input_error(found, sys.argv[1:])
+        peer = peer_failure_of(err)
+        if peer is not None:
+            return report_peer_failure(peer, sys.argv[1:])
+        raise
     return 0
 
 

@@ -7,6 +7,11 @@ errors of the classes it instantiates). Raised in a DataLoader worker, torch re-
 main process with the same type and the worker's traceback as its message; the message is cut
 back to the original one. Every other exception is a bug and keeps its traceback;
 ``QUERYOCC_DEBUG=1`` shows the traceback of input errors too.
+
+Under a multi-process launch (torchrun, ``WORLD_SIZE`` > 1), a rank whose peer stopped (an input
+error on that rank, a crash, a kill) fails in its next collective with the transport's
+"connection closed by peer"; that rank prints one line saying so and exits 1, the failed rank's
+own message (or traceback) being the one that explains (:func:`peer_failure_of`).
 """
 
 from __future__ import annotations
@@ -26,6 +31,12 @@ INPUT_ERROR_STATUS: Final[int] = 2
 #: how torch's DataLoader re-raises a worker's exception: its message holds the traceback
 _WORKER_TRACEBACK: Final[str] = "Original Traceback (most recent call last):"
 _SUBCOMMANDS: Final[tuple[str, ...]] = ("fit", "validate", "test", "predict")
+#: how a collective reports a peer that went away (gloo's TCP transport; NCCL's watchdog)
+_PEER_GONE: Final[re.Pattern[str]] = re.compile(
+    r"connection (?:closed|reset) by peer|remote (?:worker|process) (?:crash|exit)", re.IGNORECASE
+)
+#: the exit status of a rank that stopped because a peer did
+PEER_FAILURE_STATUS: Final[int] = 1
 
 
 def debug_requested() -> bool:
@@ -67,3 +78,32 @@ def report_input_error(err: QueryOccInputError, argv: list[str]) -> int:
     print(f"{prog}: error{where}: {input_error_message(err)}", file=sys.stderr, flush=True)
     print(f"{prog}: ({DEBUG_ENV}=1 shows the traceback)", file=sys.stderr, flush=True)
     return INPUT_ERROR_STATUS
+
+
+def peer_failure_of(err: BaseException) -> str | None:
+    """The first line of ``err`` when it is a collective that failed because another rank of a
+    multi-process launch went away; None otherwise (a single process, or any other error)."""
+    if int(os.environ.get("WORLD_SIZE", "1") or 1) < 2:
+        return None
+    seen: set[int] = set()
+    current: BaseException | None = err
+    while current is not None and id(current) not in seen:
+        if isinstance(current, RuntimeError) and _PEER_GONE.search(str(current)):
+            lines = str(current).strip().splitlines()
+            return lines[0] if lines else type(current).__name__
+        seen.add(id(current))
+        current = current.__cause__ or current.__context__
+    return None
+
+
+def report_peer_failure(line: str, argv: list[str]) -> int:
+    """One line: this rank stopped because another did; :data:`PEER_FAILURE_STATUS`."""
+    subcommand = next((a for a in argv[:1] if a in _SUBCOMMANDS), None)
+    prog = "queryocc-cli" + (f" {subcommand}" if subcommand else "")
+    print(
+        f"{prog}: stopped (rank {global_rank()}): another process of this launch went away; its "
+        f"own error says why ({line})",
+        file=sys.stderr,
+        flush=True,
+    )
+    return PEER_FAILURE_STATUS

@@ -4,6 +4,9 @@ Subclasses build their ``Dataset``s in :meth:`setup` (never in ``__init__``: Lig
 the datamodule on every rank before the data is reachable): the base's :meth:`setup` asks
 :meth:`_split_dataset` for the sets a stage needs and sets ``train_set``, ``val_set``,
 ``test_set`` and ``predict_set``; a datamodule with another structure overrides :meth:`setup`.
+Before any set is built, :meth:`check_model_strides` refuses an ``image_size`` or a
+``supervision.depth_stride`` that does not fit the attached model's encoder (the check the CLI
+runs on the parsed config, for Python-API runs: ``trainer.fit(model, datamodule=dm)``).
 
 Under DDP every loader shards through :class:`~queryocc_pl.data.sampling.EpochIndexSampler`
 (rank and world size from the trainer): training shares are padded to equal lengths, evaluation
@@ -24,6 +27,7 @@ from torch.utils.data import DataLoader, Dataset
 from queryocc_pl.data.batch import collate_samples
 from queryocc_pl.data.sampling import EpochIndexSampler, ResumableDataLoader, ResumableSampler
 from queryocc_pl.errors import ConfigError
+from queryocc_pl.geometry.strides import check_feature_stride
 from queryocc_pl.supervision.config import SupervisionConfig
 
 # the sets each Lightning stage needs (``None``: every set)
@@ -45,7 +49,9 @@ def spread_items(n_keyframes: int, limit: int | None) -> list[int] | None:
     if limit is None:
         return None
     if limit < 1:
-        raise ConfigError(f"max_*_samples must be >= 1 or null, got {limit}")
+        raise ConfigError(
+            f"data.init_args.max_train_samples / max_val_samples must be >= 1 or null, got {limit}"
+        )
     if limit >= n_keyframes:
         return list(range(n_keyframes))
     return [i * n_keyframes // limit for i in range(limit)]
@@ -89,7 +95,10 @@ class QueryOccDataModule(LightningDataModule):
     ) -> None:
         super().__init__()
         if batch_size < 1 or eval_batch_size < 1 or num_workers < 0:
-            raise ConfigError("batch_size and eval_batch_size must be >= 1 and num_workers >= 0")
+            raise ConfigError(
+                "data.init_args.batch_size and eval_batch_size must be >= 1 and num_workers >= 0, "
+                f"got {batch_size}, {eval_batch_size} and {num_workers}"
+            )
         self.batch_size, self.eval_batch_size = batch_size, eval_batch_size
         self.num_workers = num_workers
         self.persistent_workers = persistent_workers
@@ -101,14 +110,43 @@ class QueryOccDataModule(LightningDataModule):
         self.predict_set: Dataset[Any] | None = None
 
     def setup(self, stage: str | None = None) -> None:
-        """Build the sets ``stage`` needs (:data:`STAGE_SETS`) with :meth:`_split_dataset`."""
+        """Build the sets ``stage`` needs (:data:`STAGE_SETS`) with :meth:`_split_dataset`, after
+        :meth:`check_model_strides`."""
         if stage not in STAGE_SETS:
             raise ValueError(
                 f"{type(self).__name__}.setup: unknown stage {stage!r}, expected one of "
                 f"{sorted(s for s in STAGE_SETS if s)} or None"
             )
+        self.check_model_strides()
         for role in STAGE_SETS[stage]:
             setattr(self, f"{role}_set", self._split_dataset(role))
+
+    def check_model_strides(self) -> None:
+        """Raise :class:`~queryocc_pl.errors.ConfigError` (naming both keys) when this
+        datamodule's ``image_size`` or ``supervision.depth_stride`` (each child's, for a mixture
+        with ``datasets``) does not fit the attached LightningModule's
+        ``network.encoder.feature_stride``
+        (:func:`~queryocc_pl.geometry.strides.check_feature_stride`). Nothing is checked without
+        a trainer or without a model that has a ``network_config``."""
+        trainer = getattr(self, "trainer", None)
+        model = getattr(trainer, "lightning_module", None) if trainer is not None else None
+        encoder = getattr(getattr(model, "network_config", None), "encoder", None)
+        feature_stride = getattr(encoder, "feature_stride", None)
+        if not isinstance(feature_stride, int):
+            return
+        blocks: list[tuple[str, object]] = [("data", self)]
+        children = getattr(self, "datasets", None)
+        if isinstance(children, list):
+            blocks += [(f"data.datasets[{i}]", child) for i, child in enumerate(children)]
+        for where, block in blocks:
+            supervision = getattr(block, "supervision", None)
+            check_feature_stride(
+                feature_stride,
+                getattr(block, "image_size", None),
+                supervision.depth_stride if isinstance(supervision, SupervisionConfig) else None,
+                "model.network.encoder.feature_stride",
+                where,
+            )
 
     def build_dataset(self, role: str) -> Dataset[Any]:
         """The dataset of one role alone (``train``, ``val``, ``test``, ``predict``), without

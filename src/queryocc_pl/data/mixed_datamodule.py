@@ -122,6 +122,7 @@ class MixedDataModule(QueryOccDataModule):
             dm.prepare_data()
 
     def setup(self, stage: str | None = None) -> None:
+        self.check_model_strides()  # each child's image size and depth stride vs the model's
         evaluator = self.datasets[self.eval_dataset]
         if stage in (None, "fit"):
             for dm in self.datasets:

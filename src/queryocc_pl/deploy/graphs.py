@@ -38,6 +38,7 @@ from queryocc_pl.geometry import OCC3D_GRID
 from queryocc_pl.geometry.camera_rig import CameraRig
 from queryocc_pl.metrics.threshold_sweep import occupied_labels
 from queryocc_pl.model.encoder import CalibrationFiLM
+from queryocc_pl.supervision.model_outputs import QueryOutputs
 
 #: input and output names of the graphs, in order (the sidecar records them)
 ENCODER_INPUTS: Final[tuple[str, ...]] = ("images", "intrinsics", "ego_SE3_cam", "cam_time_s")
@@ -54,7 +55,8 @@ def uses_rendering_semantics(module: Any) -> bool:
 
 
 def decoder_outputs(module: Any) -> tuple[str, ...]:
-    """The decoder graph's outputs: ``occ_logit``, ``sem_logits`` and ``vfm`` with a VFM head."""
+    """The decoder graph's outputs: ``occ_logit``, ``sem_logits`` and ``vfm`` with a VFM head
+    (the fields of :class:`~queryocc_pl.supervision.model_outputs.QueryOutputs`, in order)."""
     names = ("occ_logit", "sem_logits")
     return (*names, "vfm") if module.network.decoder.vfm_head is not None else names
 
@@ -103,11 +105,11 @@ class SceneEncoderGraph(nn.Module):
         return network.process_bev(lifted)
 
 
-def _semantic_logits(module: Any, out: dict[str, Tensor]) -> Tensor:
+def _semantic_logits(module: Any, out: QueryOutputs) -> Tensor:
     """The logits whose arg-max is the module's semantics (:func:`uses_rendering_semantics`)."""
     if uses_rendering_semantics(module):
-        return module.renderer.sem_mlp(out["features"])
-    return out["sem_logits"]
+        return module.renderer.sem_mlp(out.features)
+    return out.sem_logits
 
 
 class QueryDecoderGraph(nn.Module):
@@ -129,9 +131,9 @@ class QueryDecoderGraph(nn.Module):
         (b, q, f); queries are x, y, z metres in ego t0 and t seconds."""
         decoder = self.module.network.decoder
         out = decoder(bev, queries, with_features=self.rendering)
-        outputs = [out["occ_logit"], _semantic_logits(self.module, out)]
-        if "vfm" in out:
-            outputs.append(out["vfm"])
+        outputs = [out.occ_logit, _semantic_logits(self.module, out)]
+        if out.vfm is not None:
+            outputs.append(out.vfm)
         return tuple(outputs)
 
 
@@ -168,7 +170,7 @@ class VoxelGridGraph(nn.Module):
         probs, ids = [], []
         for chunk in queries.split(self.chunk_size, dim=1):
             out = module.network.decoder(bev, chunk, with_features=self.rendering)
-            probs.append(torch.sigmoid(out["occ_logit"].float()))
+            probs.append(torch.sigmoid(out.occ_logit.float()))
             ids.append(_semantic_logits(module, out).argmax(dim=-1))
         prob = torch.cat(probs, dim=1).reshape(b, *OCC3D_GRID.shape)
         labels = module.train_to_occ3d[torch.cat(ids, dim=1)].reshape(b, *OCC3D_GRID.shape)

@@ -19,12 +19,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Final, Literal
 
 import yaml
 
 from queryocc_pl.errors import ConfigError
 from queryocc_pl.geometry.strides import FEATURE_STRIDES
+
+#: The depth-bin layouts of :attr:`LCSConfig.depth_bins`.
+DEPTH_BIN_LAYOUTS: Final[tuple[str, ...]] = ("log_linear", "uniform")
 
 
 @dataclass
@@ -109,6 +112,33 @@ class LCSConfig:
     fourier_min_freq: float = 1.0
     fourier_max_freq: float = 10.0
 
+    def __post_init__(self) -> None:
+        # The one check of the depth-bin parameters: make_depth_bins relies on it.
+        if self.depth_bins not in DEPTH_BIN_LAYOUTS:
+            raise ConfigError(
+                f"network.lcs.depth_bins must be 'log_linear' or 'uniform', got {self.depth_bins!r}"
+            )
+        min_bins = 4 if self.depth_bins == "log_linear" else 2
+        if self.n_depth_bins < min_bins:
+            raise ConfigError(
+                f"network.lcs.n_depth_bins must be >= {min_bins} for {self.depth_bins} bins, "
+                f"got {self.n_depth_bins}"
+            )
+        if self.depth_bins == "uniform":
+            if not 0.0 < self.d_min_m < self.d_max_m:
+                raise ConfigError(
+                    "network.lcs needs 0 < d_min_m < d_max_m for uniform bins, got "
+                    f"{self.d_min_m}, {self.d_max_m}"
+                )
+            return
+        if not 0.0 < self.d_min_m < self.d_near_m < self.d_far_m < self.infinity_m:
+            raise ConfigError(
+                "network.lcs needs 0 < d_min_m < d_near_m < d_far_m < infinity_m, got "
+                f"{self.d_min_m}, {self.d_near_m}, {self.d_far_m}, {self.infinity_m}"
+            )
+        if not 0.0 <= self.alpha <= 1.0:
+            raise ConfigError(f"network.lcs.alpha must lie in [0, 1], got {self.alpha}")
+
 
 @dataclass
 class BEVConfig:
@@ -172,11 +202,6 @@ class NetworkConfig:
     def __post_init__(self) -> None:
         if self.hidden_dim <= 0:
             raise ConfigError(f"network.hidden_dim must be positive, got {self.hidden_dim}")
-        if self.lcs.depth_bins not in ("log_linear", "uniform"):
-            raise ConfigError(
-                f"network.lcs.depth_bins must be 'log_linear' or 'uniform', got "
-                f"{self.lcs.depth_bins!r}"
-            )
         if self.lcs.out_of_range not in ("clamp", "drop"):
             raise ConfigError(
                 f"network.lcs.out_of_range must be 'clamp' or 'drop', got {self.lcs.out_of_range!r}"

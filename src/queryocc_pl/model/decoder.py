@@ -27,6 +27,7 @@ from queryocc_pl.geometry import contract
 from queryocc_pl.model.config import DecoderConfig
 from queryocc_pl.model.point_encoding import FourierFeatures
 from queryocc_pl.model.splat import BEVGridSpec
+from queryocc_pl.supervision.model_outputs import QueryOutputs
 
 #: Contraction share used to bound the query's z and t codes (same shape as eq. 2).
 _CODE_BETA: Final = 0.8
@@ -99,7 +100,7 @@ class QueryDecoder(nn.Module):
         bev: Float[Tensor, "b c x y"],
         queries: Float[Tensor, "b q 4"],
         with_features: bool = False,
-    ) -> dict[str, Tensor]:
+    ) -> QueryOutputs:
         """Decode all queries at once (see :meth:`QueryOccNetwork.decode` for chunking).
 
         Returns:
@@ -122,9 +123,7 @@ class QueryDecoder(nn.Module):
         aggregated = (samples.float() * weights).sum(2).to(h.dtype)
         h = h + self.offset_proj(aggregated)
         h = self.norm_out(self.refine(h))
-        out = {"occ_logit": self.occ_head(h).squeeze(-1), "sem_logits": self.sem_head(h)}
-        if self.vfm_head is not None:
-            out["vfm"] = self.vfm_head(h)
-        if with_features:
-            out["features"] = h
-        return out
+        occ_logit = self.occ_head(h).squeeze(-1)
+        sem_logits = self.sem_head(h)
+        vfm = self.vfm_head(h) if self.vfm_head is not None else None
+        return QueryOutputs(occ_logit, sem_logits, vfm, h if with_features else None)

@@ -38,12 +38,12 @@ def decode_fields(
     """
     if sem_mlp is None:
         out = network.decode(scene, queries, chunk_size=chunk_size)
-        return torch.sigmoid(out["occ_logit"].float()), out["sem_logits"].argmax(dim=-1)
+        return torch.sigmoid(out.occ_logit.float()), out.sem_logits.argmax(dim=-1)
     probs, ids = [], []
     for chunk in queries.split(chunk_size, dim=1):
         out = network.decode(scene, chunk, with_features=True)
-        probs.append(torch.sigmoid(out["occ_logit"].float()))
-        ids.append(sem_mlp(out["features"]).argmax(dim=-1))
+        probs.append(torch.sigmoid(out.occ_logit.float()))
+        ids.append(sem_mlp(out.features).argmax(dim=-1))
     return torch.cat(probs, dim=1), torch.cat(ids, dim=1)
 
 

@@ -36,7 +36,8 @@ from queryocc_pl.model.splat import BEVGridSpec, splat_ranks, splat_to_grid
 
 
 def make_depth_bins(config: LCSConfig) -> Float[Tensor, " d"]:
-    """Depth bin centres (metres) of the config's layout."""
+    """The ``(config.n_depth_bins,)`` depth bin centres (metres) of the config's layout (its
+    parameters are checked once, by :class:`~queryocc_pl.model.config.LCSConfig`)."""
     if config.depth_bins == "log_linear":
         return log_linear_depth_bins(
             config.n_depth_bins,
@@ -46,9 +47,7 @@ def make_depth_bins(config: LCSConfig) -> Float[Tensor, " d"]:
             config.alpha,
             config.infinity_m,
         )
-    if config.depth_bins == "uniform":
-        return uniform_depth_bins(config.n_depth_bins, config.d_min_m, config.d_max_m)
-    raise ValueError(f"lcs.depth_bins must be 'log_linear' or 'uniform', got {config.depth_bins!r}")
+    return uniform_depth_bins(config.n_depth_bins, config.d_min_m, config.d_max_m)
 
 
 def grid_spec(config: LCSConfig) -> BEVGridSpec:
@@ -90,9 +89,7 @@ class LiftContractSplat(nn.Module):
         self.grid = grid_spec(config)
         self.channels = channels
         self.register_buffer("depth_bins_m", make_depth_bins(config))
-        n_bins = self.depth_bins_m.numel()
-        if n_bins != config.n_depth_bins:
-            raise ValueError(f"lcs: expected {config.n_depth_bins} depth bins, got {n_bins}")
+        n_bins = config.n_depth_bins
         self.depth_net = nn.Sequential(
             nn.Conv2d(channels, channels, 3, padding=1, bias=False),
             group_norm(channels),

@@ -40,7 +40,7 @@ from queryocc_pl.model.nonfinite import NonFiniteSteps
 from queryocc_pl.model.optimization import configure_adamw
 from queryocc_pl.model.rendering import RayRenderer, RenderingConfig
 from queryocc_pl.model.rendering_objective import rendering_loss
-from queryocc_pl.supervision import QueryOccLoss
+from queryocc_pl.supervision import QueryOccLoss, QueryOutputs
 from queryocc_pl.supervision.losses import LossOutput, combine_losses, zero_with_graph
 from queryocc_pl.supervision.rendering_loss import RenderingLoss
 
@@ -129,7 +129,7 @@ class QueryOccModule(LightningModule):
     def encode(self, batch: QueryOccBatch) -> SceneEncoding:
         return self.network.encode_scene(batch.cameras)
 
-    def forward(self, batch: QueryOccBatch) -> tuple[SceneEncoding, dict[str, Tensor]]:
+    def forward(self, batch: QueryOccBatch) -> tuple[SceneEncoding, QueryOutputs]:
         scene = self.encode(batch)
         return scene, self.network.decode(scene, batch.queries)
 

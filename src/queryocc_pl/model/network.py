@@ -20,6 +20,7 @@ from queryocc_pl.model.config import NetworkConfig
 from queryocc_pl.model.decoder import QueryDecoder
 from queryocc_pl.model.encoder import ImageEncoder
 from queryocc_pl.model.lift_contract_splat import LiftContractSplat
+from queryocc_pl.supervision.model_outputs import QueryOutputs, cat_queries
 
 
 @dataclass
@@ -88,8 +89,8 @@ class QueryOccNetwork(nn.Module):
         queries: Float[Tensor, "b q 4"],
         chunk_size: int | None = None,
         with_features: bool = False,
-    ) -> dict[str, Tensor]:
-        """Stage D: ``occ_logit`` (b, q), ``sem_logits`` (b, q, 15), ``vfm`` (b, q, d) if enabled,
+    ) -> QueryOutputs:
+        """Stage D: ``occ_logit`` (b, q), ``sem_logits`` (b, q, 15), ``vfm`` (b, q, f) if enabled,
         and with ``with_features`` the decoder's hidden ``features`` (b, q, c).
 
         Args:
@@ -110,11 +111,11 @@ class QueryOccNetwork(nn.Module):
             self.decoder(scene.bev, chunk, with_features)
             for chunk in queries.split(chunk_size, dim=1)
         ]
-        return {key: torch.cat([part[key] for part in parts], dim=1) for key in parts[0]}
+        return cat_queries(parts)
 
     def forward(
         self, rig: CameraRig, queries: Float[Tensor, "b q 4"]
-    ) -> tuple[SceneEncoding, dict[str, Tensor]]:
+    ) -> tuple[SceneEncoding, QueryOutputs]:
         """Encode the scene and decode the queries."""
         scene = self.encode_scene(rig)
         return scene, self.decode(scene, queries)

@@ -25,6 +25,7 @@ per ray, ``fine`` importance samples per ray.
 from __future__ import annotations
 
 import itertools
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -32,6 +33,7 @@ from jaxtyping import Float
 from torch import Tensor, nn
 
 from queryocc_pl.classes import NUM_TRAIN_CLASSES
+from queryocc_pl.supervision.model_outputs import QueryOutputs, RenderedRays
 
 #: ``rays`` columns: origin x, y, z [m], unit direction x, y, z, time [s], depth target [m].
 RAY_FIELDS = ("ox", "oy", "oz", "dx", "dy", "dz", "t_s", "depth_m")
@@ -122,6 +124,19 @@ def semantic_mlp(channels: int, hidden: int, layers: int) -> nn.Sequential:
     return nn.Sequential(*modules)
 
 
+#: the network's decoder on one scene: ``(b, q, 4)`` queries -> its answer at them
+Decode = Callable[[Tensor], QueryOutputs]
+
+
+@dataclass(frozen=True)
+class _Samples:
+    """The decoder's answers at the samples of each ray, ``(b, r, s, ...)``."""
+
+    occ_logit: Float[Tensor, "b rend samp"]
+    features: Float[Tensor, "b rend samp c"]
+    vfm: Float[Tensor, "b rend samp f"] | None
+
+
 class RayRenderer(nn.Module):
     """Renders a decoder along rays (see the module docstring); holds the semantic MLP.
 
@@ -139,29 +154,37 @@ class RayRenderer(nn.Module):
 
     def _query(
         self,
-        decode: object,
+        decode: Decode,
         rays: Float[Tensor, "b rend 8"],
         depths_m: Float[Tensor, "b rend samp"],
-    ) -> dict[str, Tensor]:
-        """The decoder at ``origin + depth * direction`` and the ray's time: outputs (b, r, s)."""
+    ) -> _Samples:
+        """The decoder at ``origin + depth * direction`` and the ray's time: its answers per
+        sample, ``(b, r, s, ...)``."""
         b, r, s = depths_m.shape
         points = rays[..., None, 0:3] + depths_m[..., None] * rays[..., None, 3:6]
         times = rays[..., None, 6:7].expand(b, r, s, 1)
         queries = torch.cat([points, times], dim=-1).reshape(b, r * s, 4)
-        out = decode(queries)  # type: ignore[operator]
-        return {key: value.reshape(b, r, s, *value.shape[2:]) for key, value in out.items()}
+        out = decode(queries)
+        if out.features is None:
+            raise ValueError("RayRenderer: decode must answer the decoder's features")
 
-    def forward(self, decode: object, rays: Float[Tensor, "b rend 8"]) -> dict[str, Tensor]:
+        def per_sample(value: Tensor) -> Tensor:
+            return value.reshape(b, r, s, *value.shape[2:])
+
+        vfm = None if out.vfm is None else per_sample(out.vfm)
+        return _Samples(per_sample(out.occ_logit), per_sample(out.features), vfm)
+
+    def forward(self, decode: Decode, rays: Float[Tensor, "b rend 8"]) -> RenderedRays:
         """Render every ray.
 
         Args:
-            decode: ``queries (b, q, 4) -> outputs`` with ``occ_logit`` (b, q), ``features``
-                (b, q, c) and optionally ``vfm`` (b, q, d): the network's decoder on one scene.
+            decode: ``queries (b, q, 4) ->`` :class:`QueryOutputs` with ``features``
+                (``with_features``) and optionally ``vfm``: the network's decoder on one scene.
             rays: ``(b, r, 8)`` as :data:`RAY_FIELDS` (the depth target is not used here).
 
         Returns:
             ``depth_m`` (b, r), ``opacity`` (b, r) (the summed weights), ``sem_logits``
-            (b, r, 15), ``vfm`` (b, r, d) when the decoder has a VFM head, and ``weights``
+            (b, r, 15), ``vfm`` (b, r, f) when the decoder has a VFM head, and ``weights``
             (b, r, s) with ``depths_m`` (b, r, s) of the samples used.
         """
         config = self.config
@@ -170,20 +193,14 @@ class RayRenderer(nn.Module):
         if config.importance_samples > 0:
             with torch.no_grad():
                 coarse = self._query(decode, rays, depths)
-                weights = composite_weights(torch.sigmoid(coarse["occ_logit"].float()))
+                weights = composite_weights(torch.sigmoid(coarse.occ_logit.float()))
                 fine = importance_depths(depths, weights, config.importance_samples)
             depths = torch.sort(torch.cat([depths, fine], dim=-1), dim=-1).values
         out = self._query(decode, rays, depths)
-        weights = composite_weights(torch.sigmoid(out["occ_logit"].float()))
+        weights = composite_weights(torch.sigmoid(out.occ_logit.float()))
         opacity = weights.sum(dim=-1)
-        rendered: dict[str, Tensor] = {
-            "depth_m": (weights * depths).sum(dim=-1) + (1.0 - opacity) * config.far_m,
-            "opacity": opacity,
-            "weights": weights,
-            "depths_m": depths,
-        }
-        features = (weights[..., None] * out["features"].float()).sum(dim=-2)
-        rendered["sem_logits"] = self.sem_mlp(features.to(out["features"].dtype))
-        if "vfm" in out:
-            rendered["vfm"] = (weights[..., None] * out["vfm"].float()).sum(dim=-2)
-        return rendered
+        depth_m = (weights * depths).sum(dim=-1) + (1.0 - opacity) * config.far_m
+        features = (weights[..., None] * out.features.float()).sum(dim=-2)
+        sem_logits = self.sem_mlp(features.to(out.features.dtype))
+        vfm = None if out.vfm is None else (weights[..., None] * out.vfm.float()).sum(dim=-2)
+        return RenderedRays(depth_m, opacity, sem_logits, weights, depths, vfm)

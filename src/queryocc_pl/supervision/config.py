@@ -12,7 +12,7 @@ from queryocc_pl.supervision.lidar_source import (
     DEFAULT_MIN_DEPTH_MARGIN_M,
     DEFAULT_NEIGHBOURHOOD_PX,
 )
-from queryocc_pl.supervision.queries import DEFAULT_DELTA_M
+from queryocc_pl.supervision.queries import DEFAULT_DELTA_M, check_negative_sampling
 
 SupervisionSource = Literal["pseudo", "lidar", "union"]
 
@@ -112,6 +112,7 @@ class SupervisionConfig:
                 f"supervision.depth_stride must be {' or '.join(map(str, FEATURE_STRIDES))} (the "
                 f"encoder's feature_stride), got {self.depth_stride}"
             )
+        check_negative_sampling(self.negative_sampling, "supervision.negative_sampling")
         if self.max_range_m is not None and not self.max_range_m > 0:
             raise ConfigError(
                 f"supervision.max_range_m must be > 0 or null, got {self.max_range_m}"

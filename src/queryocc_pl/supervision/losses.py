@@ -34,6 +34,7 @@ from queryocc_pl.classes import NUM_TRAIN_CLASSES
 from queryocc_pl.geometry import depth_to_bin
 from queryocc_pl.supervision.class_weights import ClassWeighting
 from queryocc_pl.supervision.class_weights import class_weights as make_class_weights
+from queryocc_pl.supervision.model_outputs import QueryOutputs
 
 TERMS: Final[tuple[str, ...]] = ("occ", "sem", "vfm", "depth")
 
@@ -102,7 +103,7 @@ class QueryOccLoss(nn.Module):
 
     def forward(
         self,
-        outputs: dict[str, Tensor],
+        outputs: QueryOutputs,
         occ: Float[Tensor, "b q"],
         sem: Int[Tensor, "b q"],
         vfm: Float[Tensor, "b q f"] | None = None,
@@ -115,8 +116,8 @@ class QueryOccLoss(nn.Module):
         """Compute the loss.
 
         Args:
-            outputs: ``"occ_logit"`` ``(b, q)``, ``"sem_logits"`` ``(b, q, 15)``, optionally
-                ``"vfm"`` ``(b, q, d)``.
+            outputs: the decoder's ``occ_logit`` ``(b, q)``, ``sem_logits`` ``(b, q, 15)`` and
+                (needed where the batch has VFM targets) ``vfm`` ``(b, q, d)``.
             occ: ``(b, q)`` 1 occupied / 0 free.
             sem: ``(b, q)`` trained ids, -1 = no target.
             vfm, vfm_mask: ``(b, q, d)`` targets and ``(b, q)`` where they are valid.
@@ -126,18 +127,18 @@ class QueryOccLoss(nn.Module):
             camera_mask: ``(b, n)`` real cameras (padded ones give no depth target).
 
         Raises:
-            ValueError: on missing outputs, shape mismatches, or partial depth/VFM arguments.
+            ValueError: on a missing VFM head, shape mismatches, or partial depth/VFM arguments.
         """
-        occ_logit = _require(outputs, "occ_logit")
-        sem_logits = _require(outputs, "sem_logits")
+        occ_logit = outputs.occ_logit
+        sem_logits = outputs.sem_logits
         if occ_logit.ndim != 2:
             raise ValueError(
-                f"QueryOccLoss: outputs['occ_logit'] must be (b, q), got {tuple(occ_logit.shape)}"
+                f"QueryOccLoss: outputs.occ_logit must be (b, q), got {tuple(occ_logit.shape)}"
             )
         b, q = occ_logit.shape
         _expect("occ", occ, (b, q))
         _expect("sem", sem, (b, q))
-        _expect("outputs['sem_logits']", sem_logits, (b, q, NUM_TRAIN_CLASSES))
+        _expect("outputs.sem_logits", sem_logits, (b, q, NUM_TRAIN_CLASSES))
         zero = occ_logit.new_zeros(())  # for the detached per-sample values
         terms: dict[str, Tensor] = {}
         present: dict[str, bool] = {}
@@ -168,17 +169,22 @@ class QueryOccLoss(nn.Module):
         has_vfm = None if vfm_mask is None else vfm_mask.bool()
         present["vfm"] = has_vfm is not None and bool(has_vfm.any())
         if present["vfm"]:
-            pred = _require(outputs, "vfm", why="the batch has VFM targets")
+            pred = outputs.vfm
+            if pred is None:
+                raise ValueError(
+                    "QueryOccLoss: outputs.vfm is missing (the batch has VFM targets): the "
+                    "network has no VFM head (decoder.vfm_dim is 0)"
+                )
             _expect("vfm_mask", has_vfm, (b, q))  # type: ignore[arg-type]
             _expect("vfm", vfm, (b, q, pred.shape[-1]))  # type: ignore[arg-type]
-            _expect("outputs['vfm']", pred, (b, q, vfm.shape[-1]))  # type: ignore[union-attr]
+            _expect("outputs.vfm", pred, (b, q, vfm.shape[-1]))  # type: ignore[union-attr]
             l1 = (pred[has_vfm].float() - vfm[has_vfm].float()).abs().mean(dim=1)  # type: ignore[index]
             terms["vfm"] = l1.mean()
             per_sample["vfm"] = _per_sample_mean(
                 l1.detach(), sample_of_query[has_vfm], torch.ones_like(l1), b
             )
         else:
-            head = outputs.get("vfm")
+            head = outputs.vfm
             terms["vfm"] = zero if head is None else zero_with_graph(head)
             per_sample["vfm"] = zero.expand(b)
 
@@ -222,7 +228,7 @@ class QueryOccLoss(nn.Module):
                     ce_depth.detach(), sample_of_cell[valid], torch.ones_like(ce_depth), b
                 )
 
-        heads = [occ_logit, sem_logits, outputs.get("vfm"), depth_logits]
+        heads = [occ_logit, sem_logits, outputs.vfm, depth_logits]
         return weighted_loss(terms, present, per_sample, self.lambdas, heads, b)
 
     def extra_repr(self) -> str:
@@ -255,14 +261,6 @@ def weighted_loss(
         per_sample=torch.as_tensor(sample_total).expand(b).clone(),
         finite=finite,
     )
-
-
-def _require(outputs: dict[str, Tensor], key: str, why: str = "the loss needs it") -> Tensor:
-    if key not in outputs:
-        raise ValueError(
-            f"QueryOccLoss: outputs[{key!r}] is missing ({why}); got {sorted(outputs)}"
-        )
-    return outputs[key]
 
 
 def _expect(name: str, value: Tensor, shape: tuple[int, ...]) -> None:

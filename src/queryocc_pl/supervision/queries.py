@@ -26,6 +26,10 @@ the square is convex) and ``r`` within that interval; a positive likewise within
 part of its buffer. A far point thus still gives the free space of its ray's near part, and a
 point whose ray never enters the square gives nothing (:func:`range_interval`).
 
+Two stages: :func:`draw_queries` makes every random choice (each query's point and ``r``, a
+:class:`QueryDraws`), then :func:`generate_queries` places the queries and gathers their targets
+from those draws without further randomness.
+
 Randomness: one 62-bit integer per query gives both draws. Its top 24 bits ``k`` give
 ``r = (k + 0.5) / 2**24`` (exact in float32, so ``r`` is never 0 or 1: the open interval); the
 integer modulo the number of points picks the point (bias and dependence on ``k`` are of order
@@ -43,6 +47,7 @@ from jaxtyping import Bool, Float, Int
 from torch import Tensor
 
 from queryocc_pl.classes import UNKNOWN_TRAIN_ID
+from queryocc_pl.errors import ConfigError
 from queryocc_pl.supervision.point_cloud import PointCloud, gather_rows
 
 DEFAULT_N_QUERIES: Final[int] = 800_000
@@ -63,10 +68,6 @@ class QueryTargets:
         sem: ``(q,)`` int64 trained id of positives (-1 unknown), -1 for negatives.
         vfm: ``(q, d)`` float32 feature of positives, zeros elsewhere; ``None`` without VFM.
         vfm_mask: ``(q,)`` bool, positives whose point has a feature; ``None`` without VFM.
-        point_index: ``(q,)`` int64 index of the generating point in the input cloud, for tests
-            and debugging.
-        ray_r: ``(q,)`` float32 the sampled ``r``: ray fraction (negatives) or metres behind the
-            point (positives).
         n_negatives: the rows ``[:n_negatives]`` are the negatives (free), the rest positives
             (:attr:`negatives`, :attr:`positives`).
     """
@@ -76,8 +77,6 @@ class QueryTargets:
     sem: Int[Tensor, " q"]
     vfm: Float[Tensor, "q f"] | None
     vfm_mask: Bool[Tensor, " q"] | None
-    point_index: Int[Tensor, " q"]
-    ray_r: Float[Tensor, " q"]
     n_negatives: int
 
     @property
@@ -94,18 +93,35 @@ class QueryTargets:
         """The rows of the positive (occupied) queries."""
         return slice(self.n_negatives, self.num_queries)
 
-    def sample_fields(self) -> dict[str, Tensor | None]:
-        """The ``queries, occ, sem, vfm, vfm_mask`` keyword arguments of ``QueryOccSample``."""
-        return {
-            "queries": self.queries,
-            "occ": self.occ,
-            "sem": self.sem,
-            "vfm": self.vfm,
-            "vfm_mask": self.vfm_mask,
-        }
+
+@dataclass(frozen=True)
+class QueryDraws:
+    """The random part of one sample's queries (:func:`draw_queries`): for each query the point
+    it comes from and its ``r``; rows ordered as in :class:`QueryTargets`.
+
+    Attributes:
+        point_index: ``(q,)`` int64 index of the generating point in the cloud.
+        ray_r: ``(q,)`` float32 the sampled ``r``: ray fraction in (0, 1) (negatives) or metres
+            behind the point in (0, ``delta_m``) (positives).
+        n_negatives: the rows ``[:n_negatives]`` are the negatives, the rest positives.
+    """
+
+    point_index: Int[Tensor, " q"]
+    ray_r: Float[Tensor, " q"]
+    n_negatives: int
 
 
 NegativeSampling = Literal["ray", "volume"]
+#: The values of :data:`NegativeSampling`.
+NEGATIVE_SAMPLINGS: Final[tuple[NegativeSampling, ...]] = ("ray", "volume")
+
+
+def check_negative_sampling(sampling: str, key: str = "negative_sampling") -> None:
+    """Raise :class:`~queryocc_pl.errors.ConfigError` (a ``ValueError``) naming ``key`` unless
+    ``sampling`` is one of :data:`NEGATIVE_SAMPLINGS`; the one check of this value
+    (:class:`~queryocc_pl.supervision.config.SupervisionConfig` runs it at construction)."""
+    if sampling not in NEGATIVE_SAMPLINGS:
+        raise ConfigError(f"{key} must be 'ray' or 'volume', got {sampling!r}")
 
 
 def negative_fraction(u: Float[Tensor, " q"], sampling: NegativeSampling) -> Float[Tensor, " q"]:
@@ -116,11 +132,8 @@ def negative_fraction(u: Float[Tensor, " q"], sampling: NegativeSampling) -> Flo
     space gets as many negatives per cubic metre as near free space (with ``ray``, the density
     falls with the square of the distance while surface positives do not).
     """
-    if sampling == "ray":
-        return u
-    if sampling == "volume":
-        return u.pow(1.0 / 3.0)
-    raise ValueError(f"negative_sampling must be 'ray' or 'volume', got {sampling!r}")
+    check_negative_sampling(sampling)
+    return u if sampling == "ray" else u.pow(1.0 / 3.0)
 
 
 def _draw(
@@ -156,11 +169,8 @@ def _open_uniform(n: int, generator: torch.Generator | None) -> Float[Tensor, "p
 
 def _cdf(r: Float[Tensor, " p"], sampling: NegativeSampling) -> Float[Tensor, " p"]:
     """The distribution function of :func:`negative_fraction`'s ``r``: ``r`` or ``r^3``."""
-    if sampling == "ray":
-        return r
-    if sampling == "volume":
-        return r.pow(3)
-    raise ValueError(f"negative_sampling must be 'ray' or 'volume', got {sampling!r}")
+    check_negative_sampling(sampling)
+    return r if sampling == "ray" else r.pow(3)
 
 
 def _draw_in_range(
@@ -217,6 +227,53 @@ def _ranged_draws(
     return torch.cat([neg_index, pos_index]), torch.cat([neg_r, pos_s * delta_m])
 
 
+def draw_queries(
+    cloud: PointCloud,
+    ray: Float[Tensor, "p 3"],
+    usable: Bool[Tensor, " p"],
+    n_queries: int,
+    delta_m: float,
+    generator: torch.Generator | None = None,
+    max_range_m: float | None = None,
+    negative_sampling: NegativeSampling = "ray",
+) -> QueryDraws:
+    """Every random choice of :func:`generate_queries`: each query's point and ``r``.
+
+    Args:
+        cloud: the sample's supervision cloud.
+        ray: ``(p, 3)`` the cloud's rays ``points_ego - origins_ego`` (metres; given so that
+            :func:`generate_queries` computes them once).
+        usable: ``(p,)`` the points with a ray of at least :data:`MIN_RAY_LENGTH_M`, the only
+            ones drawn.
+        n_queries, delta_m, generator, max_range_m, negative_sampling: as
+            :func:`generate_queries`.
+
+    Raises:
+        ValueError: no usable point, or no ray / buffer within ``max_range_m``.
+    """
+    n_usable = int(usable.sum())
+    if n_usable == 0:
+        raise ValueError(
+            f"generate_queries: no usable point in a cloud of {len(cloud)} (all within "
+            f"{MIN_RAY_LENGTH_M} m of their origin)"
+        )
+    n_neg = n_queries // 2
+    if max_range_m is None:
+        pick, r = _draw(n_queries, n_usable, generator)
+        # Negatives: [:n_neg], positives: [n_neg:]; usually every point is usable.
+        if n_usable == len(cloud):
+            point_index = pick
+        else:
+            point_index = gather_rows(usable.nonzero().squeeze(1).cpu(), pick)
+        r[:n_neg] = negative_fraction(r[:n_neg], negative_sampling)
+        r[n_neg:] *= delta_m
+    else:
+        point_index, r = _ranged_draws(
+            cloud, ray, usable, n_queries, delta_m, max_range_m, negative_sampling, generator
+        )
+    return QueryDraws(point_index=point_index, ray_r=r, n_negatives=n_neg)
+
+
 def generate_queries(
     cloud: PointCloud,
     n_queries: int = DEFAULT_N_QUERIES,
@@ -247,33 +304,20 @@ def generate_queries(
         raise ValueError(f"generate_queries: delta_m must be > 0, got {delta_m}")
     ray = cloud.points_ego - cloud.origins_ego
     length = ray.norm(dim=-1)
-    usable = (length >= MIN_RAY_LENGTH_M).nonzero().squeeze(1)
-    if usable.numel() == 0:
-        raise ValueError(
-            f"generate_queries: no usable point in a cloud of {len(cloud)} (all within "
-            f"{MIN_RAY_LENGTH_M} m of their origin)"
-        )
+    draws = draw_queries(
+        cloud,
+        ray,
+        length >= MIN_RAY_LENGTH_M,
+        n_queries,
+        delta_m,
+        generator,
+        max_range_m,
+        negative_sampling,
+    )
     device = cloud.points_ego.device
-    n_neg = n_queries // 2
-    if max_range_m is None:
-        pick, r = _draw(n_queries, usable.numel(), generator)
-        # Negatives: [:n_neg], positives: [n_neg:]; usually every point is usable.
-        point_index = pick if usable.numel() == len(cloud) else gather_rows(usable.cpu(), pick)
-        r[:n_neg] = negative_fraction(r[:n_neg], negative_sampling)
-        r[n_neg:] *= delta_m
-    else:
-        point_index, r = _ranged_draws(
-            cloud,
-            ray,
-            length >= MIN_RAY_LENGTH_M,
-            n_queries,
-            delta_m,
-            max_range_m,
-            negative_sampling,
-            generator,
-        )
-    point_index = point_index.to(device)
-    r = r.to(device)
+    n_neg = draws.n_negatives
+    point_index = draws.point_index.to(device)
+    r = draws.ray_r.to(device)
     # Per point, packed so a query costs two 4-float gathers, the first straight into the output:
     # [p | t] and [p - o | 1 / ||p - o||].
     inv_length = length.clamp_min(MIN_RAY_LENGTH_M).reciprocal().unsqueeze(1)
@@ -311,8 +355,6 @@ def generate_queries(
         sem=sem,
         vfm=vfm,
         vfm_mask=vfm_mask,
-        point_index=point_index,
-        ray_r=r,
         n_negatives=n_neg,
     )
 

@@ -27,6 +27,7 @@ from torch import Tensor, nn
 from queryocc_pl.supervision.class_weights import ClassWeighting
 from queryocc_pl.supervision.class_weights import class_weights as make_class_weights
 from queryocc_pl.supervision.losses import LossOutput, weighted_loss, zero_with_graph
+from queryocc_pl.supervision.model_outputs import RenderedRays
 
 RENDER_TERMS: Final[tuple[str, ...]] = ("render_depth", "render_sem", "render_vfm")
 
@@ -67,7 +68,7 @@ class RenderingLoss(nn.Module):
 
     def forward(
         self,
-        rendered: dict[str, Tensor],
+        rendered: RenderedRays,
         depth_m: Float[Tensor, "b rend"],
         sem: Int[Tensor, "b rend"],
         vfm: Float[Tensor, "b rend f"] | None = None,
@@ -75,8 +76,8 @@ class RenderingLoss(nn.Module):
     ) -> LossOutput:
         """The loss of rendered ``depth_m``, ``sem_logits`` (and ``vfm``) against the targets
         (``depth_m`` 0 = none, ``sem`` -1 = none)."""
-        pred_depth = rendered["depth_m"]
-        logits = rendered["sem_logits"]
+        pred_depth = rendered.depth_m
+        logits = rendered.sem_logits
         b = pred_depth.shape[0]
         terms: dict[str, Tensor] = {}
         present: dict[str, bool] = {}
@@ -104,7 +105,7 @@ class RenderingLoss(nn.Module):
             terms["render_sem"] = zero_with_graph(logits)
             per_sample["render_sem"] = logits.new_zeros(b).float()
 
-        head = rendered.get("vfm")
+        head = rendered.vfm
         present["render_vfm"] = head is not None and vfm_mask is not None and bool(vfm_mask.any())
         if present["render_vfm"] and head is not None and vfm is not None and vfm_mask is not None:
             l1 = (head.float() - vfm.float()).abs().mean(dim=-1)

@@ -1,7 +1,8 @@
 """The on-disk pseudo-label cache, below both the datasets that read it and the providers that
 write it.
 
-:mod:`.layout` the folder layout, the manifest and its lock (:class:`CacheFolder`);
+:mod:`.layout` the folder layout, the manifest and its lock (:class:`CacheFolder`), and the one
+check of a layout name (:func:`check_layout`);
 :mod:`.checks` the checks of stored entries; :mod:`.entries` the readers and writers
 (:class:`PseudoLabelCache`, the class callers use).
 """
@@ -22,6 +23,7 @@ from queryocc_pl.pseudolabels.cache.layout import (
     SHUFFLED_PRODUCTS,
     UNKNOWN_SEMANTIC,
     CacheFolder,
+    check_layout,
     product_suffix,
 )
 
@@ -37,6 +39,7 @@ __all__ = [
     "PseudoLabelCache",
     "PseudoLabelMissingError",
     "check_depth_values",
+    "check_layout",
     "check_map_shape",
     "check_semantic_ids",
     "product_suffix",

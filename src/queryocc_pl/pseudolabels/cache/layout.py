@@ -58,6 +58,15 @@ DEFAULT_LAYOUT: Final[str] = "shuffled"
 SHUFFLED_PRODUCTS: Final[tuple[str, ...]] = ("depth", "semantics")
 
 
+def check_layout(layout: object, where: str = "pseudo-label cache layout") -> str:
+    """``layout`` if it is one of :data:`LAYOUTS`; else raise
+    :class:`~queryocc_pl.errors.QueryOccInputError` (a ``ValueError``) naming ``where`` (the
+    argument, or the manifest that holds the value)."""
+    if layout not in LAYOUTS:
+        raise QueryOccInputError(f"{where} must be one of {LAYOUTS}, got {layout!r}")
+    return str(layout)
+
+
 def product_suffix(product: str, layout: str) -> str:
     """The file suffix of ``product`` entries in ``layout``."""
     if product in SHUFFLED_PRODUCTS and layout == "shuffled":
@@ -83,9 +92,7 @@ class CacheFolder:
     ) -> None:
         self.root = Path(root)
         self.dataset = dataset
-        if layout is not None and layout not in LAYOUTS:
-            raise ValueError(f"pseudo-label cache layout must be one of {LAYOUTS}, got {layout!r}")
-        self._layout = layout
+        self._layout = None if layout is None else check_layout(layout)
 
     @property
     def layout(self) -> str:
@@ -93,9 +100,7 @@ class CacheFolder:
         if self._layout is None:
             manifest = self.manifest()
             layout = manifest.get("layout", "raster" if manifest.get("version", 1) < 2 else None)
-            if layout not in LAYOUTS:
-                raise ValueError(f"{self.manifest_path}: layout {layout!r} is not one of {LAYOUTS}")
-            self._layout = layout
+            self._layout = check_layout(layout, f"{self.manifest_path}: layout")
         return self._layout
 
     # ------------------------------------------------------------------ paths and manifest
@@ -218,9 +223,7 @@ class CacheFolder:
     def set_layout(self, layout: str) -> None:
         """Record (atomically) that every depth and semantics entry is now stored in ``layout``
         (``queryocc-prep convert``; call under :meth:`locked`)."""
-        if layout not in LAYOUTS:
-            raise ValueError(f"pseudo-label cache layout must be one of {LAYOUTS}, got {layout!r}")
-        self._layout = layout
+        self._layout = check_layout(layout)
         manifest = self.manifest()
         manifest["version"] = CACHE_VERSION
         manifest["layout"] = layout
