@@ -545,7 +545,7 @@ def _write_world(root: Path) -> None:
     """Images, lidar sweeps and both pseudo-label caches of :func:`_world_index` under ``root``."""
     import cv2
 
-    from queryocc_pl.pseudolabels.cache import PseudoLabelCache
+    from queryocc_pl.formats.pseudolabel_cache import PseudoLabelCache
 
     rng = np.random.default_rng(0)
     dataroot = root / "data" / "nuscenes"

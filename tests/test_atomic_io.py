@@ -132,7 +132,7 @@ def test_temp_files_are_hidden_beside_the_target_and_unique(tmp_path):
 def test_a_killed_manifest_write_leaves_a_temp_that_the_next_write_removes(tmp_path):
     """SIGKILL-like death inside an atomic write of the cache manifest (a prep shard killed while
     recording) leaves its temp file; the manifest's next writer removes it, not other temps."""
-    from queryocc_pl.pseudolabels.cache import PseudoLabelCache
+    from queryocc_pl.formats.pseudolabel_cache import PseudoLabelCache
 
     cache = PseudoLabelCache(tmp_path)
     cache.record("depth", "test", {"seed": 1}, 0)
@@ -182,7 +182,7 @@ def test_errors_name_the_target_not_the_temp_file(tmp_path):
 @pytest.mark.parametrize(("mask", "expected"), [(0o022, 0o644), (0o077, 0o600)], ids=["022", "077"])
 @pytest.mark.usefixtures("umask")
 def test_pseudolabel_cache_files_follow_the_umask(tmp_path, mask, expected):
-    from queryocc_pl.pseudolabels.cache import PseudoLabelCache
+    from queryocc_pl.formats.pseudolabel_cache import PseudoLabelCache
 
     os.umask(mask)
     cache = PseudoLabelCache(tmp_path, dataset="nuscenes")

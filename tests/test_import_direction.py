@@ -22,9 +22,7 @@ BASE = {
     "atomic_io",
     "console",
     "errors",
-    "occ3d",
-    "lidarseg_labels",
-    "pixel_maps",
+    "formats",
     "geometry",
 }
 #: stage -> the stages it may import (besides itself and BASE)
@@ -32,10 +30,8 @@ ALLOWED: dict[str, set[str]] = {
     "geometry": set(),
     "supervision": set(),
     "metrics": set(),
-    # the cache format sits below both the datasets (which read it) and the providers
-    "pseudolabels.cache": set(),
-    "data": {"supervision", "pseudolabels.cache"},
-    "pseudolabels": {"pseudolabels.cache", "data", "supervision"},
+    "data": {"supervision"},
+    "pseudolabels": {"data", "supervision"},
     # one stage's metrics, tally and report; below the module that calls it
     "evaluation": {"data", "supervision", "metrics"},
     "model": {"data", "supervision", "metrics", "evaluation"},
@@ -50,7 +46,6 @@ ALLOWED: dict[str, set[str]] = {
         "supervision",
         "metrics",
         "pseudolabels",
-        "pseudolabels.cache",
         "deploy",
     },
     "cli": {
@@ -60,7 +55,6 @@ ALLOWED: dict[str, set[str]] = {
         "supervision",
         "metrics",
         "pseudolabels",
-        "pseudolabels.cache",
         "viz",
         "callbacks",
         "bench",
@@ -70,10 +64,8 @@ ALLOWED: dict[str, set[str]] = {
 
 
 def _stage(module: str) -> str:
-    """``queryocc_pl.data.batch`` -> ``data``; the pseudo-label cache is a stage of its own."""
+    """``queryocc_pl.data.batch`` -> ``data``."""
     parts = module.split(".")[1:]
-    if parts[:2] == ["pseudolabels", "cache"]:
-        return "pseudolabels.cache"
     return parts[0] if parts else ""
 
 
@@ -155,7 +147,7 @@ def test_deploy_runtime_imports_no_stage() -> None:
     ("module", "stage"),
     [
         ("queryocc_pl.data.batch", "data"),
-        ("queryocc_pl.pseudolabels.cache", "pseudolabels.cache"),
+        ("queryocc_pl.formats.pseudolabel_cache.entries", "formats"),
         ("queryocc_pl.pseudolabels.metric3d", "pseudolabels"),
         ("queryocc_pl.classes", "classes"),
     ],

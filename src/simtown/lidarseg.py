@@ -23,7 +23,7 @@ import numpy as np
 
 from queryocc_pl.atomic_io import atomic_write_bytes
 from queryocc_pl.classes import TRAIN_CLASS_NAMES
-from queryocc_pl.lidarseg_labels import LIDARSEG_CATEGORY_INDEX
+from queryocc_pl.formats.lidarseg_labels import LIDARSEG_CATEGORY_INDEX
 from simtown.world import CATEGORY_OF_CLASS
 
 #: The lidarseg category of a return of each trained class that is not on an annotated object:

@@ -25,8 +25,8 @@ from queryocc_pl.cli.viz_inputs import (
     scene_dataset,
     select_keyframes,
 )
+from queryocc_pl.formats.occ3d import load_occ3d_labels
 from queryocc_pl.geometry.voxel_grid import OCC3D_GRID, VoxelGrid
-from queryocc_pl.occ3d import load_occ3d_labels
 from queryocc_pl.viz.scene_page import DRAWN_CLASSES
 
 DEMO = str(Path(__file__).parents[2] / "configs" / "demo.yaml")

@@ -10,7 +10,7 @@ import pytest
 
 from queryocc_pl.bench import data as bench
 from queryocc_pl.cli.bench import main
-from queryocc_pl.pseudolabels.cache import PseudoLabelCache
+from queryocc_pl.formats.pseudolabel_cache import PseudoLabelCache
 from queryocc_pl.supervision import pseudo_points
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"

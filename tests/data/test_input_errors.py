@@ -15,7 +15,7 @@ import pytest
 from queryocc_pl.data.image_transform import read_rgb
 from queryocc_pl.data.nuscenes_index import build_nuscenes_index, load_nuscenes
 from queryocc_pl.errors import QueryOccInputError
-from queryocc_pl.occ3d import load_occ3d_labels
+from queryocc_pl.formats.occ3d import load_occ3d_labels
 
 EXCERPT = Path(__file__).parent / "nuscenes-mini-1sample"
 VERSION = "v1.0-mini"

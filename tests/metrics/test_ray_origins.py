@@ -9,8 +9,12 @@ import numpy as np
 import pytest
 import torch
 
+from queryocc_pl.formats.occ3d import (
+    load_occ3d_labels,
+    rayiou_origins_from_poses,
+    select_ray_origins,
+)
 from queryocc_pl.metrics.ray_origins import rayiou_origins
-from queryocc_pl.occ3d import load_occ3d_labels, rayiou_origins_from_poses, select_ray_origins
 
 LIDAR_IN_EGO_M = (0.98, 0.0, 1.84)
 SAMPLE_LABELS = (

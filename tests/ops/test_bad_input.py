@@ -19,7 +19,7 @@ import pytest
 from queryocc_pl.data.nuscenes_datamodule import NuScenesDataModule
 from queryocc_pl.data.nuscenes_dataset import NuScenesDataset, NuScenesSampleConfig
 from queryocc_pl.data.nuscenes_index import build_nuscenes_index, load_nuscenes
-from queryocc_pl.pixel_maps import shuffled_bytes
+from queryocc_pl.formats.pixel_maps import shuffled_bytes
 from queryocc_pl.pseudolabels import PseudoLabelCache, PseudoLabelMissingError
 from queryocc_pl.supervision.config import SupervisionConfig
 

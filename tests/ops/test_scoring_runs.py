@@ -28,7 +28,7 @@ from nuscenes.nuscenes import NuScenes
 from shipped_runs import cli_in_process, demo_csv_args
 
 from queryocc_pl.cli.evaluate import main as eval_main
-from queryocc_pl.lidarseg_labels import lidarseg_train_table, read_lidarseg_bin
+from queryocc_pl.formats.lidarseg_labels import lidarseg_train_table, read_lidarseg_bin
 from queryocc_pl.metrics.report import SCALAR_KEYS
 
 #: After one step nearly every voxel is free at 0.5; a low threshold gives non-trivial numbers.

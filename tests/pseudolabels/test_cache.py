@@ -108,7 +108,7 @@ def test_shuffled_entries_that_are_truncated_or_foreign_name_the_file(tmp_path) 
     labels = np.zeros((20, 30), dtype=np.uint8)
     labels[3, 4] = 77
     path = cache.path("semantics", REL)
-    from queryocc_pl.pixel_maps import shuffled_bytes
+    from queryocc_pl.formats.pixel_maps import shuffled_bytes
 
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_bytes(shuffled_bytes(labels))  # bypasses write_semantics' checks

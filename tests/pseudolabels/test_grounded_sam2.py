@@ -13,8 +13,8 @@ import torch
 from PIL import Image
 
 from queryocc_pl.cli.prep import main
+from queryocc_pl.formats.pseudolabel_cache import PseudoLabelCache
 from queryocc_pl.pseudolabels import grounded_sam as gsam
-from queryocc_pl.pseudolabels.cache import PseudoLabelCache
 from queryocc_pl.pseudolabels.images import PrepError, scaled_size
 
 from .conftest import SAMPLE_ROOT, VERSION

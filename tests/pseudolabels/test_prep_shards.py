@@ -20,7 +20,7 @@ DRIVER = textwrap.dedent(
     """
     import sys, time
     import numpy as np
-    from queryocc_pl.pseudolabels.cache import PseudoLabelCache
+    from queryocc_pl.formats.pseudolabel_cache import PseudoLabelCache
     from queryocc_pl.pseudolabels.runner import ProductSpec, Shard, run_resumable
 
     out, shard, delay_s = sys.argv[1], sys.argv[2], float(sys.argv[3])

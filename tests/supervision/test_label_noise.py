@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from queryocc_pl.classes import NUM_TRAIN_CLASSES
-from queryocc_pl.pixel_maps import RasterPixelMap, ShuffledPixelMap, shuffled_bytes
+from queryocc_pl.formats.pixel_maps import RasterPixelMap, ShuffledPixelMap, shuffled_bytes
 from queryocc_pl.supervision.builder import build_supervision
 from queryocc_pl.supervision.config import SupervisionConfig
 from queryocc_pl.supervision.frame import FrameObservation

@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from queryocc_pl.classes import DYNAMIC_TRAIN_IDS
-from queryocc_pl.pixel_maps import RasterPixelMap, ShuffledPixelMap, shuffled_bytes
+from queryocc_pl.formats.pixel_maps import RasterPixelMap, ShuffledPixelMap, shuffled_bytes
 from queryocc_pl.supervision import PointCloud, lift_depth_map, subsample
 from queryocc_pl.supervision.builder import build_supervision
 from queryocc_pl.supervision.config import SupervisionConfig

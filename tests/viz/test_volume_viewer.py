@@ -18,7 +18,7 @@ from chromium import browser_page, open_viewer, palette_classes_seen, screenshot
 from queryocc_pl.callbacks.prediction_writer import write_prediction_file
 from queryocc_pl.classes import OCC3D_CLASS_NAMES
 from queryocc_pl.cli.viz import main
-from queryocc_pl.occ3d import load_occ3d_labels
+from queryocc_pl.formats.occ3d import load_occ3d_labels
 from queryocc_pl.viz.palette import OCC3D_PALETTE
 from queryocc_pl.viz.volume_scene import class_quads, quads_mesh
 

@@ -38,7 +38,7 @@ import yaml
 
 from queryocc_pl.data import keyframe_dataset
 from queryocc_pl.data.base_datamodule import QueryOccDataModule
-from queryocc_pl.pseudolabels.cache import PseudoLabelCache
+from queryocc_pl.formats.pseudolabel_cache import PseudoLabelCache
 from queryocc_pl.supervision import builder, pseudo_points
 
 #: stage -> (object, attribute) of the training code timed in place (none calls another)

@@ -33,13 +33,13 @@ import torch
 from torch import Tensor
 
 from queryocc_pl.classes import TRAIN_CLASS_NAMES
+from queryocc_pl.formats.pseudolabel_cache import PseudoLabelCache
 from queryocc_pl.geometry import (
     scale_crop_intrinsics,
     se3_compose,
     se3_from_rotation_translation,
     se3_inverse,
 )
-from queryocc_pl.pseudolabels.cache import PseudoLabelCache
 from queryocc_pl.supervision.builder import build_supervision
 from queryocc_pl.supervision.config import SupervisionConfig
 from queryocc_pl.supervision.frame import FrameObservation

@@ -59,9 +59,9 @@ from queryocc_pl.cli.prediction_folder import (
     open_prediction_folder,
 )
 from queryocc_pl.console import add_common_arguments, configure_console_logging
+from queryocc_pl.formats.occ3d import load_occ3d_labels
 from queryocc_pl.metrics.protocols import PROTOCOLS
 from queryocc_pl.metrics.report import build_metrics_report, format_report, write_metrics_report
-from queryocc_pl.occ3d import load_occ3d_labels
 
 
 def load_origins_file(path: Path) -> dict[str, np.ndarray]:

@@ -45,7 +45,7 @@ from queryocc_pl.cli.prediction_folder import (
 )
 from queryocc_pl.console import add_common_arguments, configure_console_logging
 from queryocc_pl.data.nuscenes_dataset import read_lidarseg_sweep
-from queryocc_pl.lidarseg_labels import lidarseg_train_table
+from queryocc_pl.formats.lidarseg_labels import lidarseg_train_table
 from queryocc_pl.metrics.lidarseg import (
     NO_PREDICTION_UINT8,
     LidarSegMetrics,

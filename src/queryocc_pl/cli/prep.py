@@ -33,7 +33,7 @@ import numpy as np
 
 from queryocc_pl.atomic_io import atomic_write_text, folder_write_problem
 from queryocc_pl.console import add_common_arguments, configure_console_logging
-from queryocc_pl.pseudolabels.cache import PseudoLabelCache
+from queryocc_pl.formats.pseudolabel_cache import PseudoLabelCache
 from queryocc_pl.pseudolabels.images import ImageRecord, PrepError, select_images
 from queryocc_pl.pseudolabels.runner import ProductSpec, Shard, run_resumable
 

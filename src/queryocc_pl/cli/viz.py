@@ -58,8 +58,8 @@ from queryocc_pl.cli.viz_inputs import (
     tokens_with_predictions,
 )
 from queryocc_pl.console import add_common_arguments, configure_console_logging
+from queryocc_pl.formats.occ3d import load_occ3d_labels
 from queryocc_pl.geometry.voxel_grid import OCC3D_GRID
-from queryocc_pl.occ3d import load_occ3d_labels
 from queryocc_pl.viz.scene_page import (
     DEFAULT_MAX_POINTS,
     KeyframeView,

@@ -27,7 +27,7 @@ from queryocc_pl.data.batch_fields import FIELDS
 from queryocc_pl.data.image_transform import ResizeCrop, normalise, read_rgb, reduced_size
 from queryocc_pl.data.sampling import unpack_index
 from queryocc_pl.errors import InputFileMissingError, QueryOccInputError
-from queryocc_pl.pseudolabels.cache import PseudoLabelCache
+from queryocc_pl.formats.pseudolabel_cache import PseudoLabelCache
 from queryocc_pl.supervision.builder import SupervisionTargets, build_supervision
 from queryocc_pl.supervision.config import SupervisionConfig
 from queryocc_pl.supervision.frame import FrameObservation
@@ -91,7 +91,7 @@ def pseudo_maps(
     require_all: bool = False,
 ) -> None:
     """Attach the cache's maps of ``cams`` (objects with a ``filename``) to ``frame``, opened
-    as :class:`~queryocc_pl.pixel_maps.PixelMap` s (a shuffled cache reads only the drawn pixels).
+    as :class:`~queryocc_pl.formats.pixel_maps.PixelMap` s (a shuffled cache reads only the drawn pixels).
 
     Depth is required when the source uses pseudo-labels (a missing entry raises, naming it).
     ``products`` are the cache's recorded products, read once when the dataset is built rather
@@ -105,7 +105,7 @@ def pseudo_maps(
     for c in cams:
         # each map's shape is checked against its image (a foreign or transposed entry raises)
         hw = (c.height_px, c.width_px)
-        # opened, not read: the builder reads the pixels it draws (queryocc_pl.pixel_maps)
+        # opened, not read: the builder reads the pixels it draws (queryocc_pl.formats.pixel_maps)
         frame.depth_m.append(cache.open_depth(c.filename, hw) if sup.uses_pseudo else None)
         want_sem = sup.use_semantics and "semantics" in products
         want_sem = want_sem and (require_all or cache.has("semantics", c.filename))

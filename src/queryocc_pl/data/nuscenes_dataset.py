@@ -23,8 +23,8 @@ from queryocc_pl.data.image_transform import ResizeCrop, normalise
 from queryocc_pl.data.keyframe_dataset import KeyframeDataset, SampleConfig, sensor_to_ego_t0
 from queryocc_pl.data.nuscenes_index import KeyframeInfo
 from queryocc_pl.errors import InputFileMissingError, QueryOccInputError
-from queryocc_pl.lidarseg_labels import read_lidarseg_bin
-from queryocc_pl.occ3d import load_occ3d_labels, rayiou_origins_from_poses
+from queryocc_pl.formats.lidarseg_labels import read_lidarseg_bin
+from queryocc_pl.formats.occ3d import load_occ3d_labels, rayiou_origins_from_poses
 from queryocc_pl.supervision.frame import FrameObservation
 from queryocc_pl.supervision.lidar_points import lidar_cloud
 

@@ -27,7 +27,7 @@ from queryocc_pl.errors import (
     InputRecordMissingError,
     QueryOccInputError,
 )
-from queryocc_pl.lidarseg_labels import lidarseg_train_table
+from queryocc_pl.formats.lidarseg_labels import lidarseg_train_table
 
 NUSCENES_CAMERAS: Final[tuple[str, ...]] = (
     "CAM_FRONT",

@@ -1,7 +1,7 @@
 """RayIoU ray origins of a nuScenes keyframe read through the devkit.
 
 The protocol itself (which lidar positions, the 39 m filter, the 8-of-N selection) and the Occ3D
-``labels.npz`` reader are in :mod:`queryocc_pl.occ3d`, below the data stage.
+``labels.npz`` reader are in :mod:`queryocc_pl.formats.occ3d`, below the data stage.
 """
 
 from __future__ import annotations
@@ -13,8 +13,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from queryocc_pl.formats.occ3d import rayiou_origins_from_poses
 from queryocc_pl.geometry.se3 import unit_quaternion_wxyz
-from queryocc_pl.occ3d import rayiou_origins_from_poses
 
 if TYPE_CHECKING:
     from nuscenes.nuscenes import NuScenes

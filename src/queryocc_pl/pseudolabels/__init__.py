@@ -7,6 +7,6 @@ which write it: this package's namespace loads only the cache. The image selecti
 read datasets through ``queryocc_pl.data`` and are imported from their modules.
 """
 
-from queryocc_pl.pseudolabels.cache import PseudoLabelCache, PseudoLabelMissingError
+from queryocc_pl.formats.pseudolabel_cache import PseudoLabelCache, PseudoLabelMissingError
 
 __all__ = ["PseudoLabelCache", "PseudoLabelMissingError"]

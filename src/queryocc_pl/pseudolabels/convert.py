@@ -2,8 +2,8 @@
 
 A version-1 cache stores depth as raster ``.npy`` and semantics as PNG, so a training sample has
 to read every map whole (~100 MB at nuScenes resolution) to keep 30k pixels per frame. The
-``shuffled`` layout (:mod:`queryocc_pl.pseudolabels.cache`) stores the same values in the fixed
-pixel order of :mod:`queryocc_pl.pixel_maps`, so a sample reads only its pixels; both layouts give
+``shuffled`` layout (:mod:`queryocc_pl.formats.pseudolabel_cache`) stores the same values in the fixed
+pixel order of :mod:`queryocc_pl.formats.pixel_maps`, so a sample reads only its pixels; both layouts give
 the same supervision for the same seed.
 
 Resumable and safe to kill at any moment:
@@ -27,8 +27,8 @@ import numpy as np
 from tqdm import tqdm
 
 from queryocc_pl.atomic_io import atomic_write_bytes
-from queryocc_pl.pixel_maps import shuffled_bytes
-from queryocc_pl.pseudolabels.cache import SHUFFLED_PRODUCTS, PseudoLabelCache
+from queryocc_pl.formats.pixel_maps import shuffled_bytes
+from queryocc_pl.formats.pseudolabel_cache import SHUFFLED_PRODUCTS, PseudoLabelCache
 from queryocc_pl.pseudolabels.images import PrepError
 
 

@@ -42,7 +42,7 @@ from tqdm import tqdm
 
 from queryocc_pl.atomic_io import atomic_write_bytes
 from queryocc_pl.data.image_transform import read_rgb
-from queryocc_pl.pseudolabels.cache import PseudoLabelCache
+from queryocc_pl.formats.pseudolabel_cache import PseudoLabelCache
 from queryocc_pl.pseudolabels.images import ImageRecord, PrepError
 from queryocc_pl.pseudolabels.runner import ProductSpec, RunStats, Shard, run_resumable
 

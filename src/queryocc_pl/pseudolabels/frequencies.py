@@ -16,7 +16,7 @@ import numpy as np
 from jaxtyping import Int
 
 from queryocc_pl.classes import NUM_TRAIN_CLASSES, TRAIN_CLASS_NAMES, class_frequencies
-from queryocc_pl.pseudolabels.cache import UNKNOWN_SEMANTIC, PseudoLabelCache
+from queryocc_pl.formats.pseudolabel_cache import UNKNOWN_SEMANTIC, PseudoLabelCache
 from queryocc_pl.pseudolabels.images import PrepError
 from queryocc_pl.supervision.class_weights import log_frequency_weights
 

@@ -46,7 +46,7 @@ from jaxtyping import UInt8
 
 from queryocc_pl.classes import OCC3D_TO_TRAIN
 from queryocc_pl.data.nuscenes_index import KeyframeInfo
-from queryocc_pl.pseudolabels.cache import UNKNOWN_SEMANTIC, PseudoLabelCache
+from queryocc_pl.formats.pseudolabel_cache import UNKNOWN_SEMANTIC, PseudoLabelCache
 from queryocc_pl.pseudolabels.images import PrepError, scaled_size
 from queryocc_pl.pseudolabels.runner import ProductSpec, RunStats, run_resumable
 

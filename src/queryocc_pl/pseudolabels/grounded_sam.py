@@ -36,7 +36,7 @@ import torch
 from jaxtyping import Bool, Float, Int, Real, UInt8
 
 from queryocc_pl.classes import GROUNDED_SAM_PROMPTS, TRAIN_CLASS_NAMES
-from queryocc_pl.pseudolabels.cache import UNKNOWN_SEMANTIC
+from queryocc_pl.formats.pseudolabel_cache import UNKNOWN_SEMANTIC
 from queryocc_pl.pseudolabels.images import ImageRecord, PrepError, scaled_size
 
 GROUNDED_SAM_VERSION: Final[str] = "1"

@@ -20,8 +20,8 @@ from typing import Any, Final
 import numpy as np
 from jaxtyping import UInt8
 
-from queryocc_pl.lidarseg_labels import lidarseg_train_table, read_lidarseg_bin
-from queryocc_pl.pseudolabels.cache import UNKNOWN_SEMANTIC
+from queryocc_pl.formats.lidarseg_labels import lidarseg_train_table, read_lidarseg_bin
+from queryocc_pl.formats.pseudolabel_cache import UNKNOWN_SEMANTIC
 from queryocc_pl.pseudolabels.images import ImageRecord, PrepError, scaled_intrinsics, scaled_size
 from queryocc_pl.pseudolabels.lidar_depth import (
     DEFAULT_MIN_LIDAR_RANGE_M,

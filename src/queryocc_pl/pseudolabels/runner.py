@@ -31,7 +31,7 @@ from typing import Any, Final, TypeVar
 
 from tqdm import tqdm
 
-from queryocc_pl.pseudolabels.cache import PRODUCTS, PseudoLabelCache
+from queryocc_pl.formats.pseudolabel_cache import PRODUCTS, PseudoLabelCache
 from queryocc_pl.pseudolabels.images import PrepError
 
 T = TypeVar("T")

@@ -13,8 +13,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from torch import Tensor
 
+from queryocc_pl.formats.pixel_maps import PixelMap, RasterPixelMap
 from queryocc_pl.geometry import scale_crop_intrinsics
-from queryocc_pl.pixel_maps import PixelMap, RasterPixelMap
 
 
 @dataclass
@@ -28,7 +28,7 @@ class FrameObservation:
         image_hw: per camera ``(h, w)`` of the stored images.
         cam_time_s: ``(n,)`` capture time minus t0.
         depth_m, semantics: per camera a pseudo-label map (any resolution): an ``(h, w)`` array
-            or a :class:`~queryocc_pl.pixel_maps.PixelMap` (the cache's opened entries, read
+            or a :class:`~queryocc_pl.formats.pixel_maps.PixelMap` (the cache's opened entries, read
             by windows), or None. Semantics read at the drawn pixels need the depth's size;
             another size is looked up by position.
         vfm: per camera ``(h, w, f)`` features or None.

@@ -3,7 +3,7 @@
 The supplement (tab:supmat:pseudo-label-noise) models depth noise as additive Gaussian noise on
 the predicted *inverse* depth (std 1e-3, 5e-3, 1e-2 per metre) and semantic noise as randomly
 flipping a fraction of the pixel labels (5, 10, 20 %). Here both are wrappers around a
-:class:`~queryocc_pl.pixel_maps.PixelMap`, so they apply to whatever reads the pseudo-labels (the
+:class:`~queryocc_pl.formats.pixel_maps.PixelMap`, so they apply to whatever reads the pseudo-labels (the
 uniform draw by windows, the depth-bin targets and the lidar labelling reading whole maps):
 
 * :class:`NoisyDepthMap`: a pixel with depth ``z`` (finite, > 0) reads ``1 / (1 / z + std * n)``,
@@ -16,7 +16,7 @@ uniform draw by windows, the depth-bin targets and the lidar labelling reading w
   (Bernoulli), so the realised share varies around ``fraction`` by the binomial spread.
 
 Every value is a function of ``(seed, frame, camera, raster pixel index)`` only (splitmix64
-hashes, :func:`queryocc_pl.pixel_maps.mix64`), not of a random stream: a pixel read twice in a
+hashes, :func:`queryocc_pl.formats.pixel_maps.mix64`), not of a random stream: a pixel read twice in a
 sample (by a window and by a whole-map read) has one value, and the draw of *which* pixels are
 read is untouched. The builder keys the noise by its per-sample generator's seed
 (``torch.Generator.initial_seed``: read, not drawn from, so the same pixels are drawn as without
@@ -35,7 +35,7 @@ import numpy as np
 from jaxtyping import Float, Float32, Integer, Real, UInt64
 
 from queryocc_pl.classes import NUM_TRAIN_CLASSES
-from queryocc_pl.pixel_maps import PixelMap, mix64
+from queryocc_pl.formats.pixel_maps import PixelMap, mix64
 
 #: a perturbed inverse depth at or below this (1/m; 10 km) leaves the pixel without depth
 MIN_INVERSE_DEPTH_PER_M: Final[float] = 1e-4

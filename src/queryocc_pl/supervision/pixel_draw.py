@@ -3,7 +3,7 @@
 The paper lifts every pixel of every camera and subsamples 30k points per frame. Lifting
 ~8.6M pixels per nuScenes frame to keep 30k is the cost this module avoids without changing the
 draw: each camera's depth map is read by windows of its fixed pseudo-random pixel order
-(:mod:`queryocc_pl.pixel_maps`), starting at a position drawn from the sample's generator. All
+(:mod:`queryocc_pl.formats.pixel_maps`), starting at a position drawn from the sample's generator. All
 cameras are read to the same fraction of their pixels, so the valid pixels found are a uniform
 sample of the frame's valid pixels (every valid pixel equally likely, whatever camera it is in);
 the fraction grows until ``n_points`` valid pixels are found (or every pixel was read), and
@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from queryocc_pl.pixel_maps import PixelMap
+from queryocc_pl.formats.pixel_maps import PixelMap
 
 #: the first window reads this many times the pixels wanted (most pixels are valid)
 FIRST_READ_FACTOR: float = 1.15

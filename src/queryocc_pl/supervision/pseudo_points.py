@@ -18,7 +18,7 @@ from jaxtyping import Float
 from torch import Tensor
 
 from queryocc_pl.classes import UNKNOWN_TRAIN_ID
-from queryocc_pl.pixel_maps import PixelMap
+from queryocc_pl.formats.pixel_maps import PixelMap
 from queryocc_pl.supervision.config import SupervisionConfig
 from queryocc_pl.supervision.depth_targets import map_depth_targets
 from queryocc_pl.supervision.frame import FrameObservation, as_pixel_map, map_intrinsics

@@ -8,7 +8,7 @@ cache)::
 
     <root>/manifest.json                      format, version, layout, dataset, one entry per product
     <root>/depth/<rel>.shuffled.npy           float16 (h, w) metric z-depth in metres, 0 = no depth,
-                                              stored in pixel order (queryocc_pl.pixel_maps)
+                                              stored in pixel order (queryocc_pl.formats.pixel_maps)
     <root>/semantics/<rel>.shuffled.npy       uint8 (h, w) trained class id 0..14, 255 = unknown,
                                               stored in pixel order
     <root>/vfm/<rel>.npy                      float16 (h, w, d) VFM features (e.g. PCA-16 DINOv3)
@@ -17,7 +17,7 @@ cache)::
 
 The ``shuffled`` layout exists for the training access pattern: a sample draws ~30k of a frame's
 ~8.6M pixels, and a window of the pixel order is a uniform random pixel set read with one
-``pread`` (:class:`queryocc_pl.pixel_maps.ShuffledPixelMap`), so a sample reads ~1 MB of pseudo-
+``pread`` (:class:`queryocc_pl.formats.pixel_maps.ShuffledPixelMap`), so a sample reads ~1 MB of pseudo-
 labels instead of ~100 MB. ``queryocc-prep convert`` rewrites a raster cache in place (resumable);
 both layouts give the same windows, hence the same supervision, for the same seed.
 
@@ -43,7 +43,7 @@ from typing import Any, Final
 
 from queryocc_pl.atomic_io import atomic_write_bytes, remove_stale_temps
 from queryocc_pl.errors import QueryOccInputError
-from queryocc_pl.pixel_maps import SHUFFLED_SUFFIX
+from queryocc_pl.formats.pixel_maps import SHUFFLED_SUFFIX
 
 CACHE_FORMAT: Final[str] = "queryocc-pseudolabels"
 #: 2 added the manifest's ``layout`` (and the ``shuffled`` layout)
@@ -77,7 +77,7 @@ def product_suffix(product: str, layout: str) -> str:
 class CacheFolder:
     """One dataset's pseudo-label cache folder: its entry paths and its manifest.
 
-    :class:`~queryocc_pl.pseudolabels.cache.entries.PseudoLabelCache` adds the entries' readers
+    :class:`~queryocc_pl.formats.pseudolabel_cache.entries.PseudoLabelCache` adds the entries' readers
     and writers.
 
     Args:

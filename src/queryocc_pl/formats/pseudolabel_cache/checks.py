@@ -8,7 +8,7 @@ import numpy as np
 
 from queryocc_pl.classes import NUM_TRAIN_CLASSES
 from queryocc_pl.errors import InputFileMissingError, QueryOccInputError
-from queryocc_pl.pseudolabels.cache.layout import UNKNOWN_SEMANTIC
+from queryocc_pl.formats.pseudolabel_cache.layout import UNKNOWN_SEMANTIC
 
 
 class PseudoLabelMissingError(InputFileMissingError):

@@ -7,14 +7,14 @@ check of a layout name (:func:`check_layout`);
 (:class:`PseudoLabelCache`, the class callers use).
 """
 
-from queryocc_pl.pseudolabels.cache.checks import (
+from queryocc_pl.formats.pseudolabel_cache.checks import (
     PseudoLabelMissingError,
     check_depth_values,
     check_map_shape,
     check_semantic_ids,
 )
-from queryocc_pl.pseudolabels.cache.entries import PseudoLabelCache
-from queryocc_pl.pseudolabels.cache.layout import (
+from queryocc_pl.formats.pseudolabel_cache.entries import PseudoLabelCache
+from queryocc_pl.formats.pseudolabel_cache.layout import (
     CACHE_FORMAT,
     CACHE_VERSION,
     DEFAULT_LAYOUT,

@@ -1,8 +1,8 @@
 """The pseudo-label cache's readers and writers of depth, semantic and VFM entries.
 
-Writers store each entry in the cache's layout (:mod:`~queryocc_pl.pseudolabels.cache.layout`),
-atomically; readers return whole maps (``read_*``) or :class:`~queryocc_pl.pixel_maps.PixelMap`
-windows (``open_*``), checked by :mod:`~queryocc_pl.pseudolabels.cache.checks` against the
+Writers store each entry in the cache's layout (:mod:`~queryocc_pl.formats.pseudolabel_cache.layout`),
+atomically; readers return whole maps (``read_*``) or :class:`~queryocc_pl.formats.pixel_maps.PixelMap`
+windows (``open_*``), checked by :mod:`~queryocc_pl.formats.pseudolabel_cache.checks` against the
 image's size and the product's value range.
 """
 
@@ -17,14 +17,19 @@ import numpy as np
 
 from queryocc_pl.atomic_io import atomic_write_bytes
 from queryocc_pl.errors import QueryOccInputError
-from queryocc_pl.pixel_maps import PixelMap, RasterPixelMap, ShuffledPixelMap, shuffled_bytes
-from queryocc_pl.pseudolabels.cache.checks import (
+from queryocc_pl.formats.pixel_maps import (
+    PixelMap,
+    RasterPixelMap,
+    ShuffledPixelMap,
+    shuffled_bytes,
+)
+from queryocc_pl.formats.pseudolabel_cache.checks import (
     PseudoLabelMissingError,
     check_depth_values,
     check_map_shape,
     check_semantic_ids,
 )
-from queryocc_pl.pseudolabels.cache.layout import CacheFolder
+from queryocc_pl.formats.pseudolabel_cache.layout import CacheFolder
 
 
 class _Checked:
@@ -60,7 +65,7 @@ class PseudoLabelCache(CacheFolder):
         dataset: dataset name recorded in (and checked against) the manifest.
         layout: how depth and semantics are written and read; default: the manifest's (a
             version-1 manifest: ``raster``),
-            :data:`~queryocc_pl.pseudolabels.cache.layout.DEFAULT_LAYOUT` for a new cache.
+            :data:`~queryocc_pl.formats.pseudolabel_cache.layout.DEFAULT_LAYOUT` for a new cache.
     """
 
     # ------------------------------------------------------------------ writers
@@ -140,7 +145,7 @@ class PseudoLabelCache(CacheFolder):
         return labels
 
     def open_depth(self, rel: str, image_hw: tuple[int, int] | None = None) -> PixelMap:
-        """The depth entry as a :class:`~queryocc_pl.pixel_maps.PixelMap` of float16 metres
+        """The depth entry as a :class:`~queryocc_pl.formats.pixel_maps.PixelMap` of float16 metres
         (0 = none): windows of a shuffled entry read only their pixels; a raster entry is read
         (and checked) whole, as :meth:`read_depth` does.
 
@@ -154,7 +159,7 @@ class PseudoLabelCache(CacheFolder):
         return RasterPixelMap(self.read_depth(rel, image_hw))
 
     def open_semantics(self, rel: str, image_hw: tuple[int, int] | None = None) -> PixelMap:
-        """The semantic entry as a :class:`~queryocc_pl.pixel_maps.PixelMap` of uint8 ids (each
+        """The semantic entry as a :class:`~queryocc_pl.formats.pixel_maps.PixelMap` of uint8 ids (each
         read checked for foreign ids), like :meth:`open_depth`."""
         if self.layout == "shuffled":
             pixels = self._open_shuffled("semantics", rel, image_hw)
