@@ -1,7 +1,7 @@
 """Reading per-pixel labels and features at sub-pixel image positions, at any map resolution.
 
 Pseudo-label products may be stored at a lower resolution than the image they describe
-(``pseudolabels.cache``); both helpers take pixel positions in a *reference* resolution
+(``formats.pseudolabel_cache``); both helpers take pixel positions in a *reference* resolution
 ``ref_hw`` (the image, or the depth map a point was lifted from) and rescale them to the map's
 own resolution, so callers never rescale by hand. Pixel convention as in ``geometry.pinhole``:
 pixel ``(i, j)`` covers ``[j, j+1) x [i, i+1)`` and its centre is ``(j + 0.5, i + 0.5)``.
@@ -19,7 +19,7 @@ from torch import Tensor
 
 from queryocc_pl.classes import NUM_TRAIN_CLASSES, UNKNOWN_TRAIN_ID
 
-#: Value of an unknown pixel in stored semantic maps (``pseudolabels.cache.UNKNOWN_SEMANTIC``).
+#: Value of an unknown pixel in stored semantic maps (``formats.pseudolabel_cache.UNKNOWN_SEMANTIC``).
 UNKNOWN_SEMANTIC_PIXEL: Final[int] = 255
 
 
