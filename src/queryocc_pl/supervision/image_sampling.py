@@ -19,7 +19,7 @@ from torch import Tensor
 
 from queryocc_pl.classes import NUM_TRAIN_CLASSES, UNKNOWN_TRAIN_ID
 
-#: Value of an unknown pixel in stored semantic maps (``formats.pseudolabel_cache.UNKNOWN_SEMANTIC``).
+#: Value of an unknown pixel in stored semantic maps (``pseudolabel_cache.UNKNOWN_SEMANTIC``).
 UNKNOWN_SEMANTIC_PIXEL: Final[int] = 255
 
 
