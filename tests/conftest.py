@@ -110,14 +110,10 @@ def hand_checks() -> Iterator[None]:
     """Turns the suite's jaxtyping/beartype checks off for one test, so that it exercises the
     hand-written checks production relies on (the import hook runs only under pytest, see
     pyproject's ``addopts``); a test with this fixture asserts the hand check's ``ValueError``."""
-    import jaxtyping
+    from shape_checks import shape_checks_off
 
-    was = jaxtyping.config.jaxtyping_disable
-    jaxtyping.config.update("jaxtyping_disable", True)
-    try:
+    with shape_checks_off():
         yield
-    finally:
-        jaxtyping.config.update("jaxtyping_disable", was)
 
 
 def shared_by_workers(

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import math
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -10,6 +9,7 @@ from typing import Any
 
 import pytest
 import torch
+from shape_checks import shape_checks_off
 
 from queryocc_pl.model.config import (
     BEVConfig,
@@ -81,24 +81,11 @@ def _as_numpy(rig: tuple[torch.Tensor, ...]) -> dict[str, Any]:
     return {name: t.numpy() for name, t in zip(names, rig, strict=True)}
 
 
-@contextlib.contextmanager
-def _shape_checks_off() -> Iterator[None]:
-    """The suite's jaxtyping/beartype checks off: ``torch.export`` traces with symbolic sizes
-    (``torch.SymInt``), which an ``int`` annotation refuses; production runs unchecked."""
-    import jaxtyping
-
-    was = jaxtyping.config.jaxtyping_disable
-    jaxtyping.config.update("jaxtyping_disable", True)
-    try:
-        yield
-    finally:
-        jaxtyping.config.update("jaxtyping_disable", was)
-
-
 @pytest.fixture
 def tracing() -> Iterator[None]:
-    """For a test that exports: the shape checks off while it runs (:func:`_shape_checks_off`)."""
-    with _shape_checks_off():
+    """For a test that exports: the shape checks off while it runs (``torch.export`` traces with
+    symbolic sizes, which an ``int`` annotation refuses; production runs unchecked)."""
+    with shape_checks_off():
         yield
 
 
@@ -135,7 +122,7 @@ def tiny_export(
     from queryocc_pl.deploy.export import export_model
 
     def build(out: Path) -> None:
-        with _shape_checks_off():
+        with shape_checks_off():
             export_model(
                 tiny_module,
                 out,

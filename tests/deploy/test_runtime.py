@@ -18,6 +18,7 @@ from queryocc_pl.data.base_datamodule import spread_items
 from queryocc_pl.data.nuscenes_datamodule import NuScenesDataModule
 from queryocc_pl.deploy import runtime
 from queryocc_pl.deploy.sidecar import DeploySidecar
+from queryocc_pl.formats.nuscenes_splits import split_scenes
 from queryocc_pl.metrics.report import PREDICT_REPORT_NAME
 
 #: block torch (and what would bring it) before anything of the package is imported
@@ -67,7 +68,7 @@ def test_runtime_inputs_equal_the_datasets_bit_for_bit(
     data["cameras"] = list(runtime_cameras())
     data["image"].update(height_px=48, width_px=96)
     sidecar = DeploySidecar.from_mapping(data)
-    scenes = runtime.split_scene_names(simtown_root, "val")
+    scenes = split_scenes(simtown_root, "val")
     keyframes = runtime.read_keyframes(simtown_root, "v1.0-simtown", scenes, sidecar.cameras)
     assert [k.token for k in keyframes] == [k.token for k in dataset.index.keyframes]
     for i in (0, len(keyframes) - 1):
@@ -116,7 +117,7 @@ def test_run_without_torch_writes_predicts_files(
         assert int(pred.max()) <= 17
     # the same labels as PyTorch's predict_voxels on the same inputs
     sidecar = DeploySidecar.read(model_dir)
-    scenes = runtime.split_scene_names(simtown_root, "val")
+    scenes = split_scenes(simtown_root, "val")
     keyframes = runtime.read_keyframes(simtown_root, "v1.0-simtown", scenes, sidecar.cameras)
     first = next(k for k in keyframes if k.token == report["tokens"][0])
     rig = {

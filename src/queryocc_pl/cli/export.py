@@ -214,7 +214,8 @@ def _trainer_deterministic(configs: list[str]) -> bool:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from queryocc_pl.deploy.runtime import DeployedModel, predict_folder, split_scene_names
+    from queryocc_pl.deploy.runtime import DeployedModel, predict_folder
+    from queryocc_pl.formats.nuscenes_splits import split_scenes
 
     providers = args.providers.split(",") if args.providers else None
     model = DeployedModel(
@@ -224,7 +225,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.scenes:
         scenes = [s for s in args.scenes.split(",") if s]
     else:
-        scenes = split_scene_names(dataroot, args.split)
+        scenes = split_scenes(dataroot, args.split)
     if args.batch_size < 1:
         raise ConfigError(f"--batch-size {args.batch_size}: expected a positive integer")
     report = predict_folder(

@@ -101,6 +101,7 @@ class QueryOccCLI(LightningCLI):
             model_override_keys(command_line) if isinstance(command_line, list) else []
         )
         self.config_before_checkpoint = None
+        self.checkpoint_read: tuple[Path, dict[str, Any]] | None = None  # one read per run
         subcommand = self.config.get("subcommand")
         if subcommand:
             self._resolve_ckpt_path(subcommand)
@@ -147,7 +148,7 @@ class QueryOccCLI(LightningCLI):
                     + ("" if found is None else f"; the newest run's last checkpoint: {found.path}")
                 )
             config.ckpt_path = str(best)
-            _say(f"{subcommand}: best checkpoint {best} (step {_checkpoint_step(best)})")
+            _say(f"{subcommand}: best checkpoint {best} (step {self._checkpoint_step(best)})")
             return
         if ckpt_path == "last":
             found = find_last_checkpoint(folders)
@@ -172,7 +173,7 @@ class QueryOccCLI(LightningCLI):
                 raise CheckpointError(f"--ckpt_path {path}: no such file")
             version = version_of_checkpoint(path, folders)
         config.ckpt_path = str(path)
-        step = _checkpoint_step(path)
+        step = self._checkpoint_step(path)
         if subcommand == "fit" and version is not None and folders.version_key is not None:
             _set_logger_version(config.trainer, folders.version_key, version)
             _say(f"resuming run {version!r} at step {step} from {path}")
@@ -204,13 +205,25 @@ class QueryOccCLI(LightningCLI):
     def before_predict(self) -> None:
         self._check_checkpoint_fits("predict")
 
+    def _read_checkpoint(self, path: Path) -> dict[str, Any]:
+        """The checkpoint at ``path``, read once per run (memory-mapped); a file that is none
+        raises :class:`CheckpointError`."""
+        if self.checkpoint_read is None or self.checkpoint_read[0] != path:
+            self.checkpoint_read = (path, read_checkpoint(path))
+        return self.checkpoint_read[1]
+
+    def _checkpoint_step(self, path: Path) -> int | str:
+        """The ``global_step`` saved in the checkpoint at ``path``."""
+        return self._read_checkpoint(path).get("global_step", "?")
+
     def _check_checkpoint_fits(self, subcommand: str) -> None:
         """A checkpoint whose tensors do not fit the built model: one message in config keys
         (instead of ``load_state_dict``'s line per tensor)."""
         ckpt_path = self.config[subcommand].get("ckpt_path")
         if not ckpt_path:
             return
-        checkpoint = read_checkpoint(Path(ckpt_path))
+        checkpoint = self._read_checkpoint(Path(ckpt_path))
+        self.checkpoint_read = None  # Lightning loads it itself from here on
         model = self.config[subcommand].get("model")
         init_args = model.get("init_args") if isinstance(model, Namespace) else None
         message = size_mismatch_message(
@@ -238,12 +251,6 @@ def _say(message: str) -> None:
     """One line to stderr from global rank 0 (child processes of a DDP launch stay quiet)."""
     if global_rank() == 0:
         print(f"queryocc-cli: {message}", file=sys.stderr, flush=True)
-
-
-def _checkpoint_step(path: Path) -> int | str:
-    """The ``global_step`` saved in a checkpoint; a file that is none raises
-    :class:`CheckpointError`."""
-    return read_checkpoint(path).get("global_step", "?")
 
 
 def _set_logger_version(trainer: Any, key: str, version: str) -> None:

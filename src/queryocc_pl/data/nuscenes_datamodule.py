@@ -7,7 +7,6 @@ one) the names in that file take precedence.
 
 from __future__ import annotations
 
-import json
 import logging
 from pathlib import Path
 from typing import Any
@@ -15,26 +14,9 @@ from typing import Any
 from queryocc_pl.data.keyframe_datamodule import KeyframeDataModule, stage_table
 from queryocc_pl.data.nuscenes_dataset import NuScenesDataset, NuScenesSampleConfig
 from queryocc_pl.data.nuscenes_index import NuScenesIndex, build_nuscenes_index, load_nuscenes
+from queryocc_pl.formats.nuscenes_splits import split_scenes
 
 log = logging.getLogger(__name__)
-
-
-def split_scenes(dataroot: Path, split: str) -> list[str]:
-    """Scene names of ``split``: ``<dataroot>/splits.json`` first, else the devkit's splits."""
-    splits_file = dataroot / "splits.json"
-    if splits_file.is_file():
-        splits = json.loads(splits_file.read_text())
-        if split in splits:
-            return list(splits[split])
-    from nuscenes.utils.splits import create_splits_scenes
-
-    official = create_splits_scenes(verbose=False)
-    if split not in official:
-        known = sorted(official) + (
-            sorted(json.loads(splits_file.read_text())) if splits_file.is_file() else []
-        )
-        raise ValueError(f"unknown split {split!r} for {dataroot}; known splits: {known}")
-    return list(official[split])
 
 
 class NuScenesDataModule(KeyframeDataModule):
@@ -43,7 +25,7 @@ class NuScenesDataModule(KeyframeDataModule):
     Args:
         dataroot: folder holding ``<version>/`` tables, ``samples/``, ``sweeps/``.
         version: ``v1.0-trainval``, ``v1.0-mini``, ``v1.0-simtown``...
-        train_split, val_split, test_split: split names (see :func:`split_scenes`).
+        train_split, val_split, test_split: split names (see :func:`~queryocc_pl.formats.nuscenes_splits.split_scenes`).
         occ3d_root: Occ3D ``gts`` folder (default ``<dataroot>/gts``).
         lidarseg: also evaluate lidar segmentation (supplement "Lidar segmentation"): validation,
             test and predict samples carry the keyframe's lidar points with their

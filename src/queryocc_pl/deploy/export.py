@@ -51,11 +51,11 @@ from queryocc_pl.deploy.graphs import (
     SceneEncoderGraph,
     VoxelGridGraph,
     decoder_outputs,
-    uses_rendering_semantics,
 )
 from queryocc_pl.deploy.sidecar import DTYPES, DeploySidecar, GraphSpec, TensorSpec
 from queryocc_pl.errors import ConfigError
 from queryocc_pl.geometry import OCC3D_GRID
+from queryocc_pl.model.field_queries import uses_rendering_semantics
 
 log = logging.getLogger(__name__)
 

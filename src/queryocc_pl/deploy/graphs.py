@@ -38,6 +38,7 @@ from queryocc_pl.geometry import OCC3D_GRID
 from queryocc_pl.geometry.camera_rig import CameraRig
 from queryocc_pl.metrics.threshold_sweep import occupied_labels
 from queryocc_pl.model.encoder import CalibrationFiLM
+from queryocc_pl.model.field_queries import uses_rendering_semantics
 from queryocc_pl.supervision.model_outputs import QueryOutputs
 
 #: input and output names of the graphs, in order (the sidecar records them)
@@ -46,12 +47,6 @@ ENCODER_OUTPUTS: Final[tuple[str, ...]] = ("bev",)
 DECODER_INPUTS: Final[tuple[str, ...]] = ("bev", "queries")
 VOXEL_INPUTS: Final[tuple[str, ...]] = ("bev",)
 VOXEL_OUTPUTS: Final[tuple[str, ...]] = ("occ_prob", "labels")
-
-
-def uses_rendering_semantics(module: Any) -> bool:
-    """Whether the module's semantics come from the rendering's semantic MLP (as in
-    :meth:`QueryOccModule.field_outputs`), not from the decoder's semantic head."""
-    return module.hparams.supervision_mode == "rendering" and module.renderer is not None
 
 
 def decoder_outputs(module: Any) -> tuple[str, ...]:

@@ -16,8 +16,8 @@ cropped as :class:`queryocc_pl.data.image_transform.ResizeCrop` does (JPEG DCT-s
 area resize, horizontally centred crop keeping the bottom) and normalised with the sidecar's
 mean and std. ``tests/deploy/test_runtime.py`` checks these inputs equal, bit for bit, the
 dataset's (:class:`~queryocc_pl.data.nuscenes_dataset.NuScenesDataset`). A split is a scene list
-from ``<dataroot>/splits.json`` (simtown writes one) or else the devkit's official nuScenes
-splits (``nuscenes.utils.splits``, imported only then); ``--scenes`` names scenes directly.
+as the datamodule reads it (:func:`queryocc_pl.formats.nuscenes_splits.split_scenes`);
+``--scenes`` names scenes directly.
 
 Output: what ``queryocc-cli predict`` writes (:mod:`queryocc_pl.callbacks.prediction_writer`):
 ``<token>.npz`` with key ``pred`` (uint8 ``(200, 200, 16)`` Occ3D ids, 17 = free, ``[x, y, z]``)
@@ -110,21 +110,6 @@ def _table(tables: Path, name: str) -> list[dict[str, Any]]:
     if not isinstance(records, list):
         raise InputFileError(f"{path}: expected a JSON list of records")
     return records
-
-
-def split_scene_names(dataroot: Path, split: str) -> list[str]:
-    """Scene names of ``split``: ``<dataroot>/splits.json`` first, else the devkit's splits."""
-    splits_file = dataroot / "splits.json"
-    if splits_file.is_file():
-        splits = json.loads(splits_file.read_text())
-        if split in splits:
-            return list(splits[split])
-    from nuscenes.utils.splits import create_splits_scenes  # only here: heavy
-
-    official = create_splits_scenes(verbose=False)
-    if split not in official:
-        raise QueryOccInputError(f"--split {split!r}: not a split of {dataroot}")
-    return list(official[split])
 
 
 def read_keyframes(

@@ -3,12 +3,21 @@ queries in chunks, at the Occ3D voxel centres (t = 0) and at lidar points."""
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 from jaxtyping import Float, Int64
 from torch import Tensor, nn
 
 from queryocc_pl.geometry import OCC3D_GRID
 from queryocc_pl.model.network import QueryOccNetwork, SceneEncoding
+
+
+def uses_rendering_semantics(module: Any) -> bool:
+    """Whether a :class:`~queryocc_pl.model.lightning_module.QueryOccModule`'s semantics come
+    from the rendering's semantic MLP at the decoder's feature (``supervision_mode: rendering``
+    trains no semantic head), not from the decoder's semantic head."""
+    return module.hparams.supervision_mode == "rendering" and module.renderer is not None
 
 
 def voxel_centre_queries() -> Float[Tensor, "q 4"]:

@@ -27,6 +27,7 @@ from queryocc_pl.evaluation.stage_evaluator import StageEvaluator
 from queryocc_pl.geometry import OCC3D_GRID
 from queryocc_pl.metrics.lidarseg import ids_to_uint8
 from queryocc_pl.metrics.threshold_sweep import occupied_labels
+from queryocc_pl.model import field_queries as fields
 from queryocc_pl.model.config import (
     BEVConfig,
     DecoderConfig,
@@ -34,7 +35,6 @@ from queryocc_pl.model.config import (
     LCSConfig,
     NetworkConfig,
 )
-from queryocc_pl.model.field_queries import decode_fields, point_queries, voxel_centre_queries
 from queryocc_pl.model.network import QueryOccNetwork, SceneEncoding
 from queryocc_pl.model.nonfinite import NonFiniteSteps
 from queryocc_pl.model.optimization import configure_adamw
@@ -119,7 +119,7 @@ class QueryOccModule(LightningModule):
         # nn.Module children: Lightning moves their metrics to the device and DDP syncs them
         self.val_evaluator = StageEvaluator("val", eval_protocol, occ_threshold, threshold_sweep)
         self.test_evaluator = StageEvaluator("test", eval_protocol, occ_threshold, threshold_sweep)
-        self.register_buffer("voxel_queries", voxel_centre_queries(), persistent=False)
+        self.register_buffer("voxel_queries", fields.voxel_centre_queries(), persistent=False)
         self.register_buffer(
             "train_to_occ3d", torch.tensor(TRAIN_TO_OCC3D, dtype=torch.uint8), persistent=False
         )
@@ -138,10 +138,9 @@ class QueryOccModule(LightningModule):
         """Occupancy probability (float32) and semantic argmax (trained ids, int64) at
         ``(b, q, 4)`` queries, ``(b, q)`` each; in ``supervision_mode: rendering`` (no semantic
         head) the semantics of the rendering's MLP at the decoder's feature."""
-        rendering = self.hparams.supervision_mode == "rendering" and self.renderer is not None
-        sem_mlp = self.renderer.sem_mlp if rendering else None
+        sem_mlp = self.renderer.sem_mlp if fields.uses_rendering_semantics(self) else None
         chunk_size = self.hparams.eval_chunk_size
-        return decode_fields(self.network, scene, queries, chunk_size, sem_mlp)
+        return fields.decode_fields(self.network, scene, queries, chunk_size, sem_mlp)
 
     @torch.no_grad()
     def voxel_outputs(self, scene: SceneEncoding) -> tuple[Tensor, Tensor]:
@@ -162,7 +161,7 @@ class QueryOccModule(LightningModule):
     def point_semantics(self, scene: SceneEncoding, points: list[Tensor]) -> list[Tensor]:
         """The semantic argmax (trained ids, int64) of the decoder at each sample's ``(p_i, 3)``
         points in ego t0, at t = 0 (occupancy is not asked: lidar points are surfaces)."""
-        ids = self.field_outputs(scene, point_queries(points, scene.bev.device))[1]
+        ids = self.field_outputs(scene, fields.point_queries(points, scene.bev.device))[1]
         return [ids[i, : p.shape[0]] for i, p in enumerate(points)]
 
     # ------------------------------------------------------------------------------- training
