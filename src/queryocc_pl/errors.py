@@ -37,7 +37,16 @@ class InputRecordMissingError(QueryOccInputError, KeyError):
 
 
 class ConfigError(QueryOccInputError):
-    """A configuration value, or a combination of values, that cannot work (names the keys)."""
+    """A configuration value, or a combination of values, that cannot work (names the keys).
+
+    ``keys`` are the settings at fault, relative to the object that raised (``("source",
+    "render_rays")`` of a supervision block): ``queryocc-cli`` adds which config file or
+    command-line argument set each one.
+    """
+
+    def __init__(self, message: str, keys: tuple[str, ...] = ()) -> None:
+        super().__init__(message)
+        self.keys = tuple(keys)
 
 
 class CheckpointError(QueryOccInputError):

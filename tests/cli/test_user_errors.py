@@ -3,8 +3,9 @@ naming the file (and the record or key) and what was expected, without a traceba
 ``QUERYOCC_DEBUG=1`` shows the traceback; a bug keeps it.
 
 In-process through ``queryocc_pl.cli.main.main`` (what the console script runs) on the demo
-config and the session simtown; one subprocess through the installed console script proves the
-exit status and the stderr of a data error raised during ``fit`` (slow: ``make test-all``).
+config and the session simtown; the same cases through the installed console script in a
+subprocess (exit status, the whole stderr) are tests/cli/test_console_data_errors.py and
+test_console_config_errors.py (slow: ``make test-all``).
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from unittest import mock
 
 import pytest
 import torch
-from shipped_runs import CONFIGS, demo_csv_args, run_cli, tail
+from shipped_runs import CONFIGS, demo_csv_args
 
 from queryocc_pl.cli.main import QueryOccCLI, main
 from queryocc_pl.cli.user_errors import input_error_message
@@ -180,6 +181,8 @@ def test_lidar_source_with_render_rays_names_both_settings(
         err,
         "supervision.source 'lidar' conflicts with supervision.render_rays 256",
         "set render_rays: 0",
+        f"data.init_args.supervision.source from {overlay}",
+        f"data.init_args.supervision.render_rays from {DEMO}",
     )
     assert len(err.strip().splitlines()) <= MAX_ERROR_LINES, err
 
@@ -306,27 +309,3 @@ def test_error_from_a_dataloader_worker_keeps_its_type_and_message() -> None:
     assert input_error_message(info.value) == (
         "image file cannot be decoded (corrupt or not an image): /d/a.jpg"
     )
-
-
-@pytest.mark.slow
-def test_console_script_data_error_during_fit_is_one_message(
-    simtown_root: Path, tmp_path: Path
-) -> None:
-    root, _ = _corrupt_images(simtown_root, tmp_path)
-    result = run_cli(_demo_fit(root, tmp_path / "out"), timeout_s=300)
-    assert result.returncode == 2, tail(result)
-    assert "Traceback" not in result.stderr, tail(result)
-    # Lightning's own start-up lines (seed, accelerators) and warnings are not the error's
-    lines = [
-        line
-        for line in result.stderr.strip().splitlines()
-        if line.startswith("queryocc-cli")
-        or not any(
-            marker in line
-            for marker in ("Seed set", "available:", "Warning", "site-packages", "💡")
-        )
-    ]
-    assert len(lines) <= MAX_ERROR_LINES, tail(result)
-    assert any(
-        "error: image file cannot be decoded" in line and str(root) in line for line in lines
-    ), tail(result)

@@ -257,3 +257,84 @@ def test_lidarseg_ids_outside_the_trained_ones_are_refused(
     line = capsys.readouterr().err.strip().splitlines()[-1]
     assert line.startswith(f"queryocc-eval lidarseg: error: {path}: key 'lidarseg' holds ")
     assert "value(s) in [99, 99], expected trained ids 0..14 or 255 (no prediction)" in line
+
+
+# --- the same cases through the installed console script (exit status, stderr) ------------------
+def _case_deleted(tmp_path: Path) -> tuple[Path, Path, tuple[str, ...]]:
+    pred_dir = _predict_into(tmp_path / "pred", TOKENS)
+    (pred_dir / "tok1.npz").unlink()
+    return pred_dir, _make_gt_root(tmp_path), ("no <sample_token>.npz (missing", "e.g. tok1")
+
+
+def _case_stale(tmp_path: Path) -> tuple[Path, Path, tuple[str, ...]]:
+    pred_dir = _predict_into(tmp_path / "pred", TOKENS)
+    _predict_into(pred_dir, TOKENS[:2])
+    expected = (str(pred_dir / "predict_report.json"), "are not listed (extra", "e.g. tok2, tok3")
+    return pred_dir, _make_gt_root(tmp_path), expected
+
+
+def _case_two_ground_truths(tmp_path: Path) -> tuple[Path, Path, tuple[str, ...]]:
+    gt_root = _make_gt_root(tmp_path, ("tok0",))
+    (gt_root / "scene-0099" / "tok0").mkdir(parents=True)
+    shutil.copy(LABELS, gt_root / "scene-0099" / "tok0" / "labels.npz")
+    pred_dir = _write_by_hand(tmp_path / "pred", ("tok0",))
+    return pred_dir, gt_root, ("sample tok0 has two ground truths", str(gt_root / "scene-0099"))
+
+
+def _case_npy_beside_npz(tmp_path: Path) -> tuple[Path, Path, tuple[str, ...]]:
+    pred_dir = _predict_into(tmp_path / "pred", ("tok0",))
+    np.save(pred_dir / "tok0.npy", _semantics())
+    expected = (f"{pred_dir / 'tok0.npy'}: a second file of sample tok0 beside tok0.npz",)
+    return pred_dir, _make_gt_root(tmp_path, ("tok0",)), expected
+
+
+def _case_keys_disagree(tmp_path: Path) -> tuple[Path, Path, tuple[str, ...]]:
+    pred_dir = tmp_path / "pred"
+    pred_dir.mkdir()
+    semantics = _semantics()
+    np.savez(pred_dir / "tok0.npz", pred=semantics, semantics=np.roll(semantics, 2, axis=0))
+    expected = (f"{pred_dir / 'tok0.npz'}: keys 'pred' and 'semantics' hold different",)
+    return pred_dir, _make_gt_root(tmp_path, ("tok0",)), expected
+
+
+SCRIPT_CASES = {
+    "deleted": _case_deleted,
+    "stale": _case_stale,
+    "two-ground-truths": _case_two_ground_truths,
+    "npy-beside-npz": _case_npy_beside_npz,
+    "keys-disagree": _case_keys_disagree,
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", list(SCRIPT_CASES))
+def test_the_console_script_refuses_what_it_cannot_score(tmp_path: Path, case: str) -> None:
+    from shipped_runs import assert_input_error, run_cli
+
+    pred_dir, gt_root, expected = SCRIPT_CASES[case](tmp_path)
+    out = tmp_path / "metrics.json"
+    args = ["--pred-dir", str(pred_dir), "--gt-root", str(gt_root), "--out", str(out)]
+    result = run_cli(args, script="queryocc-eval", timeout_s=120)
+    assert_input_error(result, "queryocc-eval", *expected)
+    assert not out.exists()
+
+
+@pytest.mark.slow
+def test_the_lidarseg_console_script_refuses_untrained_ids(
+    simtown_root: Path, tmp_path: Path
+) -> None:
+    from shipped_runs import assert_input_error, run_cli
+
+    nusc = NuScenes(version="v1.0-simtown", dataroot=str(simtown_root), verbose=False)
+    sample = nusc.sample[0]
+    sweep = simtown_root / nusc.get("sample_data", sample["data"]["LIDAR_TOP"])["filename"]
+    ids = np.zeros(sweep.stat().st_size // 20, dtype=np.uint8)
+    ids[::7] = 99
+    pred_dir = tmp_path / "pred"
+    pred_dir.mkdir()
+    path = pred_dir / f"{sample['token']}.npz"
+    np.savez(path, lidarseg=ids, lidarseg_pseudo=np.full(ids.shape, 255, np.uint8))
+    result = run_cli(_lidarseg_argv(pred_dir, simtown_root), script="queryocc-eval", timeout_s=120)
+    assert_input_error(
+        result, "queryocc-eval lidarseg", f"{path}: key 'lidarseg' holds ", "value(s) in [99, 99]"
+    )

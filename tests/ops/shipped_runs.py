@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import io
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -52,8 +53,10 @@ def run_cli(
     env: dict[str, str] | None = None,
     script: str = "queryocc-cli",
     cwd: Path = REPO,
+    file_size_limit_bytes: int | None = None,
 ) -> subprocess.CompletedProcess[str]:
-    """``<script> ARGS`` in ``cwd`` (the repository root), offline, with a timeout."""
+    """``<script> ARGS`` in ``cwd`` (the repository root), offline, with a timeout; with
+    ``file_size_limit_bytes``, under that ``RLIMIT_FSIZE`` (``ulimit -f``)."""
     full_env = {
         **os.environ,
         "WANDB_MODE": "offline",
@@ -69,7 +72,21 @@ def run_cli(
         capture_output=True,
         text=True,
         timeout=timeout_s,
+        preexec_fn=None
+        if file_size_limit_bytes is None
+        else _limit_file_size(file_size_limit_bytes),
     )
+
+
+def _limit_file_size(limit_bytes: int) -> Any:
+    """A ``preexec_fn`` setting the child's ``RLIMIT_FSIZE``."""
+
+    def limit() -> None:
+        import resource
+
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit_bytes, limit_bytes))
+
+    return limit
 
 
 def demo_csv_args(data_root: Path, out: Path) -> list[str]:
@@ -138,3 +155,28 @@ def run_torchrun(args: list[str], timeout_s: float = 240) -> subprocess.Complete
 
 def tail(result: subprocess.CompletedProcess[str], n: int = 4000) -> str:
     return f"exit {result.returncode}\n--- stderr ---\n{result.stderr[-n:]}\n--- stdout ---\n{result.stdout[-n:]}"
+
+
+#: stderr lines of a started run that are its log, not an error's: Lightning's start-up records
+#: (seed, accelerators) and the package's progress records
+RUN_LOG_LINE = re.compile(
+    r"^(?:Seed set to |GPU available: |TPU available: |HPU available: |INFO queryocc_pl\.|"
+    r"`Trainer\.(?:fit|validate|test|predict)` stopped)"
+)
+#: at most this many stderr lines for an input error (the message, the debug hint)
+MAX_ERROR_LINES = 5
+
+
+def assert_input_error(result: subprocess.CompletedProcess[str], prog: str, *expected: str) -> str:
+    """A console script's input error: exit 2, no traceback, at most :data:`MAX_ERROR_LINES`
+    lines of stderr besides the run's log records, one ``PROG: error: ...`` line holding each of
+    ``expected``; that line."""
+    assert result.returncode == 2, tail(result)
+    assert "Traceback" not in result.stderr, tail(result)
+    lines = [line for line in result.stderr.strip().splitlines() if not RUN_LOG_LINE.match(line)]
+    assert len(lines) <= MAX_ERROR_LINES, tail(result)
+    errors = [line for line in lines if line.startswith(prog) and ": error" in line]
+    assert len(errors) == 1, tail(result)
+    for text in expected:
+        assert text in errors[0], tail(result)
+    return errors[0]

@@ -8,10 +8,10 @@ truncated ``last.ckpt``; the file also gets mode 0600 whatever the umask. Here t
 to disk, and ``os.replace``-d over the target: at any moment the target is either the previous
 complete checkpoint or the new complete one. Remote URLs (``s3://``...) keep Lightning's path.
 
-A write that fails (disk full, no permission) raises
+A write that fails (disk full, no permission, a file size limit) raises
 :class:`~queryocc_pl.errors.OutputWriteError` naming the checkpoint and the reason (``ENOSPC``
-with the free space, ``EACCES``), instead of ``torch.save``'s ``basic_ios::clear: iostream
-error``; the previous checkpoint is left as it was.
+with the free space, ``EACCES``, ``EFBIG`` at the process's ``ulimit -f``), instead of
+``torch.save``'s ``basic_ios::clear: iostream error``; the previous checkpoint is left as it was.
 
 Set it in a config with::
 
@@ -39,6 +39,20 @@ from queryocc_pl.errors import OutputWriteError
 FULL_DISK_BYTES: Final[int] = 64 * 2**20
 
 
+#: a write stopped by RLIMIT_FSIZE ends within this much of the limit (the writer's buffer)
+FILE_LIMIT_SLACK_BYTES: Final[int] = 64 * 2**10
+
+
+def file_size_limit() -> int | None:
+    """The soft ``RLIMIT_FSIZE`` of this process in bytes; None when unlimited (or unknown)."""
+    try:
+        import resource
+    except ImportError:  # not POSIX
+        return None
+    soft, _ = resource.getrlimit(resource.RLIMIT_FSIZE)
+    return None if soft == resource.RLIM_INFINITY else int(soft)
+
+
 def write_error(target: Path, err: BaseException, partial: Path | None = None) -> OutputWriteError:
     """``err`` (an ``OSError``, or ``torch.save``'s ``RuntimeError``) as a message naming
     ``target`` and the reason; ``partial`` is the temp file being written (still on disk)."""
@@ -51,7 +65,15 @@ def write_error(target: Path, err: BaseException, partial: Path | None = None) -
         elif not os.access(folder, os.W_OK):
             code = errno.EACCES
     written = partial.stat().st_size if partial is not None and partial.is_file() else 0
-    if code == errno.ENOSPC:
+    size_limit = file_size_limit()
+    if code is None and size_limit is not None and written >= size_limit - FILE_LIMIT_SLACK_BYTES:
+        code = errno.EFBIG  # the process's RLIMIT_FSIZE (`ulimit -f`): Python ignores SIGXFSZ
+    if code == errno.EFBIG and size_limit is not None:
+        reason = (
+            f"the file size limit of this process (ulimit -f: {size_limit} bytes) was reached "
+            f"after {written} bytes (EFBIG)"
+        )
+    elif code == errno.ENOSPC:
         reason = f"no space left on device (ENOSPC): {free / 2**20:.0f} MiB free in {folder}"
         reason += f" after {written / 2**20:.0f} MiB of the checkpoint" if written else ""
     elif code in (errno.EACCES, errno.EPERM, errno.EROFS):

@@ -7,7 +7,9 @@ built. Each raises :class:`~queryocc_pl.errors.ConfigError` naming the file or t
   no full config before it: its header's ``run:`` line names the base, the message says to give
   it first (jsonargparse reported an option "not accepted");
 * an image size that the encoder's stride does not divide, or ``supervision.depth_stride`` other
-  than ``encoder.feature_stride`` (found at the first batch before, after the model was built).
+  than ``encoder.feature_stride`` (found at the first batch before, after the model was built);
+* a ``supervision`` block whose settings conflict (the lidar source with rendering rays), naming
+  the file that set each key (:mod:`~queryocc_pl.cli.config_sources`).
 """
 
 from __future__ import annotations
@@ -18,22 +20,9 @@ from typing import Any
 
 import yaml
 
+from queryocc_pl.cli.config_sources import config_files, key_sources
 from queryocc_pl.errors import ConfigError
 from queryocc_pl.geometry.strides import check_feature_stride
-
-
-def config_files(args: list[str]) -> list[Path]:
-    """The files of the ``--config FILE`` / ``--config=FILE`` / ``-c FILE`` arguments, in order
-    (values that are not files, e.g. inline YAML, are left to jsonargparse)."""
-    found: list[str] = []
-    for i, token in enumerate(args):
-        if not isinstance(token, str):
-            continue
-        if token in ("--config", "-c") and i + 1 < len(args):
-            found.append(str(args[i + 1]))
-        elif token.startswith("--config="):
-            found.append(token.split("=", 1)[1])
-    return [Path(name) for name in found if Path(name).is_file()]
 
 
 def overlay_bases(path: Path, text: str) -> list[str]:
@@ -80,6 +69,39 @@ def _get(node: Any, *keys: str) -> Any:
     return node
 
 
+def _data_blocks(data: Any) -> list[tuple[str, Any]]:
+    """``(key, init_args)`` of the datamodule block and, for a mixture, of each child."""
+    children = _get(data, "init_args", "datasets")
+    blocks = [("data.init_args", _get(data, "init_args"))]
+    if isinstance(children, list):
+        blocks += [
+            (f"data.init_args.datasets[{i}].init_args", _get(child, "init_args"))
+            for i, child in enumerate(children)
+        ]
+    return blocks
+
+
+def check_supervision(data: Any, args: list[str]) -> None:
+    """Raise :class:`ConfigError` for a ``supervision`` block (each dataset's, for a mixture)
+    whose settings :class:`~queryocc_pl.supervision.config.SupervisionConfig` refuses, before
+    anything is built, naming the config file (or the command line) that set each key at fault.
+    A block given as a built config, or none, is not checked here."""
+    from queryocc_pl.supervision.config import SupervisionConfig
+
+    for where, block in _data_blocks(data):
+        given = _get(block, "supervision")
+        values = given.as_dict() if hasattr(given, "as_dict") else given
+        if not isinstance(values, dict):
+            continue
+        try:
+            SupervisionConfig(**values)
+        except ConfigError as err:
+            sources = key_sources(f"{where}.supervision", err.keys, args)
+            raise ConfigError(f"{err}{sources}", keys=err.keys) from None
+        except TypeError:
+            continue  # a key SupervisionConfig does not take: jsonargparse reports it
+
+
 def check_strides(model: Any, data: Any) -> None:
     """Raise :class:`ConfigError` when ``data``'s ``image_size`` (each dataset's, for a
     mixture) is not divisible by the encoder's stride, or its ``supervision.depth_stride``
@@ -90,14 +112,7 @@ def check_strides(model: Any, data: Any) -> None:
     if not isinstance(feature_stride, int):
         return
     feature_key = "model.init_args.network.encoder.feature_stride"
-    children = _get(data, "init_args", "datasets")
-    blocks = [("data.init_args", _get(data, "init_args"))]
-    if isinstance(children, list):
-        blocks += [
-            (f"data.init_args.datasets[{i}].init_args", _get(child, "init_args"))
-            for i, child in enumerate(children)
-        ]
-    for where, block in blocks:
+    for where, block in _data_blocks(data):
         size = _get(block, "image_size")
         sized = isinstance(size, (list, tuple)) and all(isinstance(v, int) for v in size)
         depth_stride = _get(block, "supervision", "depth_stride")

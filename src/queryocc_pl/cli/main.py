@@ -57,7 +57,7 @@ from queryocc_pl.cli.checkpoint_checks import (
     read_checkpoint,
     size_mismatch_message,
 )
-from queryocc_pl.cli.config_checks import check_config_files, check_strides
+from queryocc_pl.cli.config_checks import check_config_files, check_strides, check_supervision
 from queryocc_pl.cli.quiet import prepare_wandb_loggers, quiet_third_party
 from queryocc_pl.cli.run_config import RunConfigCallback
 from queryocc_pl.cli.run_folders import (
@@ -94,6 +94,7 @@ class QueryOccCLI(LightningCLI):
         checkpoint's hyper-parameters into the config; the parsed model config is kept so that
         :meth:`before_instantiate_classes` can apply the command line's ``--model.*`` again."""
         command_line = list(sys.argv[1:]) if args is None else args
+        self.command_line = command_line if isinstance(command_line, list) else []
         if isinstance(command_line, list):
             check_config_files(command_line)
         super().parse_arguments(parser, args)
@@ -190,6 +191,7 @@ class QueryOccCLI(LightningCLI):
         self._apply_command_line_over_checkpoint(subcommand)
         config = self.config[subcommand]
         check_strides(config.get("model"), config.get("data"))
+        check_supervision(config.get("data"), self.command_line)
         if not config.get("ckpt_path"):
             _check_weights(config.get("model"), subcommand)
 

@@ -89,42 +89,55 @@ class SupervisionConfig:
 
     def __post_init__(self) -> None:
         if self.render_rays < 0:
-            raise ConfigError(f"supervision.render_rays must be >= 0, got {self.render_rays}")
+            raise ConfigError(
+                f"supervision.render_rays must be >= 0, got {self.render_rays}",
+                keys=("render_rays",),
+            )
         if self.render_rays and self.source == "lidar":
             raise ConfigError(
                 f"supervision.source 'lidar' conflicts with supervision.render_rays "
                 f"{self.render_rays}: rendering rays are camera pixels drawn from the pseudo "
                 "points, which the lidar source has none of; set render_rays: 0 (the query "
-                "modes do not use them) or source 'pseudo' / 'union'"
+                "modes do not use them) or source 'pseudo' / 'union'",
+                keys=("source", "render_rays"),
             )
         if self.source not in ("pseudo", "lidar", "union"):
             raise ConfigError(
-                f"supervision.source must be pseudo, lidar or union, got {self.source!r}"
+                f"supervision.source must be pseudo, lidar or union, got {self.source!r}",
+                keys=("source",),
             )
         if 0 not in self.offsets:
             raise ConfigError(
-                f"supervision.offsets must contain 0 (the input frame), got {self.offsets}"
+                f"supervision.offsets must contain 0 (the input frame), got {self.offsets}",
+                keys=("offsets",),
             )
         if self.points_per_frame < 1 or self.n_queries < 2:
-            raise ConfigError("supervision.points_per_frame must be >= 1 and n_queries >= 2")
+            raise ConfigError(
+                "supervision.points_per_frame must be >= 1 and n_queries >= 2",
+                keys=("points_per_frame", "n_queries"),
+            )
         if self.depth_stride not in FEATURE_STRIDES:
             raise ConfigError(
                 f"supervision.depth_stride must be {' or '.join(map(str, FEATURE_STRIDES))} (the "
-                f"encoder's feature_stride), got {self.depth_stride}"
+                f"encoder's feature_stride), got {self.depth_stride}",
+                keys=("depth_stride",),
             )
         check_negative_sampling(self.negative_sampling, "supervision.negative_sampling")
         if self.max_range_m is not None and not self.max_range_m > 0:
             raise ConfigError(
-                f"supervision.max_range_m must be > 0 or null, got {self.max_range_m}"
+                f"supervision.max_range_m must be > 0 or null, got {self.max_range_m}",
+                keys=("max_range_m",),
             )
         if not self.inverse_depth_noise_std >= 0:
             raise ConfigError(
                 "supervision.inverse_depth_noise_std must be >= 0 (1/m), got "
-                f"{self.inverse_depth_noise_std}"
+                f"{self.inverse_depth_noise_std}",
+                keys=("inverse_depth_noise_std",),
             )
         if not 0 <= self.label_flip_fraction <= 1:
             raise ConfigError(
-                f"supervision.label_flip_fraction must be in [0, 1], got {self.label_flip_fraction}"
+                f"supervision.label_flip_fraction must be in [0, 1], got {self.label_flip_fraction}",
+                keys=("label_flip_fraction",),
             )
 
     @property
