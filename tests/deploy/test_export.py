@@ -171,6 +171,79 @@ def test_rendering_mode_module_exports_with_its_semantics(
         model.encode(rig_feeds(make_rig(batch=2, cameras=3)))  # exported for batch 1
 
 
+def test_a_half_network_keeps_the_geometry_in_float32(make_module) -> None:
+    """What the model computes in float32 under any precision stays float32 in a float16
+    export; every other weight is half, and the float32 module is not touched."""
+    from queryocc_pl.deploy.export import half_network
+
+    module = make_module(seed=2)
+    half = half_network(module)
+    float32 = {
+        name
+        for name, tensor in [*half.named_parameters(), *half.named_buffers()]
+        if tensor.is_floating_point() and tensor.dtype == torch.float32
+    }
+    expected = {"voxel_queries", "network.lcs.depth_bins_m"}
+    assert expected <= float32
+    assert all(
+        name in expected
+        or name.startswith("network.lcs.point_encoding.")
+        or name.endswith("fourier.frequencies")
+        or name == "loss.class_weight"
+        for name in float32
+    ), sorted(float32)
+    assert next(half.network.encoder.calibration.mlp.parameters()).dtype == torch.float16
+    assert half.network.decoder.occ_head.weight.dtype == torch.float16
+    assert next(module.parameters()).dtype == torch.float32
+
+
+@pytest.mark.slow  # a float16 export (~25 s on 2 cores)
+@torch.no_grad()
+def test_float16_export_runs_in_onnxruntime_near_the_float32_module(
+    tmp_path: Path, make_module, make_rig, rig_feeds, tracing
+) -> None:
+    """Half weights, images, BEV and outputs; float32 calibration and queries; onnxruntime's
+    CPU provider runs every node, and the voxel labels agree with the float32 PyTorch module's
+    (figures measured on the demo checkpoint: docs/deploy.md)."""
+    from queryocc_pl.deploy.runtime import DeployedModel
+
+    module = make_module(seed=4)
+    export_model(
+        module,
+        tmp_path,
+        image_hw=(32, 64),
+        cameras=("A", "B", "C"),
+        batch=1,
+        num_cameras=3,
+        dtype="float16",
+        voxel_chunk_size=640_000,
+    )
+    model = DeployedModel(tmp_path, providers=["CPUExecutionProvider"])
+    assert model.sidecar.dtype == "float16"
+    encoder = {spec.name: spec.dtype for spec in model.sidecar.graphs["encoder"].inputs}
+    assert encoder == {
+        "images": "float16",
+        "intrinsics": "float32",
+        "ego_SE3_cam": "float32",
+        "cam_time_s": "float32",
+    }
+    decoder = {spec.name: spec.dtype for spec in model.sidecar.graphs["decoder"].inputs}
+    assert decoder == {"bev": "float16", "queries": "float32"}
+    rig = make_rig(batch=1, cameras=3, seed=4)
+    bev = model.encode(rig_feeds(rig))
+    assert bev.dtype == np.float16
+    reference = SceneEncoderGraph(module)(*rig)
+    scale = float(reference.abs().max())
+    assert float(np.abs(bev.astype(np.float32) - reference.numpy()).max()) <= 1e-2 * scale
+    prob, labels = model.voxels(bev)
+    assert prob.dtype == np.float32
+    _, reference_labels = VoxelGridGraph(module)(reference)
+    agreement = float((labels == reference_labels.numpy()).mean())
+    # random weights: many near-ties of the threshold and the arg-max (0.9987 measured here;
+    # a trained checkpoint agrees on 99.996 %, docs/deploy.md)
+    assert agreement >= 0.995, agreement
+
+
 def _paper_module():
     from queryocc_pl.model.lightning_module import QueryOccModule
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import re
+import sys
 from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -173,7 +174,12 @@ def load_config_objects(
     args += [f"--{o.removeprefix('--')}" for o in overrides]
     args += ["--trainer.logger=false", "--trainer.enable_progress_bar=false"]
     with skip_pretrained_weights():
-        cli = cli_main(args, run=False)
+        # LightningCLI warns when it is given args while sys.argv holds this command's own
+        argv, sys.argv = sys.argv, sys.argv[:1]
+        try:
+            cli = cli_main(args, run=False)
+        finally:
+            sys.argv = argv
         model = None
         if ckpt is not None:
             try:

@@ -10,9 +10,13 @@ user chooses; the image size is always fixed (the sidecar records it), the decod
 always dynamic. A dynamic axis is traced with an example of size >= 2 (``torch.export``
 specialises sizes 0 and 1).
 
-``float16``: the network is exported from a half-precision copy of the module, so every float
-input, weight and output of the graphs is float16 (the splat, which the model accumulates in
-float32 under any precision, keeps that; the voxel graph's ``occ_prob`` is float32 as in PyTorch).
+``float16``: the network is exported from a half-precision copy of the module
+(:func:`half_network`): the weights, the images, the BEV and the decoder's outputs are float16;
+the geometry stays float32 as the model keeps it under any precision: the calibration inputs
+(``intrinsics``, ``ego_SE3_cam``, ``cam_time_s``) and the decoder's ``queries`` (float16 would
+round a principal point of 816 px to 0.5 px and a query at 40 m to 3 cm), the lift, its point
+encoding and the splat's sum; the voxel graph's ``occ_prob`` is float32 as in PyTorch. The
+sidecar lists each input's dtype.
 
 A graph that does not export raises :class:`GraphExportError` with one message naming the graph,
 the failing operator or the source line that ``torch.export`` refused, not the exporter's trace.
@@ -199,16 +203,38 @@ def example_rig(
     ego_SE3_cam = torch.eye(4).expand(batch, cameras, 4, 4).clone()
     ego_SE3_cam[..., :3, :3] = torch.tensor([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
     cam_time_s = torch.zeros(batch, cameras)
-    return tuple(t.contiguous().to(dtype) for t in (images, intrinsics, ego_SE3_cam, cam_time_s))
+    calibration = (intrinsics, ego_SE3_cam, cam_time_s)  # float32 in every export (module doc)
+    return (images.contiguous().to(dtype), *(t.contiguous() for t in calibration))
 
 
 def _network_dtype(module: Any, dtype: str) -> Any:
-    """The module in ``dtype``: itself for float32, a half-precision copy for float16."""
+    """The module in ``dtype``: itself for float32, a half-precision copy for float16 whose
+    geometry stays float32 (:func:`half_network`)."""
     if dtype not in DTYPES:
         raise ConfigError(f"--dtype {dtype!r}: expected one of {DTYPES}")
     if dtype == "float32":
         return module
-    return copy.deepcopy(module).half()
+    return half_network(module)
+
+
+def half_network(module: Any) -> Any:
+    """A half-precision copy of ``module`` in which what the model computes in float32 under any
+    precision stays float32: the voxel-centre queries, the depth bins, every Fourier encoding's
+    frequencies (their outputs are cast to the consuming layer's weights) and the lift's point
+    encoding, whose output the splat sums in float32 (the encoder graph casts the splatted BEV to
+    half before the BEV stage)."""
+    from queryocc_pl.model.point_encoding import FourierFeatures
+
+    half = copy.deepcopy(module).half()
+    half.voxel_queries = module.voxel_queries.float()
+    lcs = half.network.lcs
+    lcs.depth_bins_m = module.network.lcs.depth_bins_m.float()
+    if lcs.point_encoding is not None:
+        lcs.point_encoding.float()
+    for child in half.modules():
+        if isinstance(child, FourierFeatures):
+            child.frequencies = child.frequencies.float()
+    return half
 
 
 def export_model(
@@ -286,7 +312,7 @@ def export_model(
             opset=opset,
         )
         bev = encoder(*rig)
-        queries = _example_queries(b, torch_dtype)
+        queries = _example_queries(b)
         bev_axes = axes(batch_dim)
         outputs = decoder_outputs(module)
         export_graph(
@@ -370,10 +396,10 @@ def image_contract(image_hw: tuple[int, int]) -> dict[str, Any]:
     }
 
 
-def _example_queries(batch: int, dtype: torch.dtype) -> Tensor:
+def _example_queries(batch: int) -> Tensor:
+    """Decoder queries (x, y, z m, t s), float32 in every export (module docstring)."""
     generator = torch.Generator().manual_seed(1)
-    queries = torch.randn(batch, _EXAMPLE_QUERIES, 4, generator=generator) * 20.0
-    return queries.to(dtype)
+    return torch.randn(batch, _EXAMPLE_QUERIES, 4, generator=generator) * 20.0
 
 
 def _versions() -> dict[str, str]:

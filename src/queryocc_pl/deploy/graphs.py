@@ -95,9 +95,10 @@ class SceneEncoderGraph(nn.Module):
         calibration = CalibrationFiLM.calibration_vector(
             intrinsics, ego_SE3_cam, (int(images.shape[-2]), int(images.shape[-1]))
         )
-        features = encoder.calibration(features, calibration)
+        features = encoder.calibration(features, calibration.to(features.dtype))
         lifted, _depth_logits = network.lift(features, rig)
-        return network.process_bev(lifted)
+        # the splat sums in float32 under any precision; a half export's BEV stage is half
+        return network.process_bev(lifted.to(next(network.bev.parameters()).dtype))
 
 
 def _semantic_logits(module: Any, out: QueryOutputs) -> Tensor:

@@ -62,7 +62,6 @@ _DECODE_FLAGS: Final[dict[int, int]] = {
     2: cv2.IMREAD_REDUCED_COLOR_2,
     4: cv2.IMREAD_REDUCED_COLOR_4,
 }
-_NP_DTYPES: Final[dict[str, Any]] = {"float32": np.float32, "float16": np.float16}
 
 
 # ----------------------------------------------------------------------------- the tables
@@ -315,7 +314,6 @@ class DeployedModel:
             self.sessions[role] = ort.InferenceSession(
                 str(path), sess_options=options, providers=self.providers
             )
-        self.float_dtype = _NP_DTYPES[self.sidecar.dtype]
 
     def _run(self, role: str, feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         session = self.sessions[role]
@@ -325,12 +323,19 @@ class DeployedModel:
     def encode(self, rig: dict[str, np.ndarray]) -> np.ndarray:
         """The BEV ``(b, c, X, Y)`` of batched encoder inputs (:func:`rig_inputs` stacked)."""
         self._check_rig(rig)
-        feeds = {k: np.ascontiguousarray(v, dtype=self.float_dtype) for k, v in rig.items()}
+        dtypes = self.input_dtypes("encoder")
+        feeds = {k: np.ascontiguousarray(v, dtype=dtypes[k]) for k, v in rig.items()}
         return self._run("encoder", feeds)["bev"]
 
     def decode(self, bev: np.ndarray, queries: np.ndarray) -> dict[str, np.ndarray]:
         """``occ_logit``, ``sem_logits`` (and ``vfm``) of ``(b, q, 4)`` queries."""
-        return self._run("decoder", {"bev": bev, "queries": queries.astype(self.float_dtype)})
+        dtype = self.input_dtypes("decoder")["queries"]
+        return self._run("decoder", {"bev": bev, "queries": queries.astype(dtype)})
+
+    def input_dtypes(self, role: str) -> dict[str, np.dtype]:
+        """Each input of graph ``role`` and the dtype the sidecar records for it (a float16
+        export takes float32 calibration and queries)."""
+        return {spec.name: np.dtype(spec.dtype) for spec in self.sidecar.graphs[role].inputs}
 
     def voxels(self, bev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``occ_prob`` and uint8 Occ3D ``labels``, ``(b, 200, 200, 16)`` each."""

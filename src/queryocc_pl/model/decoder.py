@@ -112,7 +112,8 @@ class QueryDecoder(nn.Module):
         # Beyond the outermost cell centres the splat put everything into the border cell.
         limit = 1.0 - 1.0 / self.grid.grid_size
         u = coords[..., :2].clamp(-limit, limit)
-        code = self.query_mlp(self.fourier(coords))  # (b, q, c)
+        # the weights' dtype: float32 in training (autocast casts per op), half in a half export
+        code = self.query_mlp(self.fourier(coords).to(self.offsets.weight))  # (b, q, c)
         h = sample_bev(bev, u.unsqueeze(2)).squeeze(2).to(code.dtype) + code
         b, q, _ = h.shape
         k = self.config.n_offsets

@@ -228,7 +228,7 @@ class DeformablePyramid(nn.Module):
         tokens = torch.cat(levels, dim=1)  # (b, t, c)
         reference = torch.cat(refs, dim=0)  # (t, 2)
         pos = (
-            self.pos_proj(self.pos_fourier(2.0 * reference - 1.0))
+            self.pos_proj(self.pos_fourier(2.0 * reference - 1.0).to(self.pos_proj.weight))
             + self.level_embed[torch.cat(level_ids)]
         )
         pos = pos.to(tokens.dtype).unsqueeze(0).expand(b, -1, -1)
