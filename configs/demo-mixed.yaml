@@ -1,17 +1,23 @@
 # The mixed-dataset CPU demo: the tiny network trained on one simtown drive written three ways —
 # as nuScenes (6 cameras, pseudo-label supervision, as configs/demo.yaml), as Argoverse 2 (7 ring
-# cameras, two merged lidars) and as nuPlan (8 cameras, merged point cloud), the latter two with
-# lidar supervision as the paper mixes them — by weight, with validation on simtown-as-nuScenes.
+# cameras, two merged lidars) and as nuPlan (8 cameras, merged point cloud), the latter two
+# supervised as the paper mixes them — lidar occupancy plus VFM features (DINOv3 architecture,
+# PCA to 16 dims), semantics from nuScenes only — by weight, with validation on simtown-as-nuScenes.
 #
 #   queryocc-cli fit --config configs/demo-mixed.yaml
 #
 # Fresh clone: nothing to run first. `data.init_args.prepare_simtown` makes SimtownMixedDataModule's
 # prepare_data (Lightning runs it once per node, before setup) generate whichever of
 # data/simtown-mixed/{nuscenes,av2,nuplan} is missing (queryocc-sim and its AV2/nuPlan exporters,
-# a few minutes on 2 cores); later runs reuse the folders. Generating by hand is the same:
+# a few minutes on 2 cores) and the AV2/nuPlan VFM caches
+# (data/simtown-mixed/{av2,nuplan}/pseudolabels, by `queryocc-prep vfm` with a tiny random-init
+# DINOv3-architecture ViT written to data/simtown-mixed/dinov3-tiny-random.pth: real DINOv3
+# weights cannot be downloaded here); later runs reuse them. Generating by hand is the same:
 #   queryocc-sim --out data/simtown-mixed/nuscenes --scenes 4 --frames 8 --val-scenes 1 --image-size 256 144
 #   queryocc-sim --format av2 --out data/simtown-mixed/av2 ... (same scene arguments)
 #   queryocc-sim --format nuplan --out data/simtown-mixed/nuplan ...
+#   queryocc-prep vfm --config configs/demo-mixed.yaml --dataset simtown-av2 --weights W.pth ...
+# (docs/pseudolabels.md, "Other datasets"; with real DINOv3 weights pass them as --weights)
 # Every child must use the same image_size (checked) and n_queries (one batch stacks them).
 seed_everything: 0
 trainer:
@@ -71,7 +77,7 @@ trainer:
   # checkpoints are written to a temp file beside the target and renamed: never a truncated last
   plugins:
     - class_path: queryocc_pl.callbacks.AtomicCheckpointIO
-model: model/tiny.yaml
+model: model/tiny-vfm.yaml   # tiny.yaml + a VFM head (decoder.vfm_dim 16 = the caches' --dim)
 data:
   class_path: simtown.datamodule.SimtownMixedDataModule   # MixedDataModule + generation
   init_args:
@@ -116,6 +122,8 @@ data:
           dataset_name: simtown-av2
           supervision:
             source: lidar
+            use_vfm: true              # the VFM cache prepare_data makes (queryocc-prep vfm)
+            use_semantics: false       # semantics from nuScenes only, as the paper
             offsets: [-1, 0, 1]        # as demo.yaml
             points_per_frame: 8000
             n_queries: 20000
@@ -130,6 +138,8 @@ data:
           dataset_name: simtown-nuplan
           supervision:
             source: lidar
+            use_vfm: true              # the VFM cache prepare_data makes (queryocc-prep vfm)
+            use_semantics: false       # semantics from nuScenes only, as the paper
             offsets: [-1, 0, 1]        # as demo.yaml
             points_per_frame: 8000
             n_queries: 20000

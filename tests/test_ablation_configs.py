@@ -40,6 +40,13 @@ from:
   depth targets, the cache read, the input size, the VFM targets and the rendering rays; the
   points per frame through ``build_supervision`` of one large frame.
 
+The dataset-scaling overlays (``data-*.yaml``) replace the ``data`` block by a
+``MixedDataModule``: their nuScenes child must equal the recipe's data block with the lidar-source
+row applied (the row their tables add data to), the other children are probed on their built
+datamodules and sample options, the mixture on its weights (the documented keyframe counts), and
+the network on its VFM head (:func:`test_dataset_rows_mix_their_datasets`); the NuScenes-world
+probes above do not apply to them.
+
 The installed console script itself (``.venv/bin/queryocc-cli``, a subprocess with the offline
 environment, ~7 s mostly imports) runs ``--print_config`` once, for the overlay that gives
 ``model: ../model/queryocc_r50.yaml`` (a path resolved relative to the overlay), and its printed
@@ -93,6 +100,12 @@ def _table(path: Path) -> str:
 
 def _gives_model_file(path: Path) -> bool:
     return isinstance(yaml.safe_load(path.read_text()).get("model"), str)
+
+
+def _replaces_data(path: Path) -> bool:
+    """Whether an overlay gives a ``data.class_path`` (a ``MixedDataModule``: the dataset rows)."""
+    data = yaml.safe_load(path.read_text()).get("data") or {}
+    return "class_path" in data
 
 
 #: run through the console script in a subprocess: the overlay that replaces the model block by
@@ -162,6 +175,23 @@ def _leaves(tree: Any, prefix: tuple[str, ...] = ()) -> dict[tuple[str, ...], An
     for key, value in tree.items():
         out.update(_leaves(value, (*prefix, str(key))))
     return out
+
+
+def _given_in(printed: Any, given: Any) -> bool:
+    """Whether ``printed`` (a ``--print_config`` value) holds ``given`` (an overlay's value): a
+    mapping holds each given key with its value, a list of mappings (the datasets of a mixture,
+    printed with every default) holds each given entry in order, anything else is equal."""
+    if isinstance(given, dict):
+        return isinstance(printed, dict) and all(
+            key in printed and _given_in(printed[key], value) for key, value in given.items()
+        )
+    if isinstance(given, list) and any(isinstance(item, dict) for item in given):
+        return (
+            isinstance(printed, list)
+            and len(printed) == len(given)
+            and all(_given_in(p, g) for p, g in zip(printed, given, strict=True))
+        )
+    return printed == given
 
 
 def _lookup(tree: dict[str, Any], path: tuple[str, ...]) -> Any:
@@ -258,6 +288,18 @@ PROBES: Final[dict[str, str]] = {
     _SUP + "points_per_frame": "test_points_per_frame_are_kept",
     "data.init_args.pseudolabel_root": "test_pseudolabel_root_is_the_cache_read",
     "data.init_args.image_size": "test_image_size_is_the_network_input",
+    # the dataset rows: a MixedDataModule in place of the recipe's data block
+    **dict.fromkeys(
+        (
+            "data.class_path",
+            "data.init_args.datasets",
+            "data.init_args.weights",
+            "data.init_args.eval_dataset",
+            "data.init_args.batch_size",
+            "data.init_args.num_workers",
+        ),
+        "test_dataset_rows_mix_their_datasets",
+    ),
 }
 
 
@@ -638,7 +680,12 @@ def _sample(path: Path, world: Path, render_rays: int | None = None) -> Any:
 
 
 def _supervision(path: Path) -> dict[str, Any]:
-    return _merged(path)["data"]["init_args"]["supervision"]
+    """The merged supervision block; of a dataset row, its evaluation (nuScenes) child's, the one
+    with semantic pseudo-labels."""
+    init_args = _merged(path)["data"]["init_args"]
+    if "datasets" in init_args:
+        init_args = init_args["datasets"][init_args["eval_dataset"]]["init_args"]
+    return init_args["supervision"]
 
 
 def _keyframe_offsets(time_s: torch.Tensor) -> torch.Tensor:
@@ -698,8 +745,10 @@ def test_overlay_sets_its_values_and_keeps_the_rest(path: Path) -> None:
     merged, recipe, overlay = _merged(path), _recipe(), _overlay(path)
     overlay_leaves = _leaves(overlay)
     for key, value in overlay_leaves.items():
-        assert _lookup(merged, key) == value, f"{'.'.join(key)}: {_lookup(merged, key)!r}"
+        assert _given_in(_lookup(merged, key), value), f"{'.'.join(key)}: {_lookup(merged, key)!r}"
     replaced = {"model"} if _gives_model_file(path) else set()
+    if _replaces_data(path):  # another class_path: the recipe's data block is replaced
+        replaced.add("data")
     recipe_leaves, merged_leaves = _leaves(recipe), _leaves(merged)
     kept = {k for k in recipe_leaves if k not in overlay_leaves and k[0] not in replaced}
     changed = {k: merged_leaves.get(k) for k in kept if merged_leaves.get(k) != recipe_leaves[k]}
@@ -715,13 +764,19 @@ def test_overlay_instantiates(path: Path) -> None:
 
     merged, overlay = _merged(path), _overlay(path)
     datamodule = _datamodule(_data_yaml(path))
-    assert isinstance(datamodule, NuScenesDataModule)
-    supervision = datamodule.supervision
-    assert isinstance(supervision, SupervisionConfig)
-    for key, value in _leaves(overlay.get("data", {}).get("init_args", {})).items():
-        target = supervision if key[0] == "supervision" else datamodule
-        got = getattr(target, key[-1])
-        assert (list(got) if isinstance(got, tuple) else got) == value, ".".join(key)
+    children = getattr(datamodule, "datasets", None)
+    if children is None:
+        assert isinstance(datamodule, NuScenesDataModule)
+        children = [datamodule]
+        for key, value in _leaves(overlay.get("data", {}).get("init_args", {})).items():
+            target = datamodule.supervision if key[0] == "supervision" else datamodule
+            got = getattr(target, key[-1])
+            assert (list(got) if isinstance(got, tuple) else got) == value, ".".join(key)
+    else:  # a dataset row: its children (test_dataset_rows_mix_their_datasets probes them)
+        assert isinstance(children[datamodule.eval_dataset], NuScenesDataModule)
+    for child in children:
+        assert isinstance(child.supervision, SupervisionConfig)
+    supervision = children[0].supervision
 
     built = _model(path)
     network = built.network
@@ -734,8 +789,9 @@ def test_overlay_instantiates(path: Path) -> None:
             got = getattr(got, name)
         assert (list(got) if isinstance(got, tuple) else got) == value, ".".join(key)
     init_args = merged["model"]["init_args"]
-    assert supervision.depth_stride == network.encoder.feature_stride
-    assert supervision.use_vfm == (network.decoder.vfm_dim > 0)
+    for child in children:
+        assert child.supervision.depth_stride == network.encoder.feature_stride
+    assert any(child.supervision.use_vfm for child in children) == (network.decoder.vfm_dim > 0)
     expected_weights = "lidar" if supervision.uses_lidar else "pseudo"
     assert init_args["class_weights"] == expected_weights
 
@@ -933,7 +989,13 @@ def test_encoder_is_the_named_timm_backbone(path: Path) -> None:
 
 
 @pytest.mark.parametrize(
-    "path", _setting("model.init_args.network.decoder.vfm_dim", _SUP + "use_vfm"), ids=_name
+    "path",
+    [
+        p
+        for p in _setting("model.init_args.network.decoder.vfm_dim", _SUP + "use_vfm")
+        if not _replaces_data(p.values[0])  # the dataset rows: their own test
+    ],
+    ids=_name,
 )
 def test_vfm_rows_decode_and_load_vfm_features(path: Path, in_world: Path) -> None:
     vfm_dim = _merged(path)["model"]["init_args"]["network"]["decoder"]["vfm_dim"]
@@ -1154,3 +1216,94 @@ def test_points_per_frame_are_kept(path: Path) -> None:
         generator=torch.Generator().manual_seed(0),
     )
     assert targets.num_points == expected
+
+
+# ------------------------------------------------------------------ the dataset rows
+#: the rows of tab:ablations:datasets and tab:datasets-pseudo: MixedDataModule overlays
+DATASET_ROWS: Final[list[Path]] = [p for p in ABLATIONS if _replaces_data(p)]
+#: the row their tables add data to (the nuScenes-only figures 22.9 / 19.4 / 48.3)
+PCD_LIDAR: Final[Path] = ABLATION_DIR / "pcd-source-lidar.yaml"
+#: thousands of training keyframes per epoch, the rows' weights (docs/ablations.md): nuScenes
+#: train, AV2 Sensor train (700 logs of ~15.5 s at 2 Hz), NAVSIM navtrain
+TRAIN_KEYFRAMES_K: Final[dict[str, float]] = {"nuscenes": 28.13, "av2": 21.7, "nuplan": 103.3}
+#: row -> its datasets (by dataset_name, nuScenes first) and what the others supervise besides
+#: lidar occupancy: VFM features (tab:ablations:datasets) or semantic pseudo-labels
+#: (tab:datasets-pseudo, "lidar-derived pseudo point clouds")
+DATASET_ROW_MIX: Final[dict[str, tuple[tuple[str, ...], str]]] = {
+    "data-nusc-av2": (("nuscenes", "av2"), "vfm"),
+    "data-nusc-nuplan": (("nuscenes", "nuplan"), "vfm"),
+    "data-nusc-av2-nuplan": (("nuscenes", "av2", "nuplan"), "vfm"),
+    "data-nusc-av2-pseudo": (("nuscenes", "av2"), "semantics"),
+}
+
+
+def test_every_dataset_row_has_an_overlay() -> None:
+    assert sorted(p.stem for p in DATASET_ROWS) == sorted(DATASET_ROW_MIX)
+
+
+@pytest.mark.parametrize("path", _params(DATASET_ROWS))
+def test_dataset_rows_mix_their_datasets(path: Path, tmp_path: Path) -> None:
+    from queryocc_pl.data.av2_datamodule import AV2DataModule
+    from queryocc_pl.data.mixed_datamodule import MixedDataModule
+    from queryocc_pl.data.nuplan_datamodule import NuPlanDataModule
+    from queryocc_pl.data.nuplan_db import read_log_list
+    from queryocc_pl.data.nuscenes_datamodule import NuScenesDataModule
+    from queryocc_pl.supervision.class_weights import class_weights
+
+    names, targets = DATASET_ROW_MIX[path.stem]
+    data = _merged(path)["data"]["init_args"]
+    # the nuScenes child is the recipe's data block with the lidar row's source, nothing else
+    nuscenes = data["datasets"][0]
+    assert nuscenes == _merged(PCD_LIDAR)["data"]
+    restated = copy.deepcopy(_recipe()["data"])
+    restated["init_args"]["supervision"]["source"] = "lidar"
+    assert nuscenes == restated
+    assert data["eval_dataset"] == 0
+
+    datamodule = _datamodule(_data_yaml(path))
+    assert isinstance(datamodule, MixedDataModule)
+    assert [child.dataset_name for child in datamodule.datasets] == list(names)
+    kinds = {"nuscenes": NuScenesDataModule, "av2": AV2DataModule, "nuplan": NuPlanDataModule}
+    for child, name in zip(datamodule.datasets, names, strict=True):
+        assert type(child) is kinds[name]
+    # weights proportional to the keyframes per epoch; an epoch is every set once
+    assert datamodule.weights == [TRAIN_KEYFRAMES_K[name] for name in names]
+    assert datamodule.samples_per_epoch is None
+    recipe = _recipe()["data"]["init_args"]
+    assert (datamodule.batch_size, datamodule.num_workers) == (
+        recipe["batch_size"],
+        recipe["num_workers"],
+    )
+
+    base = datamodule.datasets[0]._sample_config("train")
+    for child in datamodule.datasets[1:]:
+        options = child._sample_config("train")
+        sup = options.supervision
+        assert options.image_hw == base.image_hw
+        same = ("n_queries", "offsets", "points_per_frame", "depth_stride")
+        assert [getattr(sup, k) for k in same] == [getattr(base.supervision, k) for k in same]
+        assert child.keyframe_hz == 2.0  # nuScenes' rate: the same 3 s window either side
+        assert sup.source == "lidar"
+        expected = (True, False) if targets == "semantics" else (False, True)
+        assert (sup.use_semantics, sup.use_vfm) == expected
+        # the cache is named, so a missing one fails the set-up (not silently no targets)
+        assert options.pseudolabel_root == str(Path(child.root) / "pseudolabels")
+    built = _model(path)
+    assert built.vfm_width == (16 if targets == "vfm" else 0)
+    assert torch.equal(built.class_weight, class_weights("lidar"))
+
+    for child in datamodule.datasets:
+        if isinstance(child, NuPlanDataModule):
+            # the NAVSIM logs: navtrain's scene filter over trainval, its log_names read
+            assert child.db_dirs["train"] == "splits/trainval"
+            assert Path(child.logs["train"]).name == "navtrain.yaml"
+            scene_filter = tmp_path / "navtrain.yaml"
+            scene_filter.write_text(
+                "_target_: navsim.common.dataclasses.SceneFilter\nnum_history_frames: 4\n"
+                "log_names:\n  - '2021.10.05.07.49.39_veh-52_00934_01406'\n"
+                "  - '2021.07.09.02.42.50_veh-35_00038_02629'\ntokens:\n  - 'a1b2c3'\n"
+            )
+            assert read_log_list(scene_filter) == [
+                "2021.10.05.07.49.39_veh-52_00934_01406",
+                "2021.07.09.02.42.50_veh-35_00038_02629",
+            ]

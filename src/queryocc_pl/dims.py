@@ -46,7 +46,8 @@ name          meaning
 ``rays``      rays flattened (origins x directions of one ray cast)
 ``g``         occupancy grids walked in one ray cast
 ``rend``      camera rays rendered per sample (the rendering supervision)
-``samp``      samples along a rendered ray
+``samp``      samples along a rendered (or, for the depth figures, marched) ray
+``drays``     rays of the depth figures per sample (the input frame's lidar or pseudo points)
 ``fine``      importance samples along a rendered ray
 ``cols``      columns of a confusion matrix with a "no prediction" column (classes + 1)
 ``xf yf zf``  cells of a finer voxel grid along ego x, y, z (the viewer's continuous field)
@@ -107,6 +108,7 @@ DIMENSIONS: Final[frozenset[str]] = frozenset(
         "r",
         "rend",
         "samp",
+        "drays",
         "fine",
         "cols",
         "xf",

@@ -14,7 +14,12 @@ only unless ``--pseudolabels``)::
 
     queryocc-sim --format av2 --out data/simtown-av2 --scenes 16 --frames 10 --seed 0 --val-scenes 4
 
-The same from Python: :func:`simtown.generate.write_world`.
+``--format rig`` writes them as rig logs, the folder format for one's own recordings
+(``simtown.export_rig``: the nuScenes rig and images, ``--distort`` for lens-distorted cameras)::
+
+    queryocc-sim --format rig --out data/simtown-rig --scenes 4 --frames 10 --val-scenes 1
+
+The same from Python: :func:`simtown.generate.write_world` (:func:`simtown.export_rig.export_rig`).
 """
 
 from __future__ import annotations
@@ -23,11 +28,14 @@ import argparse
 import json
 import os
 import sys
+import time
 from pathlib import Path
 
 from queryocc_pl.atomic_io import folder_write_problem
 from queryocc_pl.console import add_common_arguments, configure_console_logging
 from simtown.config import SimConfig
+from simtown.export_rig import FORMAT as RIG_FORMAT
+from simtown.export_rig import export_rig
 from simtown.generate import FORMATS, write_world
 
 
@@ -75,9 +83,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--profile", action="store_true", help="print time per stage and per keyframe")
     p.add_argument(
         "--format",
-        choices=FORMATS,
+        choices=(*FORMATS, RIG_FORMAT),
         default="nuscenes",
-        help="dataset layout to write (default nuscenes)",
+        help="dataset layout to write (default nuscenes; rig: rig logs, docs/datasets.md)",
+    )
+    p.add_argument(
+        "--distort",
+        action="store_true",
+        help="rig: lens-distorted cameras (front OpenCV radial-tangential, back fisheye)",
     )
     p.add_argument(
         "--sweeps-per-keyframe",
@@ -117,6 +130,8 @@ def main(argv: list[str] | None = None) -> int:
     if problem is not None:
         print(f"queryocc-sim: --out {args.out}: {problem}", file=sys.stderr)
         return 2
+    if args.format == RIG_FORMAT:
+        return _write_rig(args)
     try:
         report = write_world(
             config_from_args(args),
@@ -142,6 +157,23 @@ def main(argv: list[str] | None = None) -> int:
     else:
         done = f"{report.scenes} scenes as {report.fmt}"
     print(f"queryocc-sim: {done} in {report.root} ({report.wall_s:.1f} s)")
+    return 0
+
+
+def _write_rig(args: argparse.Namespace) -> int:
+    """``--format rig``: the scenes as rig logs in ``--out``."""
+    start = time.perf_counter()
+    try:
+        config = config_from_args(args)
+        export_rig(config, args.out, distorted=args.distort)
+    except ValueError as err:
+        print(f"queryocc-sim: {err}", file=sys.stderr)
+        return 2
+    lenses = "distorted" if args.distort else "pinhole"
+    wall_s = time.perf_counter() - start
+    print(
+        f"queryocc-sim: {config.scenes} scenes as {lenses} rig logs in {args.out} ({wall_s:.1f} s)"
+    )
     return 0
 
 

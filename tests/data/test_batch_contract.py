@@ -48,7 +48,7 @@ def test_the_docs_table_is_the_field_table() -> None:
     assert table in section, f"regenerate the docs table from batch_fields:\n{table}"
     rows = [line for line in section.splitlines() if line.startswith("|")]
     assert rows == [line for line in table.splitlines() if line.startswith("|")]
-    assert len(rows) == 2 + len(FIELDS) == 25
+    assert len(rows) == 2 + len(FIELDS) == 26
 
 
 def test_the_dataclasses_have_the_tables_fields_in_its_order() -> None:
@@ -68,7 +68,7 @@ def test_the_dataclasses_have_the_tables_fields_in_its_order() -> None:
 
 def test_the_table_is_consistent() -> None:
     names = [row.name for row in FIELDS]
-    assert len(set(names)) == len(names) == 23
+    assert len(set(names)) == len(names) == 24
     first_optional = next(i for i, row in enumerate(FIELDS) if row.optional)
     assert all(row.optional for row in FIELDS[first_optional:-1])  # bad_tokens: default []
     for row in FIELDS:
@@ -125,7 +125,7 @@ def test_supervision_fields_are_the_rows_with_a_source() -> None:
     }
     targets = SupervisionTargets(**q, vfm=None, vfm_mask=None, num_points=0)
     fields = supervision_fields(targets)
-    assert list(fields) == [*q, "vfm", "vfm_mask", *_render(1, d=1)]
+    assert list(fields) == [*q, "vfm", "vfm_mask", "depth_rays", *_render(1, d=1)]
     assert all(fields[name] is value for name, value in q.items())
     assert all(fields[name] is None for name in list(fields)[4:])
     render = RenderRays(rays=torch.ones(3, 8), sem=torch.ones(3, dtype=torch.int64))
@@ -133,3 +133,6 @@ def test_supervision_fields_are_the_rows_with_a_source() -> None:
     assert fields["render_rays"] is render.rays
     assert fields["render_sem"] is render.sem
     assert fields["render_vfm"] is None
+    depth_rays = torch.ones(5, 8)
+    fields = supervision_fields(dataclasses.replace(targets, depth_rays=depth_rays))
+    assert fields["depth_rays"] is depth_rays

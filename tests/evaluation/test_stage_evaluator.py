@@ -4,36 +4,16 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from types import SimpleNamespace
-from typing import Any
 
 import pytest
 import torch
-from lightning.pytorch import LightningModule
+from logging_module import LoggingModule
 from ops_synthetic import _make_sample
 
 from queryocc_pl.data import collate_samples
 from queryocc_pl.evaluation.stage_evaluator import StageEvaluator
 from queryocc_pl.evaluation.tally import EvalTally
 from queryocc_pl.supervision.losses import LossOutput
-
-
-class _LoggingModule(LightningModule):
-    """A LightningModule whose ``log`` records, on a single-process stand-in trainer."""
-
-    def __init__(self, log_dir: Path) -> None:
-        super().__init__()
-        self.logged: dict[str, Any] = {}
-        self._trainer = SimpleNamespace(
-            is_global_zero=True,
-            sanity_checking=False,
-            log_dir=str(log_dir),
-            default_root_dir=str(log_dir),
-            logger=None,
-        )
-
-    def log(self, name: str, value: Any, **kwargs: Any) -> None:
-        self.logged[name] = value
 
 
 def _make_loss(total: float, finite: bool = True) -> LossOutput:
@@ -52,7 +32,7 @@ def _feed_perfect(evaluator: StageEvaluator) -> None:
 
 def test_a_test_epoch_logs_prints_and_writes_its_report(tmp_path: Path, capsys) -> None:
     evaluator = StageEvaluator("test", "self_supervised", occ_threshold=0.5, thresholds=[0.5])
-    module = _LoggingModule(tmp_path)
+    module = LoggingModule(tmp_path)
     evaluator.start_epoch()
     evaluator.add_bad_tokens(["broken"])
     evaluator.update_loss(_make_loss(2.0), batch_size=1)
@@ -88,7 +68,7 @@ def test_a_test_epoch_logs_prints_and_writes_its_report(tmp_path: Path, capsys) 
 
 def test_a_validation_epoch_writes_nothing_and_an_empty_one_logs_nothing(tmp_path: Path) -> None:
     evaluator = StageEvaluator("val", "occ3d", occ_threshold=0.5)
-    module = _LoggingModule(tmp_path)
+    module = LoggingModule(tmp_path)
     _feed_perfect(evaluator)
     report = evaluator.end_epoch(module)
     assert report is not None
@@ -103,7 +83,7 @@ def test_a_validation_epoch_writes_nothing_and_an_empty_one_logs_nothing(tmp_pat
 
 def test_an_all_unreadable_test_writes_the_counts_only(tmp_path: Path, capsys) -> None:
     evaluator = StageEvaluator("test", "self_supervised", occ_threshold=0.5)
-    module = _LoggingModule(tmp_path)
+    module = LoggingModule(tmp_path)
     evaluator.add_bad_tokens(["a", "b"])
     assert evaluator.end_epoch(module) is None
     written = json.loads((tmp_path / "test_metrics.json").read_text())

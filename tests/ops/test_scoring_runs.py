@@ -35,8 +35,9 @@ from queryocc_pl.metrics.report import SCALAR_KEYS
 THRESHOLD = 0.02
 SCORING = [f"--model.init_args.occ_threshold={THRESHOLD}", "--data.init_args.lidarseg=true"]
 SWEEP = [f"--model.init_args.threshold_sweep=[0.5,{THRESHOLD},0.01]"]
-#: the test report's sections that an evaluation of Occ3D files has no inputs for
-TEST_ONLY_SECTIONS = {"lidarseg", "threshold_sweep"}
+#: the test report's sections that an evaluation of Occ3D files has no inputs for (``depth``:
+#: the model marched along the input frames' sensor rays)
+TEST_ONLY_SECTIONS = {"lidarseg", "threshold_sweep", "depth"}
 
 
 def _logged(metrics_csv: Path) -> dict[str, str]:

@@ -1,8 +1,13 @@
 """``queryocc-prep``: build a pseudo-label cache (depth, semantics, VFM features), resumably.
 
-Every subcommand takes ``--dataroot --version [--split | --scenes] --out CACHE_DIR [--limit N]``,
-shows a progress bar, skips entries that exist (a rerun after a kill redoes nothing), writes
-atomically, records itself in ``CACHE_DIR/manifest.json`` and prints a JSON summary.
+Every labelling subcommand takes its dataset from a training config (``--config FILE [--config
+OVERLAY] [--dataset NAME_OR_INDEX] [--stage ...]``) or explicitly (``--dataroot ROOT
+[--dataset-kind nuscenes|av2|nuplan]`` with ``--version [--split | --scenes]`` for nuScenes,
+``--split --logs`` for AV2 and nuPlan; :mod:`queryocc_pl.cli.prep_dataset`), and ``[--out
+CACHE_DIR] [--limit N]`` (``--out`` defaults to the cache the datamodule reads). It shows a
+progress bar, skips entries that exist (a rerun after a kill redoes nothing), writes atomically,
+records itself and the dataset kind in ``CACHE_DIR/manifest.json`` (a cache of another kind is
+refused) and prints a JSON summary.
 ``depth``, ``semantics`` and ``vfm`` split over processes with ``--shard K/N`` (N concurrent
 commands on one ``--out``, e.g. a SLURM array with ``--shard auto``; the finished cache equals one
 unsharded run's, see :mod:`queryocc_pl.pseudolabels.runner`).
@@ -32,22 +37,39 @@ from typing import Any
 import numpy as np
 
 from queryocc_pl.atomic_io import atomic_write_text, folder_write_problem
+from queryocc_pl.cli import prep_dataset
 from queryocc_pl.console import add_common_arguments, configure_console_logging
+from queryocc_pl.errors import QueryOccInputError
 from queryocc_pl.formats.pseudolabel_cache import PseudoLabelCache
+from queryocc_pl.pseudolabels.dataset_images import DatasetImages
 from queryocc_pl.pseudolabels.images import ImageRecord, PrepError, select_images
 from queryocc_pl.pseudolabels.runner import ProductSpec, Shard, run_resumable
 
+#: the dataset kind of the explicit form without ``--dataset-kind``
 DATASET_NAME = "nuscenes"
+#: the subcommands that label a dataset's images (and take the dataset options)
+LABELLING: tuple[str, ...] = ("depth", "semantics", "vfm", "import")
 
 
 def _add_dataset_arguments(parser: argparse.ArgumentParser, scale: bool = True) -> None:
     group = parser.add_argument_group("dataset and cache")
-    group.add_argument("--dataroot", required=True, help="nuScenes root (holds samples/, v1.0-*/)")
-    group.add_argument("--version", default="v1.0-trainval", help="table version, e.g. v1.0-mini")
+    group.add_argument(
+        "--dataroot", help="dataset root: nuScenes (holds samples/, v1.0-*/), AV2 or nuPlan"
+    )
+    group.add_argument(
+        "--version", default="v1.0-trainval", help="nuScenes table version, e.g. v1.0-mini"
+    )
     which = group.add_mutually_exclusive_group()
-    which.add_argument("--split", help="devkit split name: train, val, mini_train, ...")
-    which.add_argument("--scenes", nargs="+", metavar="SCENE", help="explicit scene names")
-    group.add_argument("--out", required=True, help="cache folder (created if needed)")
+    which.add_argument(
+        "--split",
+        help="nuScenes: devkit split (train, val, mini_train, ...); av2: split folder (train, "
+        "val, test; default all); nuplan: database folder (default every splits/*)",
+    )
+    which.add_argument("--scenes", nargs="+", metavar="SCENE", help="nuScenes: scene names")
+    prep_dataset.add_arguments(group)
+    group.add_argument(
+        "--out", help="cache folder (created if needed; default: the one the datamodule reads)"
+    )
     group.add_argument("--limit", type=int, help="process only the first N items")
     if scale:
         group.add_argument(
@@ -170,7 +192,7 @@ def _run_images(
     compute: Callable[[ImageRecord], np.ndarray],
     images: list[ImageRecord],
 ) -> dict[str, Any]:
-    cache = PseudoLabelCache(args.out, dataset=DATASET_NAME)
+    cache = PseudoLabelCache(args.out, dataset=args.kind)
     write = {"depth": cache.write_depth, "semantics": cache.write_semantics}[product]
     stats = run_resumable(
         cache,
@@ -186,8 +208,18 @@ def _run_images(
     return {"command": product, "provider": spec.provider, **stats.as_dict()}
 
 
-def _select(args: argparse.Namespace) -> Any:
-    return select_images(args.dataroot, args.version, args.split, args.scenes, args.limit)
+def _select(args: argparse.Namespace, limit: bool = True) -> DatasetImages:
+    """The run's images (the first ``--limit`` of them unless ``limit`` is false)."""
+    count = args.limit if limit else None
+    if args.target is None:  # the explicit nuScenes form
+        selection = select_images(args.dataroot, args.version, args.split, args.scenes, count)
+        return DatasetImages.from_selection(selection)
+    return args.target.images(count)
+
+
+def _nuscenes_only(args: argparse.Namespace, what: str) -> None:
+    if args.kind != "nuscenes":
+        raise PrepError(f"{what} is nuScenes-only; this dataset is {args.kind}")
 
 
 def cmd_depth(args: argparse.Namespace) -> dict[str, Any]:
@@ -196,10 +228,18 @@ def cmd_depth(args: argparse.Namespace) -> dict[str, Any]:
 
         if args.sweeps < 0:
             raise PrepError(f"--sweeps must be >= 0, got {args.sweeps}")
+        if args.sweeps and args.kind != "nuscenes":
+            raise PrepError(f"--sweeps is nuScenes-only; {args.kind} projects the keyframe's sweep")
         sel = _select(args)
-        provider: Any = LidarDepthProvider(
-            sel.nusc, sel.dataroot, args.sweeps, args.scale, args.min_range_m
-        )
+        provider: Any
+        if args.kind == "nuscenes":
+            provider = LidarDepthProvider(
+                sel.nusc, sel.dataroot, args.sweeps, args.scale, args.min_range_m
+            )
+        else:
+            from queryocc_pl.pseudolabels.keyframe_lidar_depth import KeyframeLidarDepthProvider
+
+            provider = KeyframeLidarDepthProvider(sel.dataroot, args.scale, args.min_range_m)
         spec = ProductSpec("depth", "lidar", LIDAR_DEPTH_VERSION, provider.parameters)
     else:
         from queryocc_pl.pseudolabels.metric3d import (
@@ -221,6 +261,7 @@ def cmd_semantics(args: argparse.Namespace) -> dict[str, Any]:
     if args.provider == "lidarseg":
         from queryocc_pl.pseudolabels.lidarseg import LIDARSEG_VERSION, LidarsegSemanticsProvider
 
+        _nuscenes_only(args, "--provider lidarseg (nuScenes-lidarseg labels)")
         sel = _select(args)
         provider: Any = LidarsegSemanticsProvider(
             sel.nusc, sel.dataroot, args.scale, args.min_range_m
@@ -295,7 +336,7 @@ def cmd_vfm(args: argparse.Namespace) -> dict[str, Any]:
         model, sel.dataroot, tuple(args.input_size), _device(args.device)
     )
     stats = prepare_vfm(
-        PseudoLabelCache(args.out, dataset=DATASET_NAME),
+        PseudoLabelCache(args.out, dataset=args.kind),
         sel.images,
         provider,
         args.model,
@@ -314,12 +355,15 @@ def cmd_import(args: argparse.Namespace) -> dict[str, Any]:
         raise PrepError("--shard is supported by depth and semantics, not by import")
     from queryocc_pl.pseudolabels.gaussianflowocc import import_gaussianflowocc
 
+    _nuscenes_only(args, "import gaussianflowocc (their caches are of nuScenes)")
     if args.limit is not None and args.limit < 1:
         raise PrepError(f"--limit must be >= 1, got {args.limit}")
-    sel = select_images(args.dataroot, args.version, args.split, args.scenes)
-    keyframes = sel.index.keyframes[: args.limit] if args.limit else sel.index.keyframes
+    sel = _select(args, limit=False)
+    assert sel.nuscenes_index is not None  # nuScenes: listed through the devkit
+    keyframes = sel.nuscenes_index.keyframes
+    keyframes = keyframes[: args.limit] if args.limit else keyframes
     result = import_gaussianflowocc(
-        PseudoLabelCache(args.out, dataset=DATASET_NAME),
+        PseudoLabelCache(args.out, dataset=args.kind),
         keyframes,
         args.depth_dir,
         args.semantics_dir,
@@ -352,6 +396,17 @@ def cmd_frequencies(args: argparse.Namespace) -> dict[str, Any]:
     return {"command": "frequencies", **result}
 
 
+def _check_cache_dataset(out: Path, kind: str) -> None:
+    """Refuse, before any work, a cache folder whose manifest records another dataset kind."""
+    try:
+        PseudoLabelCache(out, dataset=kind).manifest()
+    except QueryOccInputError as err:
+        raise PrepError(
+            f"--out {out} holds the pseudo-labels of another dataset ({err}); give this "
+            f"{kind} dataset its own cache folder"
+        ) from err
+
+
 COMMANDS: dict[str, Callable[[argparse.Namespace], dict[str, Any]]] = {
     "depth": cmd_depth,
     "semantics": cmd_semantics,
@@ -367,14 +422,22 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
     configure_console_logging(args, argv)
     try:
+        if args.command in LABELLING:
+            # the dataset and its cache folder (a default --out) before anything is loaded
+            args.target = prep_dataset.resolve_target(args)
+            args.kind = args.target.kind if args.target is not None else DATASET_NAME
         # Before any model is loaded or image read: a read-only --out used to fail at the end.
         written = "cache" if args.command == "convert" else "out"
         folder = getattr(args, written, None)
         problem = folder_write_problem(Path(folder)) if folder else None
         if problem is not None:
             raise PrepError(f"--{written} {folder}: {problem}")
+        if args.command in LABELLING:
+            _check_cache_dataset(Path(args.out), args.kind)
         result = COMMANDS[args.command](args)
-    except (PrepError, OSError) as err:  # OSError: e.g. the disk fills up mid-run
+    # QueryOccInputError: a dataset file or record the listing found wrong (named there);
+    # OSError: e.g. the disk fills up mid-run
+    except (PrepError, QueryOccInputError, OSError) as err:
         print(f"queryocc-prep: error: {err}", file=sys.stderr)
         return 2
     print(json.dumps(result, indent=2, sort_keys=True))

@@ -143,6 +143,13 @@ FIELDS: Final[tuple[BatchField, ...]] = (
         "RayIoU)",
     ),
     BatchField(
+        "depth_rays", _F32, ("drays", "8"), True, None, _STACK,
+        "eval only (validation, test): rays of the input frame's lidar points (pseudo points "
+        "without lidar) for `depth_abs_rel` / `depth_delta1`: origin xyz [m], unit direction, "
+        "t [s], depth [m] along the ray, 0 = padding",
+        source="depth_rays",
+    ),
+    BatchField(
         "render_rays", _F32, ("rend", "8"), True, "render", _STACK,
         "with `supervision.render_rays`, for `supervision_mode: rendering`: camera rays "
         "(origin xyz [m], unit direction, t [s], depth target [m] along the ray, 0 = none)",
@@ -187,6 +194,7 @@ DIMENSIONS: Final[dict[str, str]] = {
     "q": "queries",
     "d": "VFM feature width",
     "k": "RayIoU origins",
+    "drays": "rays of the depth figures",
     "rend": "rendered camera rays",
     "lp": "points of the keyframe's lidar sweep",
 }

@@ -19,6 +19,7 @@ from queryocc_pl.data.base_datamodule import (
 )
 from queryocc_pl.data.keyframe_dataset import KeyframeDataset, SampleConfig
 from queryocc_pl.supervision.config import SupervisionConfig
+from queryocc_pl.supervision.depth_rays import EVAL_DEPTH_RAYS
 
 
 class KeyframeDataModule(QueryOccDataModule):
@@ -78,13 +79,19 @@ class KeyframeDataModule(QueryOccDataModule):
         """The keyframe index of ``stage`` (``train``, ``val``, ``test``)."""
         raise NotImplementedError
 
+    def keyframe_index(self, stage: str) -> Any:
+        """The whole keyframe index of ``stage`` (``train``, ``val``, ``test``), as its datasets
+        read it: every keyframe and camera (``queryocc-prep`` labels exactly these images)."""
+        return self._index(stage)
+
     def _sample_config(self, role: str) -> SampleConfig:
         """The dataset's sample options for ``role`` (from :meth:`_sample_options`)."""
         raise NotImplementedError
 
     def _sample_options(self, dataset_root: Path, role: str) -> dict[str, Any]:
         """The :class:`~queryocc_pl.data.keyframe_dataset.SampleConfig` fields of ``role``:
-        only training substitutes unreadable samples (evaluation leaves them out)."""
+        only training substitutes unreadable samples (evaluation leaves them out); validation
+        and test carry the depth figures' rays."""
         return {
             "image_hw": self.image_size,
             "supervision": self.supervision,
@@ -95,6 +102,7 @@ class KeyframeDataModule(QueryOccDataModule):
             "on_bad_sample": self.on_bad_sample,
             "max_bad_samples": self.max_bad_samples,
             "substitute_bad_samples": role == "train",
+            "depth_rays": EVAL_DEPTH_RAYS if role in ("val", "test") else 0,
         }
 
 

@@ -63,6 +63,8 @@ class SampleConfig:
         substitute_bad_samples: with ``skip``: replace an unreadable item by the next readable
             one (training), or return a :class:`BadSample` marker that the collate drops
             (evaluation and prediction: a substitute would be evaluated twice).
+        depth_rays: rays of the input frame's lidar (else pseudo) points per sample for the
+            depth figures (``depth_rays``; validation and test); 0 = none.
     """
 
     image_hw: tuple[int, int] = (224, 704)
@@ -73,6 +75,7 @@ class SampleConfig:
     on_bad_sample: Literal["raise", "skip"] = "raise"
     max_bad_samples: int = 100
     substitute_bad_samples: bool = True
+    depth_rays: int = 0
 
 
 def sensor_to_ego_t0(
@@ -395,6 +398,7 @@ class KeyframeDataset(Dataset[QueryOccSample]):
             config=self.config.supervision,
             generator=generator,
             where=f"{self.dataset_name} sample {info.token}",
+            depth_rays=self.config.depth_rays,
         )
         return QueryOccSample(
             images=torch.stack(images),

@@ -6,13 +6,17 @@ hold none of it. It owns:
 
 * the metric collection: :class:`OccupancyIoU` and :class:`RayIoU` at ``occ_threshold``, the
   optional :class:`ThresholdSweep`, :class:`LidarSegMetrics` of the model and of the
-  pseudo-labels, and the loss (a ``MeanMetric``);
+  pseudo-labels, :class:`DepthError` (the ground-truth-free depth figures along the input
+  frame's sensor rays, every dataset, Occ3D labels or not) and the loss (a ``MeanMetric``);
 * this rank's :class:`EvalTally` (evaluated and unreadable samples), summed over ranks at the
   epoch's end;
 * the report (:func:`build_metrics_report`): its defined scalars logged as ``{stage}/<key>``
   (undefined ones are not logged, the NaN policy of :mod:`queryocc_pl.metrics.report`), the
   sweep and lidar-segmentation tables printed, and at ``test`` the per-class table printed and
-  ``test_metrics.json`` written into the run's folder (:func:`run_report_dir`).
+  ``test_metrics.json`` written into the run's folder (:func:`run_report_dir`). The depth
+  figures are logged as ``{stage}/depth_abs_rel``, ``{stage}/depth_delta1`` and
+  ``{stage}/depth_no_crossing`` and are the report's ``depth`` entry (a test without Occ3D labels
+  writes a report of the counts and that entry).
 
 The module decodes; the evaluator scores what it is given. Samples that could not be read
 (``on_bad_sample: skip``) reach it only as tokens (never as a substitute): the report gives
@@ -27,7 +31,7 @@ import warnings
 from pathlib import Path
 from typing import Any, Literal
 
-from jaxtyping import Float, UInt8
+from jaxtyping import Bool, Float, UInt8
 from lightning.pytorch import LightningModule
 from torch import Tensor, nn
 from torchmetrics import MeanMetric
@@ -36,6 +40,13 @@ from queryocc_pl.classes import SELF_SUPERVISED_EVAL_IDS
 from queryocc_pl.data.batch import QueryOccBatch
 from queryocc_pl.evaluation.run_dir import run_report_dir
 from queryocc_pl.evaluation.tally import EvalTally, gather_tallies
+from queryocc_pl.metrics.depth_error import (
+    DEPTH_KEYS,
+    DEPTH_MAX_M,
+    DEPTH_STEP_M,
+    DepthError,
+    format_depth,
+)
 from queryocc_pl.metrics.lidarseg import LIDARSEG_KEYS, LidarSegMetrics, format_lidarseg
 from queryocc_pl.metrics.occupancy_iou import OccupancyIoU
 from queryocc_pl.metrics.rayiou import RayIoU
@@ -88,6 +99,7 @@ class StageEvaluator(nn.Module):
         # pseudo-labels' ids at the keyframe's lidar points
         self.lidarseg, self.lidarseg_pseudo = LidarSegMetrics(), LidarSegMetrics()
         self.sweep = ThresholdSweep(thresholds, protocol, eval_classes) if thresholds else None
+        self.depth = DepthError()
         # ops/DDP: the eval loss is a metric synced in the epoch-end hook every rank runs (a
         # sync_dist log would wait forever for a rank whose share of the set is empty)
         self.loss = MeanMetric()
@@ -120,6 +132,22 @@ class StageEvaluator(nn.Module):
             self.lidarseg_pseudo.update(target[:, 1], target[:, 0])
         self.tally.lidarseg_samples += len(predictions)
 
+    def update_depth(
+        self,
+        pred_depth_m: Float[Tensor, "b drays"],
+        crossed: Bool[Tensor, "b drays"],
+        rays: Float[Tensor, "b drays 8"],
+    ) -> None:
+        """Score the predicted depths along a batch's ``depth_rays`` against their measured
+        depth (column 7).
+
+        Args:
+            pred_depth_m: the first crossing of ``occ_threshold`` along each ray, metres.
+            crossed: False where the march crossed nowhere (``pred_depth_m`` is its range).
+            rays: the batch's ``depth_rays``.
+        """
+        self.depth.update(pred_depth_m, rays[..., 7], crossed)
+
     def update_voxels(
         self,
         occ_prob: Float[Tensor, "b x y z"],
@@ -149,18 +177,40 @@ class StageEvaluator(nn.Module):
         Returns:
             The epoch's metrics report, None when no sample was evaluated.
         """
-        tally, report = self._end_metrics(module)
-        if self.stage == "test" and (report is not None or tally.bad_tokens):
+        tally, report, depth = self._end_metrics(module)
+        if self.stage == "test" and (report is not None or tally.bad_tokens or depth is not None):
             # ops/DDP: trainer.log_dir broadcasts from rank 0, so every rank must ask for it
             trainer = module.trainer
             log_dir = Path(trainer.log_dir or trainer.default_root_dir)
             if trainer.is_global_zero:
                 written = report if report is not None else self._report(tally)  # counts only
+                if depth is not None:
+                    written["depth"] = depth
                 self._write_report(written, run_report_dir(trainer, log_dir))
         return report
 
-    def _end_metrics(self, module: LightningModule) -> tuple[EvalTally, dict[str, Any] | None]:
-        """The tally over ranks and the metrics report (None when no sample was evaluated).
+    def _end_depth(self, module: LightningModule) -> dict[str, Any] | None:
+        """Compute, log (``{stage}/depth_*``) and reset the depth figures; the report entry,
+        None when no ray was evaluated. Every rank calls it (``compute`` is collective)."""
+        with warnings.catch_warnings():  # a stage without depth rays: compute before update
+            warnings.simplefilter("ignore")
+            scores = self.depth.compute()
+        self.depth.reset()
+        if int(scores["num_rays"]) == 0:
+            return None
+        for key in DEPTH_KEYS:
+            module.log(f"{self.stage}/{key}", float(scores[key]))
+        entry: dict[str, Any] = {key: float(scores[key]) for key in DEPTH_KEYS}
+        entry["num_rays"] = int(scores["num_rays"])
+        entry["num_samples"] = int(scores["num_samples"])
+        entry["step_m"], entry["max_depth_m"] = DEPTH_STEP_M, DEPTH_MAX_M
+        return entry
+
+    def _end_metrics(
+        self, module: LightningModule
+    ) -> tuple[EvalTally, dict[str, Any] | None, dict[str, Any] | None]:
+        """The tally over ranks, the metrics report (None when no sample was evaluated against
+        Occ3D labels) and the depth figures' entry (None without an evaluated ray), logged.
 
         Every rank takes the same branch: the tally is gathered first, and ``compute`` is
         collective. Unreadable samples were left out, not substituted, so each evaluated
@@ -176,6 +226,7 @@ class StageEvaluator(nn.Module):
         self.loss.reset()
         if math.isfinite(loss):
             module.log(f"{self.stage}/loss", loss)
+        depth = self._end_depth(module)
         if tally.bad_tokens and trainer.is_global_zero:
             log.warning(
                 "%s: %d unreadable sample(s) left out of the metrics (%d evaluated): %s",
@@ -185,11 +236,11 @@ class StageEvaluator(nn.Module):
                 tally.bad_tokens,
             )
         if tally.num_samples == 0 and not tally.bad_tokens:
-            return tally, None
+            return tally, None, depth
         # the same value on every rank (gathered above): no sync needed
         module.log(f"{self.stage}/bad_samples", float(len(tally.bad_tokens)))
         if tally.num_samples == 0:
-            return tally, None
+            return tally, None, depth
         report = self._report(tally, with_metrics=True)
         for name, value in loggable_scalars(report).items():
             # undefined scalars (NaN, e.g. mIoU_dynamic without any dynamic object) are absent
@@ -198,7 +249,9 @@ class StageEvaluator(nn.Module):
             report["threshold_sweep"] = self._end_sweep(module, self.sweep)
         if lidarseg is not None:
             report["lidarseg"] = lidarseg
-        return tally, report
+        if depth is not None:
+            report["depth"] = depth
+        return tally, report, depth
 
     def _report(self, tally: EvalTally, with_metrics: bool = False) -> dict[str, Any]:
         """The metrics report of the epoch (:func:`build_metrics_report`), the metrics reset;
@@ -257,8 +310,10 @@ class StageEvaluator(nn.Module):
         path = write_metrics_report(report, log_dir / "test_metrics.json")
         if "per_class" in report:
             print(format_report(report))
-        else:
+        elif "depth" not in report:
             print("no test sample could be read: no metrics")
+        if "depth" in report:
+            print(format_depth(report["depth"]))
         if report["bad_tokens"]:
             print(
                 f"{report['bad_samples']} unreadable test sample(s) left out: {report['bad_tokens']}"

@@ -21,6 +21,9 @@ The report's keys, in this order:
 * ``threshold_sweep`` (``test`` with ``model.init_args.threshold_sweep`` only):
   ``{"by": "RayIoU", "best_threshold", "rows": [{"threshold", "RayIoU", "mIoU", ...}]}``
   (:mod:`queryocc_pl.metrics.threshold_sweep`).
+* ``depth`` (``test`` only, every dataset, Occ3D labels or not): ``{"depth_abs_rel",
+  "depth_delta1", "depth_no_crossing", "num_rays", "num_samples", "step_m", "max_depth_m"}``,
+  the model's depth along the input frames' sensor rays (:mod:`queryocc_pl.metrics.depth_error`).
 
 Metric keys are absent when the metric was not computed: all of them when no sample could be
 scored, the RayIoU keys when ``queryocc-eval`` was given no ray origins.

@@ -2,8 +2,9 @@
 
 Training: one forward of the unified batch, the multi-task loss (terms whose target is absent are
 masked), per-term and per-dataset logging, non-finite steps skipped (:mod:`.nonfinite`).
-Validation/test query the 640k Occ3D voxel centres at t = 0 (:mod:`.field_queries`) and hand
-the outputs to the stage's :class:`~queryocc_pl.evaluation.stage_evaluator.StageEvaluator`,
+Validation/test query the 640k Occ3D voxel centres at t = 0 (:mod:`.field_queries`) and march
+the input frame's sensor rays (``depth_rays``, :mod:`.depth_march`) and hand the outputs to the
+stage's :class:`~queryocc_pl.evaluation.stage_evaluator.StageEvaluator`,
 which owns the metrics, the tally of unreadable samples and the report. ``predict_step``
 returns an :class:`~queryocc_pl.evaluation.prediction.OccupancyPrediction` and writes nothing
 (:class:`queryocc_pl.callbacks.OccupancyPredictionWriter` does). Checkpoints hold the network's
@@ -25,6 +26,7 @@ from queryocc_pl.data.batch import QueryOccBatch, SkippedBatch
 from queryocc_pl.evaluation.prediction import OccupancyPrediction
 from queryocc_pl.evaluation.stage_evaluator import StageEvaluator
 from queryocc_pl.geometry import OCC3D_GRID
+from queryocc_pl.metrics.depth_error import evaluated_rays
 from queryocc_pl.metrics.lidarseg import ids_to_uint8
 from queryocc_pl.metrics.threshold_sweep import occupied_labels
 from queryocc_pl.model import field_queries as fields
@@ -35,6 +37,7 @@ from queryocc_pl.model.config import (
     LCSConfig,
     NetworkConfig,
 )
+from queryocc_pl.model.depth_march import march_depths
 from queryocc_pl.model.network import QueryOccNetwork, SceneEncoding
 from queryocc_pl.model.nonfinite import NonFiniteSteps
 from queryocc_pl.model.optimization import configure_adamw
@@ -164,6 +167,19 @@ class QueryOccModule(LightningModule):
         ids = self.field_outputs(scene, fields.point_queries(points, scene.bev.device))[1]
         return [ids[i, : p.shape[0]] for i, p in enumerate(points)]
 
+    @torch.no_grad()
+    def ray_depths(self, scene: SceneEncoding, rays: Tensor) -> tuple[Tensor, Tensor]:
+        """The predicted depth (first crossing of ``occ_threshold``) and whether it crossed,
+        ``(b, drays)`` each, along a batch's ``depth_rays`` (:func:`.depth_march.march_depths`;
+        rays outside the evaluated range are not marched)."""
+
+        def occupancy(queries: Tensor) -> Tensor:
+            out = self.network.decode(scene, queries, chunk_size=self.hparams.eval_chunk_size)
+            return torch.sigmoid(out.occ_logit.float())
+
+        active = evaluated_rays(rays[..., 7])
+        return march_depths(occupancy, rays, active, self.hparams.occ_threshold)
+
     # ------------------------------------------------------------------------------- training
     def _loss(self, batch: QueryOccBatch, scene: SceneEncoding) -> LossOutput:
         """The supervision loss of ``supervision_mode``: the query losses on the batch's queries
@@ -225,6 +241,8 @@ class QueryOccModule(LightningModule):
         if batch.lidarseg_points is not None:
             points = self.point_semantics(scene, batch.lidarseg_points)
             evaluator.update_lidarseg(points, batch.lidarseg_labels)
+        if batch.depth_rays is not None:
+            evaluator.update_depth(*self.ray_depths(scene, batch.depth_rays), batch.depth_rays)
         if batch.has_eval_targets:
             evaluator.update_voxels(*self.voxel_outputs(scene), batch)
 

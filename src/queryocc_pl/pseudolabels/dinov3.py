@@ -12,7 +12,9 @@ reduction matrix from a subset of the training data". Two passes:
    basis is reproducible.
 2. **project**: every image's ``(h/16, w/16, C)`` patch tokens (prefix tokens dropped) are
    projected, ``(f - mean) @ components.T``, and stored float16 ``(h_p, w_p, d)`` at patch
-   resolution.
+   resolution. The input size is ``--input-size`` for images of its aspect and the image at
+   about that many pixels otherwise (AV2's 4:3 and 3:4 cameras,
+   :meth:`Dinov3FeatureProvider.image_input_hw`), so every map is its image uniformly downscaled.
 
 A rerun reuses ``pca.npz`` (refusing one fitted with other settings) and skips finished images.
 
@@ -28,6 +30,7 @@ import contextlib
 import hashlib
 import io
 import json
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,7 +45,8 @@ from tqdm import tqdm
 
 from queryocc_pl.atomic_io import atomic_write_bytes
 from queryocc_pl.data.image_transform import read_rgb
-from queryocc_pl.formats.pseudolabel_cache import PseudoLabelCache
+from queryocc_pl.errors import QueryOccInputError
+from queryocc_pl.formats.pseudolabel_cache import PseudoLabelCache, check_map_shape
 from queryocc_pl.pseudolabels.images import ImageRecord, PrepError
 from queryocc_pl.pseudolabels.runner import ProductSpec, RunStats, Shard, run_resumable
 
@@ -221,13 +225,34 @@ class Dinov3FeatureProvider:
     def feature_hw(self) -> tuple[int, int]:
         return self.input_hw[0] // self.patch_hw[0], self.input_hw[1] // self.patch_hw[1]
 
+    def image_input_hw(self, image_hw: tuple[int, int]) -> tuple[int, int]:
+        """The ViT input size of an ``image_hw`` image.
+
+        ``input_hw`` when its patch grid is a uniform downscale of the image (what the cache's
+        shape check accepts, :func:`check_map_shape`: nuScenes' and nuPlan's 16:9 images at the
+        default 448x800); otherwise (AV2's 4:3 and portrait 3:4 cameras) the image scaled by one
+        factor to about ``input_hw``'s pixel count, each side rounded to whole patches, so
+        every camera costs about the same and its features line up with its pixels.
+        """
+        try:
+            check_map_shape(self.dataroot, "vfm", self.feature_hw, image_hw)
+            return self.input_hw
+        except QueryOccInputError:
+            pass
+        factor = math.sqrt(self.input_hw[0] * self.input_hw[1] / (image_hw[0] * image_hw[1]))
+        return (
+            max(1, round(image_hw[0] * factor / self.patch_hw[0])) * self.patch_hw[0],
+            max(1, round(image_hw[1] * factor / self.patch_hw[1])) * self.patch_hw[1],
+        )
+
     @torch.no_grad()
     def features(self, record: ImageRecord) -> Float[np.ndarray, "hp wp c"]:
         image = read_rgb(self.dataroot / record.camera.filename)
-        x = image_tensor(image, self.input_hw, self.mean, self.std).to(self.device)
+        input_hw = self.image_input_hw((image.shape[0], image.shape[1]))
+        x = image_tensor(image, input_hw, self.mean, self.std).to(self.device)
         tokens = self.model.forward_features(x)  # type: ignore[operator]
         prefix = int(getattr(self.model, "num_prefix_tokens", 0))
-        h_p, w_p = self.feature_hw
+        h_p, w_p = input_hw[0] // self.patch_hw[0], input_hw[1] // self.patch_hw[1]
         patches = tokens[0, prefix:]
         if patches.shape[0] != h_p * w_p:
             raise PrepError(f"ViT returned {patches.shape[0]} patch tokens, expected {h_p} x {w_p}")

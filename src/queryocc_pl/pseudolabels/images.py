@@ -1,8 +1,12 @@
-"""The images a pseudo-label run covers: nuScenes keyframe cameras with their calibration.
+"""The images a pseudo-label run covers: keyframe cameras with their calibration.
 
-The cache is keyed by each image's path relative to the dataroot (``CameraInfo.filename``), which
-is exactly what :class:`~queryocc_pl.data.nuscenes_dataset.NuScenesDataset` reads back. Only
-keyframe images are enumerated: training reads pseudo-labels of keyframe cameras only.
+:class:`ImageRecord` is one keyframe camera of any dataset; :func:`select_images` lists those of
+nuScenes through the devkit (:mod:`queryocc_pl.pseudolabels.dataset_images` lists any
+datamodule's, Argoverse 2 and nuPlan included).
+
+The cache is keyed by each image's path relative to the dataset's image root
+(``CameraInfo.filename``), which is exactly what the datasets read back. Only keyframe images are
+enumerated: training reads pseudo-labels of keyframe cameras only.
 
 Scenes are chosen by a devkit split name (``nuscenes.utils.splits.create_splits_scenes``, e.g.
 ``train``, ``val``, ``mini_train``) or an explicit list, never both.
@@ -13,14 +17,13 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 import numpy as np
 
 from queryocc_pl.data.camera_info import CameraInfo
 from queryocc_pl.data.nuscenes_index import (
     NUSCENES_CAMERAS,
-    KeyframeInfo,
     NuScenesIndex,
     build_nuscenes_index,
     load_nuscenes,
@@ -31,20 +34,49 @@ class PrepError(RuntimeError):
     """A user-facing error of ``queryocc-prep``: bad input, missing package, weights or file."""
 
 
+#: the dataset kinds ``queryocc-prep`` lists images of (and records in a cache's manifest)
+DATASET_KINDS: Final[tuple[str, ...]] = ("nuscenes", "av2", "nuplan")
+
+
+@dataclass(frozen=True)
+class KeyframeLidar:
+    """The keyframe's own lidar sweep, for providers that project it (AV2, nuPlan).
+
+    Attributes:
+        kind: how the file is read: ``av2`` (a sweep feather, both lidars merged in the ego
+            frame) or ``nuplan`` (a merged ``.pcd`` in the lidar frame).
+        filename: the sweep, relative to the dataset's image root.
+        world_SE3_lidar: ``(4, 4)`` float64 pose of the points' frame at the sweep time.
+        origins_lidar: ``(k, 3)`` where the lidars sit in the points' frame (AV2: the up and the
+            down lidar; nuPlan: the merged lidar's origin), for the ego-body filter.
+    """
+
+    kind: str
+    filename: str
+    world_SE3_lidar: np.ndarray
+    origins_lidar: np.ndarray
+
+
 @dataclass(frozen=True)
 class ImageRecord:
     """One keyframe camera image and what a provider needs to label it.
 
     Attributes:
-        keyframe: the keyframe it belongs to (lidar file, ``ego_SE3_lidar``, lidar-time pose).
+        keyframe: the keyframe it belongs to (nuScenes
+            :class:`~queryocc_pl.data.nuscenes_index.KeyframeInfo`, or the AV2 /
+            nuPlan keyframe record).
         camera: the camera (``filename`` = cache key, intrinsics px, ``ego_SE3_cam``, and
             ``world_SE3_ego`` at the image timestamp).
-        lidar_token: the keyframe's LIDAR_TOP ``sample_data`` token (start of the sweep chain).
+        lidar_token: nuScenes: the keyframe's LIDAR_TOP ``sample_data`` token (start of the
+            sweep chain); None for the other datasets.
+        lidar: AV2 / nuPlan: the keyframe's sweep; None for nuScenes (its sweeps come from the
+            devkit through ``lidar_token``).
     """
 
-    keyframe: KeyframeInfo
+    keyframe: Any
     camera: CameraInfo
-    lidar_token: str
+    lidar_token: str | None = None
+    lidar: KeyframeLidar | None = None
 
     @property
     def rel(self) -> str:

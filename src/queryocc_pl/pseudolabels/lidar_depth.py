@@ -26,6 +26,7 @@ import numpy as np
 from jaxtyping import Float, Int
 from pyquaternion import Quaternion
 
+from queryocc_pl.data.camera_info import CameraInfo
 from queryocc_pl.geometry.se3 import unit_quaternion_wxyz
 from queryocc_pl.pseudolabels.images import ImageRecord, PrepError, scaled_intrinsics, scaled_size
 
@@ -225,11 +226,18 @@ class LidarDepthProvider:
 
     def __call__(self, record: ImageRecord) -> Float[np.ndarray, "h w"]:
         """``(h, w)`` float32 sparse z-depth (metres, 0 = none) at the stored resolution."""
-        cam = record.camera
-        image_hw = (cam.height_px, cam.width_px)
-        out_hw = scaled_size(cam.height_px, cam.width_px, self.scale)
-        cam_SE3_global = np.linalg.inv(cam.world_SE3_ego @ cam.ego_SE3_cam)
-        points_cam = transform_points(cam_SE3_global, self.points_global(record.lidar_token))
-        return sparse_depth_map(
-            points_cam, scaled_intrinsics(cam.intrinsics, image_hw, out_hw), out_hw
-        )
+        if record.lidar_token is None:
+            raise PrepError(f"{record.rel}: not a nuScenes image (no LIDAR_TOP token)")
+        return camera_depth_map(record.camera, self.points_global(record.lidar_token), self.scale)
+
+
+def camera_depth_map(
+    cam: CameraInfo, points_global: Float[np.ndarray, "p 3"], scale: float
+) -> Float[np.ndarray, "h w"]:
+    """``(h, w)`` float32 sparse z-depth of world-frame points in camera ``cam`` (the ego pose at
+    the image's own time), at ``scale`` times the image resolution."""
+    image_hw = (cam.height_px, cam.width_px)
+    out_hw = scaled_size(cam.height_px, cam.width_px, scale)
+    cam_SE3_global = np.linalg.inv(cam.world_SE3_ego @ cam.ego_SE3_cam)
+    points_cam = transform_points(cam_SE3_global, points_global)
+    return sparse_depth_map(points_cam, scaled_intrinsics(cam.intrinsics, image_hw, out_hw), out_hw)

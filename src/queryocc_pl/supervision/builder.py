@@ -28,6 +28,7 @@ from queryocc_pl.supervision import (
     subsample,
 )
 from queryocc_pl.supervision.config import SupervisionConfig
+from queryocc_pl.supervision.depth_rays import draw_depth_rays
 from queryocc_pl.supervision.frame import FrameObservation, as_pixel_map
 from queryocc_pl.supervision.label_noise import PseudoLabelNoise
 from queryocc_pl.supervision.lidar_points import lidar_cloud
@@ -47,6 +48,7 @@ class SupervisionTargets:
     vfm_mask: Tensor | None
     num_points: int
     render: RenderRays | None = None  # with ``render_rays``
+    depth_rays: Tensor | None = None  # with ``depth_rays`` (evaluation)
 
 
 def _with_label_noise(
@@ -83,6 +85,7 @@ def build_supervision(
     config: SupervisionConfig,
     generator: torch.Generator,
     where: str = "sample",
+    depth_rays: int = 0,
 ) -> SupervisionTargets:
     """Queries, targets and depth targets of one sample.
 
@@ -92,6 +95,8 @@ def build_supervision(
             images (after resize/crop), for the depth targets.
         input_hw: network input ``(H, W)``; depth targets are at ``config.depth_stride``.
         where: names the sample in error messages.
+        depth_rays: with > 0 (evaluation), also this many rays of the input frame's lidar (else
+            pseudo) points for the depth figures (:mod:`.depth_rays`; its own generator).
 
     Raises:
         ValueError: when the window yields no supervision point at all.
@@ -102,10 +107,13 @@ def build_supervision(
     free_rays: list[PointCloud] = []
     surface_px = far_px = 0.0
     lidar_depth: PointCloud | None = None
+    pseudo_current = PointCloud.empty()
     for f, frame in enumerate(frames):
         if config.uses_pseudo:
             pseudo = pseudo_points(frame, config, generator)
             per_frame.append(pseudo.surface)
+            if f == current:
+                pseudo_current = pseudo.surface
             pseudo_surfaces.append(pseudo.surface)
             surface_px += pseudo.surface_px
             far_px += pseudo.far_px
@@ -170,8 +178,14 @@ def build_supervision(
     render = None
     if config.render_rays:
         render = draw_render_rays(PointCloud.concat(pseudo_surfaces), config.render_rays, generator)
+    eval_rays = None
+    if depth_rays:
+        with_lidar = config.uses_lidar and lidar_depth is not None and len(lidar_depth) > 0
+        sensor = lidar_depth if with_lidar and lidar_depth is not None else pseudo_current
+        eval_rays = draw_depth_rays(sensor, depth_rays, generator.initial_seed())
     return SupervisionTargets(
         render=render,
+        depth_rays=eval_rays,
         queries=queries,
         occ=targets.occ,
         sem=targets.sem,
