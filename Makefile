@@ -32,10 +32,10 @@ $(WHEELS)/av2.stamp: docker/av2_headless.py
 $(BIN)/queryocc-cli: pyproject.toml $(WHEELS)/av2.stamp
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet --find-links $(WHEELS) -e '.[dev,deploy]'
+	$(BIN)/pip install --quiet --find-links $(WHEELS) -e '.[dev,deploy,rosbag]'
 	touch $@
 
-install: $(BIN)/queryocc-cli  ## create .venv and install the project editable with dev and deploy extras
+install: $(BIN)/queryocc-cli  ## create .venv and install the project editable with dev, deploy and rosbag extras
 
 # `make test`: what a contributor runs (under 5 minutes on 2 cores); the end-to-end runs that take
 # minutes (marker `slow`: kill -9 and resume, torchrun DDP, the shipped configs end to end) only in

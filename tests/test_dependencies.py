@@ -28,9 +28,10 @@ NOT_IMPORTED_BY_NAME = {"wandb", "torchvision"}
 #: the ``grounded-sam2`` extra (``queryocc-prep semantics --provider grounded_sam|grounded_sam2``
 #: checks for them and says so)
 OPTIONAL_PROVIDERS = {"groundingdino", "segment_anything", "sam2"}
-#: extras whose packages src imports (``queryocc-export``: onnx, onnxscript, onnxruntime): they
-#: count as declared, and each must be imported as the runtime dependencies are
-IMPORTED_EXTRAS = ("deploy",)
+#: extras whose packages src imports (``queryocc-export``: onnx, onnxscript, onnxruntime;
+#: ``queryocc-import rosbag`` and ``queryocc-sim --format rosbag2``: rosbags): they count as
+#: declared, and each must be imported as the runtime dependencies are
+IMPORTED_EXTRAS = ("deploy", "rosbag")
 
 
 def _declared() -> set[str]:

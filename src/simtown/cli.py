@@ -19,6 +19,10 @@ only unless ``--pseudolabels``)::
 
     queryocc-sim --format rig --out data/simtown-rig --scenes 4 --frames 10 --val-scenes 1
 
+``--format rosbag2`` / ``rosbag1`` record those rig logs as ROS 2 bags (``--rosbag-storage
+sqlite3|mcap``) or ROS 1 ``.bag`` files, one per scene (``simtown.export_rosbag``; needs the
+``rosbag`` extra), for ``queryocc-import rosbag``.
+
 The same from Python: :func:`simtown.generate.write_world` (:func:`simtown.export_rig.export_rig`).
 """
 
@@ -30,6 +34,7 @@ import os
 import sys
 import time
 from pathlib import Path
+from typing import Final
 
 from queryocc_pl.atomic_io import folder_write_problem
 from queryocc_pl.console import add_common_arguments, configure_console_logging
@@ -37,6 +42,11 @@ from simtown.config import SimConfig
 from simtown.export_rig import FORMAT as RIG_FORMAT
 from simtown.export_rig import export_rig
 from simtown.generate import FORMATS, write_world
+
+#: ``--format`` values of simtown.export_rosbag (imported only for them: it needs ``rosbags``)
+ROSBAG_FORMATS: Final[tuple[str, ...]] = ("rosbag2", "rosbag1")
+ROSBAG_STORAGES: Final[tuple[str, ...]] = ("sqlite3", "mcap")
+ROSBAG_HINT: Final[str] = "pip install 'queryocc-pl[rosbag]' (the rosbags package)"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -83,14 +93,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--profile", action="store_true", help="print time per stage and per keyframe")
     p.add_argument(
         "--format",
-        choices=(*FORMATS, RIG_FORMAT),
+        choices=(*FORMATS, RIG_FORMAT, *ROSBAG_FORMATS),
         default="nuscenes",
-        help="dataset layout to write (default nuscenes; rig: rig logs, docs/datasets.md)",
+        help="dataset layout to write (default nuscenes; rig: rig logs, docs/datasets.md; "
+        "rosbag2/rosbag1: those rig logs as ROS bags, one per scene)",
     )
     p.add_argument(
         "--distort",
         action="store_true",
-        help="rig: lens-distorted cameras (front OpenCV radial-tangential, back fisheye)",
+        help="rig, rosbag2, rosbag1: lens-distorted cameras (front OpenCV radial-tangential, "
+        "back fisheye)",
+    )
+    p.add_argument(
+        "--rosbag-storage",
+        choices=ROSBAG_STORAGES,
+        default=ROSBAG_STORAGES[0],
+        help="rosbag2: the storage plugin (default sqlite3)",
     )
     p.add_argument(
         "--sweeps-per-keyframe",
@@ -130,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
     if problem is not None:
         print(f"queryocc-sim: --out {args.out}: {problem}", file=sys.stderr)
         return 2
-    if args.format == RIG_FORMAT:
+    if args.format in (RIG_FORMAT, *ROSBAG_FORMATS):
         return _write_rig(args)
     try:
         report = write_world(
@@ -161,19 +179,31 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _write_rig(args: argparse.Namespace) -> int:
-    """``--format rig``: the scenes as rig logs in ``--out``."""
+    """``--format rig`` (``rosbag2``, ``rosbag1``): the scenes as rig logs (ROS bags) in
+    ``--out``."""
     start = time.perf_counter()
     try:
         config = config_from_args(args)
-        export_rig(config, args.out, distorted=args.distort)
+        if args.format == RIG_FORMAT:
+            export_rig(config, args.out, distorted=args.distort)
+        else:
+            try:
+                from simtown.export_rosbag import export_rosbag
+            except ImportError as err:
+                print(
+                    f"queryocc-sim: --format {args.format}: {err}; {ROSBAG_HINT}", file=sys.stderr
+                )
+                return 2
+            export_rosbag(
+                config, args.out, args.format, distorted=args.distort, storage=args.rosbag_storage
+            )
     except ValueError as err:
         print(f"queryocc-sim: {err}", file=sys.stderr)
         return 2
     lenses = "distorted" if args.distort else "pinhole"
+    kind = "rig logs" if args.format == RIG_FORMAT else f"{args.format} bags"
     wall_s = time.perf_counter() - start
-    print(
-        f"queryocc-sim: {config.scenes} scenes as {lenses} rig logs in {args.out} ({wall_s:.1f} s)"
-    )
+    print(f"queryocc-sim: {config.scenes} scenes as {lenses} {kind} in {args.out} ({wall_s:.1f} s)")
     return 0
 
 

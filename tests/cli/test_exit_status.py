@@ -24,7 +24,9 @@ import pytest
 from queryocc_pl.cli.bench import main as bench_main
 from queryocc_pl.cli.evaluate import main as eval_main
 from queryocc_pl.cli.export import main as export_main
+from queryocc_pl.cli.import_bag import main as import_main
 from queryocc_pl.cli.prep import main as prep_main
+from queryocc_pl.cli.viz import main as viz_main
 from simtown.cli import main as sim_main
 
 DATA = Path(__file__).resolve().parents[1] / "data"
@@ -159,8 +161,10 @@ def _cli_version(argv: list[str]) -> int:
         ("queryocc-bench", bench_main),
         ("queryocc-eval", eval_main),
         ("queryocc-export", export_main),
+        ("queryocc-import", import_main),
         ("queryocc-prep", prep_main),
         ("queryocc-sim", sim_main),
+        ("queryocc-viz", viz_main),
     ],
 )
 def test_every_script_prints_its_version(

@@ -17,6 +17,15 @@ import numpy as np
 import pytest
 import torch
 import yaml
+from rig_log_compare import (
+    LOADER,
+    NUSCENES_ONLY,
+    SUPERVISION,
+    assert_distorted_sample_matches,
+    border_error,
+    nuscenes_image,
+    session_config,
+)
 from scipy.spatial.transform import Rotation
 
 from queryocc_pl.data.image_transform import read_rgb
@@ -24,39 +33,17 @@ from queryocc_pl.data.nuscenes_datamodule import NuScenesDataModule
 from queryocc_pl.data.rig_log_datamodule import RigLogDataModule
 from queryocc_pl.data.rig_log_files import read_rig_yaml
 from queryocc_pl.data.rig_log_index import KeyframeRules, build_rig_log_index
-from queryocc_pl.supervision.config import SupervisionConfig
-from simtown.config import SimConfig
 from simtown.export_rig import export_rig
-
-#: lidar supervision without the nuScenes cache's semantics (a rig log has no cache)
-SUPERVISION = SupervisionConfig(
-    source="lidar", use_semantics=False, offsets=(-1, 0, 1), n_queries=2048, points_per_frame=1500
-)
-LOADER = {
-    "image_size": (64, 160),
-    "supervision": SUPERVISION,
-    "num_workers": 0,
-    "pin_memory": False,
-}
-#: what a rig log cannot have (Occ3D ground truth and RayIoU origins of the nuScenes val split)
-NUSCENES_ONLY = {"occ3d_semantics", "mask_camera", "ray_origins"}
-
-
-def _session_config(simtown_root: Path) -> SimConfig:
-    """The session simtown's own parameters (its SIMTOWN.json)."""
-    recorded = json.loads((simtown_root / "SIMTOWN.json").read_text())
-    names = {f.name for f in dataclasses.fields(SimConfig)}
-    return SimConfig(**{k: v for k, v in recorded.items() if k in names})
 
 
 @pytest.fixture(scope="module")
 def rig_root(simtown_root: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return export_rig(_session_config(simtown_root), tmp_path_factory.mktemp("rig"))
+    return export_rig(session_config(simtown_root), tmp_path_factory.mktemp("rig"))
 
 
 @pytest.fixture(scope="module")
 def distorted_root(simtown_root: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    config = _session_config(simtown_root)
+    config = session_config(simtown_root)
     return export_rig(config, tmp_path_factory.mktemp("rig-distorted"), distorted=True)
 
 
@@ -68,18 +55,11 @@ def _both(simtown_root: Path, root: Path) -> tuple[NuScenesDataModule, RigLogDat
     return nuscenes, rig
 
 
-def _nuscenes_image(simtown_root: Path, rig_image: Path) -> Path:
-    """The nuScenes file of the same camera and capture time as a rig-log image."""
-    channel, t_us = rig_image.parent.name, int(rig_image.stem) // 1000
-    (match,) = (simtown_root / "samples" / channel).glob(f"*__{channel}__{t_us}.jpg")
-    return match
-
-
 def test_the_export_copies_the_nuscenes_jpeg_bytes(simtown_root: Path, rig_root: Path) -> None:
     images = sorted((rig_root / "logs").rglob("*.jpg"))
     assert len(images) == 2 * 4 * 6  # scenes x keyframes x cameras
     for image in images:
-        assert image.read_bytes() == _nuscenes_image(simtown_root, image).read_bytes(), image
+        assert image.read_bytes() == nuscenes_image(simtown_root, image).read_bytes(), image
     assert json.loads((rig_root / "splits.json").read_text()) == {
         "train": ["scene-0000"],
         "val": ["scene-0001"],
@@ -136,17 +116,6 @@ def test_poses_and_calibration_match_the_nuscenes_index(simtown_root: Path, rig_
             np.testing.assert_allclose(cb.intrinsics, ca.intrinsics, rtol=0, atol=1e-12)
 
 
-def _border_error(undistorted: np.ndarray, reference: np.ndarray, shift_px: float = 0.0) -> float:
-    """Mean absolute difference (0..255) 4 px away from the borders, ``undistorted`` shifted by
-    ``shift_px`` along both axes first (bilinear)."""
-    if shift_px:
-        h, w = reference.shape[:2]
-        matrix = np.float32([[1, 0, shift_px], [0, 1, shift_px]])
-        undistorted = cv2.warpAffine(undistorted, matrix, (w, h), flags=cv2.INTER_LINEAR)
-    diff = np.abs(undistorted.astype(np.float64) - reference.astype(np.float64))
-    return float(diff[4:-4, 4:-4].mean())
-
-
 def test_distorted_rig_logs_undistort_to_the_nuscenes_images(
     simtown_root: Path, distorted_root: Path
 ) -> None:
@@ -162,27 +131,19 @@ def test_distorted_rig_logs_undistort_to_the_nuscenes_images(
     for cam in calibration.cameras:
         for image in sorted((log / "cameras" / cam.name).glob("*.jpg")):
             recorded = read_rgb(image)
-            reference = read_rgb(_nuscenes_image(simtown_root, image))
+            reference = read_rgb(nuscenes_image(simtown_root, image))
             undistorted = cam.lens.undistort(recorded)
-            error = _border_error(undistorted, reference)
+            error = border_error(undistorted, reference)
             assert error < 8.0, (image, error)
             # the lens did move the pixels: the recorded image is 1.5-2.5x further off
-            assert _border_error(recorded, reference) > 1.3 * error, image
+            assert border_error(recorded, reference) > 1.3 * error, image
             for shift in (-0.5, 0.5):
-                assert _border_error(undistorted, reference, shift) > error, (image, shift)
+                assert border_error(undistorted, reference, shift) > error, (image, shift)
 
 
 def test_distorted_samples_keep_the_geometry(simtown_root: Path, distorted_root: Path) -> None:
     nuscenes, rig = _both(simtown_root, distorted_root)
-    a, b = nuscenes.train_set[1], rig.train_set[1]
-    torch.testing.assert_close(b.intrinsics, a.intrinsics, rtol=0, atol=1e-5)
-    torch.testing.assert_close(b.ego_SE3_cam, a.ego_SE3_cam, rtol=0, atol=1e-5)
-    assert torch.equal(b.queries, a.queries)
-    assert torch.equal(b.occ, a.occ)
-    # network input (normalised, 64x160), 3 px from the borders: interpolation error only
-    # (measured 0.076-0.101 over the 4 training samples, about 4-6 grey levels)
-    error = (b.images - a.images).abs()[..., 3:-3, 3:-3]
-    assert error.mean() < 0.15, error.mean()
+    assert_distorted_sample_matches(nuscenes.train_set[1], rig.train_set[1])
 
 
 # ------------------------------------------------------------------ a hand-made, unsynchronised rig

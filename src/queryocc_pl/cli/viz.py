@@ -113,8 +113,7 @@ def _scene_and_tokens(
     """The scene shown and its tokens in time order (see the module docstring)."""
     gt_root = Path(args.gt_root) if args.gt_root else None
     if data is not None:
-        scene = data.dataset.index.keyframes[data.dataset.items[0]].scene_name
-        return scene, data.tokens
+        return data.scene, data.tokens
     table = keyframe_table(Path(args.dataroot) if args.dataroot else None, gt_root)
     if gt_scenes is not None:
         scene = _gt_scene(args, gt_scenes, predictions)

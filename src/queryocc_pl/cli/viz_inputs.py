@@ -197,17 +197,25 @@ class SceneDataset:
     dataset: Any
     role: str
     tokens: list[str]
+    scene: str  # the scene's (or log's) name
+
+
+def scene_table(dataset: Any) -> dict[str, list[int]]:
+    """The dataset's scenes, each a list of keyframe indices in time order: a nuScenes index's
+    ``scenes``, or the logs of a log dataset (Argoverse 2, nuPlan, rig logs: ``index.logs``)."""
+    index = getattr(dataset, "index", None)
+    for name in ("scenes", "logs"):
+        table = getattr(index, name, None)
+        if isinstance(table, dict):
+            return table
+    raise VizInputError(
+        f"{type(dataset).__name__}: the viewer needs a dataset indexed by scene or log "
+        "(index.scenes or index.logs)"
+    )
 
 
 def scene_names_of(dataset: Any) -> list[str]:
-    index = getattr(dataset, "index", None)
-    scenes = getattr(index, "scenes", None)
-    if not isinstance(scenes, dict):
-        raise VizInputError(
-            f"{type(dataset).__name__}: the viewer needs a dataset indexed by scene "
-            "(nuScenes format: index.scenes)"
-        )
-    return list(scenes)
+    return list(scene_table(dataset))
 
 
 def scene_dataset(
@@ -237,7 +245,7 @@ def scene_dataset(
         chosen = scene if scene is not None else (names[0] if names else None)
         if scene is None and predictions is not None:
             tokens_of = {
-                name: [dataset.index.keyframes[i].token for i in dataset.index.scenes[name]]
+                name: [dataset.index.keyframes[i].token for i in scene_table(dataset)[name]]
                 for name in names
             }
             try:
@@ -245,10 +253,10 @@ def scene_dataset(
             except VizInputError:
                 continue
         if chosen in names:
-            keyframes = dataset.index.scenes[chosen]
+            keyframes = scene_table(dataset)[chosen]
             dataset.items = list(keyframes)
             tokens = [dataset.index.keyframes[i].token for i in keyframes]
-            return SceneDataset(dataset, role, tokens)
+            return SceneDataset(dataset, role, tokens, chosen)
     if scene is None and predictions is not None:
         raise VizInputError(
             f"--pred-dir: no scene of the config's splits {roles} has a prediction (scenes "
