@@ -170,7 +170,7 @@ def image_file(msg: Any, raw_suffix: str, where: str) -> tuple[bytes, str]:
     return encoded.tobytes(), raw_suffix
 
 
-def point_cloud(msg: Any, where: str) -> Float32[np.ndarray, "n c"]:
+def point_cloud(msg: Any, where: str) -> Float32[np.ndarray, "p c"]:
     """A ``sensor_msgs/PointCloud2`` as float32 ``(n, 3)`` x, y, z or ``(n, 4)`` with intensity,
     in the cloud's frame; points with a non-finite coordinate are dropped.
 
