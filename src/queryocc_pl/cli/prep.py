@@ -2,8 +2,8 @@
 
 Every labelling subcommand takes its dataset from a training config (``--config FILE [--config
 OVERLAY] [--dataset NAME_OR_INDEX] [--stage ...]``) or explicitly (``--dataroot ROOT
-[--dataset-kind nuscenes|av2|nuplan]`` with ``--version [--split | --scenes]`` for nuScenes,
-``--split --logs`` for AV2 and nuPlan; :mod:`queryocc_pl.cli.prep_dataset`), and ``[--out
+[--dataset-kind nuscenes|av2|nuplan|rig]`` with ``--version [--split | --scenes]`` for nuScenes,
+``--split --logs`` for AV2, nuPlan and rig logs; :mod:`queryocc_pl.cli.prep_dataset`), and ``[--out
 CACHE_DIR] [--limit N]`` (``--out`` defaults to the cache the datamodule reads). It shows a
 progress bar, skips entries that exist (a rerun after a kill redoes nothing), writes atomically,
 records itself and the dataset kind in ``CACHE_DIR/manifest.json`` (a cache of another kind is
@@ -42,7 +42,12 @@ from queryocc_pl.console import add_common_arguments, configure_console_logging
 from queryocc_pl.errors import QueryOccInputError
 from queryocc_pl.formats.pseudolabel_cache import PseudoLabelCache
 from queryocc_pl.pseudolabels.dataset_images import DatasetImages
-from queryocc_pl.pseudolabels.images import ImageRecord, PrepError, select_images
+from queryocc_pl.pseudolabels.images import (
+    ImageRecord,
+    PrepError,
+    refuse_distorted,
+    select_images,
+)
 from queryocc_pl.pseudolabels.runner import ProductSpec, Shard, run_resumable
 
 #: the dataset kind of the explicit form without ``--dataset-kind``
@@ -54,7 +59,8 @@ LABELLING: tuple[str, ...] = ("depth", "semantics", "vfm", "import")
 def _add_dataset_arguments(parser: argparse.ArgumentParser, scale: bool = True) -> None:
     group = parser.add_argument_group("dataset and cache")
     group.add_argument(
-        "--dataroot", help="dataset root: nuScenes (holds samples/, v1.0-*/), AV2 or nuPlan"
+        "--dataroot",
+        help="dataset root: nuScenes (holds samples/, v1.0-*/), AV2, nuPlan or rig logs (logs/)",
     )
     group.add_argument(
         "--version", default="v1.0-trainval", help="nuScenes table version, e.g. v1.0-mini"
@@ -63,7 +69,8 @@ def _add_dataset_arguments(parser: argparse.ArgumentParser, scale: bool = True) 
     which.add_argument(
         "--split",
         help="nuScenes: devkit split (train, val, mini_train, ...); av2: split folder (train, "
-        "val, test; default all); nuplan: database folder (default every splits/*)",
+        "val, test; default all); nuplan: database folder (default every splits/*); rig: a "
+        "stage of splits.json (train, val, test; default all)",
     )
     which.add_argument("--scenes", nargs="+", metavar="SCENE", help="nuScenes: scene names")
     prep_dataset.add_arguments(group)
@@ -282,6 +289,7 @@ def cmd_semantics(args: argparse.Namespace) -> dict[str, Any]:
             args.sam2_config,
         )
         sel = _select(args)
+        refuse_distorted(sel.images, "grounded_sam2")
         provider = GroundedSam2Provider(
             args.grounding_dino_config,
             args.grounding_dino_weights,
@@ -305,6 +313,7 @@ def cmd_semantics(args: argparse.Namespace) -> dict[str, Any]:
             args.grounding_dino_config, args.grounding_dino_weights, args.sam_weights
         )
         sel = _select(args)
+        refuse_distorted(sel.images, "grounded_sam")
         provider = GroundedSamProvider(
             args.grounding_dino_config,
             args.grounding_dino_weights,

@@ -7,11 +7,15 @@ Two forms:
   ``class_path`` / ``init_args`` by jsonargparse, as LightningCLI does (no model, no trainer, no
   ``prepare_data``). A ``MixedDataModule`` needs ``--dataset NAME_OR_INDEX`` (a child's
   ``dataset_name`` or position); ``--stage`` chooses stages (default all three).
-- **explicit**: ``--dataset-kind nuscenes|av2|nuplan --dataroot ROOT``. nuScenes takes
+- **explicit**: ``--dataset-kind nuscenes|av2|nuplan|rig --dataroot ROOT``. nuScenes takes
   ``--version`` and ``--split`` (a devkit split) or ``--scenes``; AV2 ``--split`` (a split folder,
   default every one of ``train``, ``val``, ``test`` there) and nuPlan ``--split`` (a database
   folder below the root, default every folder of ``splits/``), both with ``--logs`` (the
-  datamodules' log allow-list: ids/names or a text/YAML file) and ``--keyframe-hz``.
+  datamodules' log allow-list: ids/names or a text/YAML file) and ``--keyframe-hz``. Rig logs
+  take ``--split`` (a stage of ``splits.json``: ``train``, ``val`` or ``test``, default every one
+  it lists; no ``splits.json``: every log) or ``--logs``, and ``--keyframe-hz``; the other
+  keyframe rules (``reference``, ``sync_tolerance_s``) are the datamodule's defaults, so a root
+  whose training config sets them is labelled from that config.
 
 ``--out`` defaults to the cache the datamodule reads without a setting (its ``pseudolabel_root``,
 else ``<dataset root>/pseudolabels``), so a ``fit`` of the same config finds the cache.
@@ -33,6 +37,7 @@ from queryocc_pl.data.base_datamodule import QueryOccDataModule
 from queryocc_pl.data.keyframe_datamodule import KeyframeDataModule
 from queryocc_pl.data.mixed_datamodule import MixedDataModule
 from queryocc_pl.data.nuplan_datamodule import NuPlanDataModule
+from queryocc_pl.data.rig_log_datamodule import RigLogDataModule
 from queryocc_pl.pseudolabels.dataset_images import (
     DEFAULT_CACHE_FOLDER,
     STAGES,
@@ -49,7 +54,7 @@ class PrepTarget:
     """The dataset of one run: its kind, the cache folder and how its images are listed.
 
     Attributes:
-        kind: ``nuscenes``, ``av2`` or ``nuplan``.
+        kind: ``nuscenes``, ``av2``, ``nuplan`` or ``rig``.
         out: the cache folder (``--out`` or the datamodule's default).
         parts: ``(datamodule, stages)`` whose images are listed (several for an explicit AV2 or
             nuPlan root with more than one split); empty for the explicit nuScenes form.
@@ -106,13 +111,13 @@ def add_arguments(group: argparse._ArgumentGroup) -> None:
         "--logs",
         nargs="+",
         metavar="LOG",
-        help="av2/nuplan: log allow-list, ids or names, or one text/YAML file of them",
+        help="av2/nuplan/rig: log allow-list, ids or names, or one text/YAML file of them",
     )
     group.add_argument(
         "--keyframe-hz",
         type=float,
         default=2.0,
-        help="av2/nuplan: keyframe rate (as the datamodule)",
+        help="av2/nuplan/rig: keyframe rate (as the datamodule)",
     )
     group.add_argument(
         "--sensor-dir", default="sensor_blobs", help="nuplan: sensor folder below the root"
@@ -154,7 +159,14 @@ def resolve_target(args: argparse.Namespace) -> PrepTarget | None:
                 raise PrepError(f"{flag} goes with --config")
         kind = args.dataset_kind or "nuscenes"
         root = Path(args.dataroot)
-        target = PrepTarget(kind, root / DEFAULT_CACHE_FOLDER, explicit_parts(kind, root, args))
+        # a rig root without --split/--logs: every stage splits.json has
+        every_stage = kind == "rig" and args.split is None and args.logs is None
+        target = PrepTarget(
+            kind,
+            root / DEFAULT_CACHE_FOLDER,
+            explicit_parts(kind, root, args),
+            skip_missing=every_stage,
+        )
     if args.out is None:
         args.out = str(target.out)
     return target if target.parts else None
@@ -163,8 +175,8 @@ def resolve_target(args: argparse.Namespace) -> PrepTarget | None:
 def explicit_parts(
     kind: str, root: Path, args: argparse.Namespace
 ) -> list[tuple[KeyframeDataModule, tuple[str, ...]]]:
-    """``(datamodule, ("train",))`` per split of an explicit AV2 / nuPlan root; none for
-    nuScenes (listed through the devkit)."""
+    """``(datamodule, ("train",))`` per split of an explicit AV2 / nuPlan root, one rig-log
+    datamodule with its stages; none for nuScenes (listed through the devkit)."""
     if kind == "nuscenes":
         if args.logs is not None:
             raise PrepError("--logs is for av2 and nuplan; nuScenes takes --split or --scenes")
@@ -175,6 +187,8 @@ def explicit_parts(
         raise PrepError(f"--dataroot {root}: no such folder")
     logs = args.logs[0] if args.logs is not None and len(args.logs) == 1 else args.logs
     common: dict[str, Any] = {"train_logs": logs, "keyframe_hz": args.keyframe_hz}
+    if kind == "rig":
+        return [rig_part(root, args.split, common)]
     if kind == "av2":
         splits = [args.split] if args.split else [s for s in AV2_SPLITS if (root / s).is_dir()]
         if not splits:
@@ -197,6 +211,24 @@ def explicit_parts(
             for s in splits
         ]
     return [(dm, ("train",)) for dm in made]
+
+
+def rig_part(
+    root: Path, split: str | None, common: dict[str, Any]
+) -> tuple[KeyframeDataModule, tuple[str, ...]]:
+    """The rig-log datamodule of an explicit root and the stages to list: ``--logs`` as its
+    training logs, else ``--split`` (one stage of ``splits.json``), else every stage (those
+    ``splits.json`` leaves out or empty are skipped, :func:`datamodule_images`).
+
+    Raises:
+        PrepError: ``--split`` not a stage, or given with ``--logs``.
+    """
+    if split is not None and split not in STAGES:
+        raise PrepError(f"--split {split!r}: a rig-log split is one of {list(STAGES)}")
+    if split is not None and common["train_logs"] is not None:
+        raise PrepError("rig logs: give either --split (of splits.json) or --logs, not both")
+    stages = ("train",) if common["train_logs"] is not None else (split,) if split else STAGES
+    return RigLogDataModule(str(root), **common), stages
 
 
 def load_datamodule(configs: list[str]) -> QueryOccDataModule:

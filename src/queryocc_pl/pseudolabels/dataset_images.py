@@ -1,4 +1,5 @@
-"""The keyframe images of a datamodule (nuScenes, Argoverse 2, nuPlan), for ``queryocc-prep``.
+"""The keyframe images of a datamodule (nuScenes, Argoverse 2, nuPlan, rig logs), for
+``queryocc-prep``.
 
 A pseudo-label cache is keyed by ``CameraInfo.filename``, so the images to label are taken from
 the datamodule's own keyframe index (:meth:`KeyframeDataModule.keyframe_index`): the very
@@ -8,8 +9,10 @@ neighbouring keyframes of the whole index, so the whole index is listed, not onl
 ``max_*_samples`` items.
 
 nuScenes goes through the devkit (:func:`~queryocc_pl.pseudolabels.images.select_images`), whose
-sweep chain the lidar depth provider follows; AV2 and nuPlan records carry their keyframe's own
-sweep (:class:`~queryocc_pl.pseudolabels.images.KeyframeLidar`) instead.
+sweep chain the lidar depth provider follows; AV2, nuPlan and rig-log records carry their
+keyframe's own sweep (:class:`~queryocc_pl.pseudolabels.images.KeyframeLidar`) instead. A rig-log
+record also carries its camera's lens, so the providers label the undistorted image the rig-log
+dataset reads (:func:`~queryocc_pl.pseudolabels.images.read_record_rgb`).
 """
 
 from __future__ import annotations
@@ -29,6 +32,9 @@ from queryocc_pl.data.nuplan_datamodule import NuPlanDataModule
 from queryocc_pl.data.nuplan_db import NuPlanIndex
 from queryocc_pl.data.nuscenes_datamodule import NuScenesDataModule
 from queryocc_pl.data.nuscenes_index import NuScenesIndex
+from queryocc_pl.data.rig_log_datamodule import RigLogDataModule
+from queryocc_pl.data.rig_log_index import RigLogIndex
+from queryocc_pl.errors import ConfigError
 from queryocc_pl.formats.nuscenes_splits import split_scenes
 from queryocc_pl.pseudolabels.images import (
     DatasetSelection,
@@ -51,9 +57,11 @@ class DatasetImages:
     """The images of one run and what the providers need besides them.
 
     Attributes:
-        kind: ``nuscenes``, ``av2`` or ``nuplan`` (recorded as the cache's ``dataset``).
-        image_root: the folder the images' ``filename`` (and AV2/nuPlan lidar files) are
-            relative to: the nuScenes dataroot, the AV2 root, nuPlan's ``sensor_blobs``.
+        kind: ``nuscenes``, ``av2``, ``nuplan`` or ``rig`` (recorded as the cache's
+            ``dataset``).
+        image_root: the folder the images' ``filename`` (and AV2/nuPlan/rig lidar files) are
+            relative to: the nuScenes dataroot, the AV2 or rig-log root, nuPlan's
+            ``sensor_blobs``.
         images: keyframe cameras in index order (stage, log or scene, keyframe, camera).
         nusc: nuScenes: the loaded devkit (sweep chain, lidarseg); None otherwise.
         nuscenes_index: nuScenes: the keyframes (``import gaussianflowocc``); None otherwise.
@@ -79,7 +87,7 @@ class DatasetImages:
 
 
 def datamodule_kind(datamodule: Any) -> str:
-    """``nuscenes``, ``av2`` or ``nuplan``: the dataset format ``datamodule`` reads.
+    """``nuscenes``, ``av2``, ``nuplan`` or ``rig``: the dataset format ``datamodule`` reads.
 
     Raises:
         PrepError: not one of the keyframe datamodules (a mixture: choose one of its datasets).
@@ -88,11 +96,12 @@ def datamodule_kind(datamodule: Any) -> str:
         (NuScenesDataModule, "nuscenes"),
         (AV2DataModule, "av2"),
         (NuPlanDataModule, "nuplan"),
+        (RigLogDataModule, "rig"),
     ):
         if isinstance(datamodule, cls):
             return kind
     raise PrepError(
-        f"{type(datamodule).__name__} is not a nuScenes, AV2 or nuPlan datamodule; "
+        f"{type(datamodule).__name__} is not a nuScenes, AV2, nuPlan or rig-log datamodule; "
         "queryocc-prep labels the images of one of those"
     )
 
@@ -125,11 +134,12 @@ def datamodule_images(
     """The keyframe camera images of ``stages`` of ``datamodule``, each image once.
 
     Args:
-        datamodule: a nuScenes, AV2 or nuPlan datamodule (constructed, not set up).
+        datamodule: a nuScenes, AV2, nuPlan or rig-log datamodule (constructed, not set up).
         stages: any of ``train``, ``val``, ``test``.
         limit: keep only the first ``limit`` images.
         skip_missing: AV2 / nuPlan: leave out (with a warning) a stage whose split or database
-            folder does not exist (``--stage`` not given: "every stage the data has").
+            folder does not exist; rig logs: a stage without logs or keyframes (no or an empty
+            list in ``splits.json``) (``--stage`` not given: "every stage the data has").
 
     Raises:
         PrepError: an unknown stage, a non-positive ``limit``, a datamodule of another kind, a
@@ -149,6 +159,7 @@ def datamodule_images(
     records: dict[str, ImageRecord] = {}
     image_root: Path | None = None
     listed_stages: dict[tuple[str, str], str] = {}
+    left_out: list[str] = []
     for stage in _unique(stages):
         # a stage that reads what an earlier one read (test falling back to val) is not rebuilt
         if listed_stages.setdefault(_stage_key(datamodule, stage), stage) != stage:
@@ -159,24 +170,37 @@ def datamodule_images(
             if not skip_missing:
                 raise PrepError(f"{kind} {stage} stage: {err}") from err
             log.warning("queryocc-prep: %s %s stage left out: %s", kind, stage, err)
+            left_out.append(f"{stage}: {err}")
+            continue
+        except ConfigError as err:  # rig logs: a stage splits.json leaves empty or out
+            if not (skip_missing and isinstance(datamodule, RigLogDataModule)):
+                raise PrepError(f"{kind} {stage} stage: {err}") from err
+            log.warning("queryocc-prep: %s %s stage left out: %s", kind, stage, err)
+            left_out.append(f"{stage}: {err}")
             continue
         except (ValueError, OSError) as err:  # a wrong root, split or log list: named there
             raise PrepError(f"{kind} {stage} stage: {err}") from err
         if isinstance(index, AV2Index):
             image_root, listed = Path(index.root), av2_images(index)
+        elif isinstance(index, RigLogIndex):
+            image_root, listed = Path(index.root), rig_images(index)
         else:
             image_root, listed = Path(index.sensor_root), nuplan_images(index)
         for record in listed:
             records.setdefault(record.rel, record)
     images = list(records.values())
     if image_root is None:
-        raise PrepError(f"{kind}: none of the stages {list(stages)} has a split folder")
+        reasons = f" ({'; '.join(left_out)})" if left_out else ""
+        raise PrepError(f"{kind}: none of the stages {list(stages)} has a split{reasons}")
     return DatasetImages(kind, image_root, images[:limit] if limit else images)
 
 
 def _stage_key(datamodule: KeyframeDataModule, stage: str) -> tuple[str, str]:
     """What the index of ``stage`` is built from: its split (AV2) or database folder (nuPlan)
-    and its log allow-list."""
+    and its log allow-list; a rig-log stage's logs may come from ``splits.json``, so each of its
+    stages is listed (the records are deduplicated)."""
+    if isinstance(datamodule, RigLogDataModule):
+        return stage, ""
     split = getattr(datamodule, "splits", None) or getattr(datamodule, "db_dirs", {})
     logs = getattr(datamodule, "logs", {})
     return str(split.get(stage)), repr(logs.get(stage))
@@ -209,4 +233,24 @@ def nuplan_images(index: NuPlanIndex) -> list[ImageRecord]:
             origins_lidar=np.zeros((1, 3)),
         )
         out.extend(ImageRecord(info, cam, lidar=lidar) for cam in info.cameras)
+    return out
+
+
+def rig_images(index: RigLogIndex) -> list[ImageRecord]:
+    """The camera images of every keyframe of ``index``, each with its lens (the providers label
+    the undistorted image) and the keyframe's sweep when it has one: points in the lidar frame,
+    ``world_SE3_lidar`` at the sweep's own time, every point's origin at the lidar."""
+    out = []
+    for info in index.keyframes:
+        lidar = None
+        if info.lidar_filename is not None and info.lidar_world_SE3_ego is not None:
+            lidar = KeyframeLidar(
+                kind="rig",
+                filename=info.lidar_filename,
+                world_SE3_lidar=info.lidar_world_SE3_ego @ index.ego_SE3_lidar[info.log_id],
+                origins_lidar=np.zeros((1, 3)),
+            )
+        out.extend(
+            ImageRecord(info, cam, lidar=lidar, lens=index.lens(cam)) for cam in info.cameras
+        )
     return out

@@ -44,10 +44,9 @@ from torch import Tensor
 from tqdm import tqdm
 
 from queryocc_pl.atomic_io import atomic_write_bytes
-from queryocc_pl.data.image_transform import read_rgb
 from queryocc_pl.errors import QueryOccInputError
 from queryocc_pl.formats.pseudolabel_cache import PseudoLabelCache, check_map_shape
-from queryocc_pl.pseudolabels.images import ImageRecord, PrepError
+from queryocc_pl.pseudolabels.images import ImageRecord, PrepError, read_record_rgb
 from queryocc_pl.pseudolabels.runner import ProductSpec, RunStats, Shard, run_resumable
 
 DINOV3_VERSION: Final[str] = "1"
@@ -247,7 +246,7 @@ class Dinov3FeatureProvider:
 
     @torch.no_grad()
     def features(self, record: ImageRecord) -> Float[np.ndarray, "hp wp c"]:
-        image = read_rgb(self.dataroot / record.camera.filename)
+        image = read_record_rgb(self.dataroot, record)
         input_hw = self.image_input_hw((image.shape[0], image.shape[1]))
         x = image_tensor(image, input_hw, self.mean, self.std).to(self.device)
         tokens = self.model.forward_features(x)  # type: ignore[operator]

@@ -18,6 +18,11 @@ Needs the ``groundingdino`` and ``segment_anything`` packages and three local fi
 GroundingDINO config (``GroundingDINO_SwinB_cfg.py``) and weights (``groundingdino_swinb_cogcoor.pth``)
 and the SAM weights (``sam_vit_h_4b8939.pth``).
 
+GroundingDINO reads each image file by path (``groundingdino.util.inference.load_image``), so a
+rig-log camera recorded through a distorting lens is refused
+(:func:`~queryocc_pl.pseudolabels.images.refuse_distorted`): its labels would not line up with the
+undistorted image the datasets read. GroundedSAM 2 shares :meth:`GroundedSamProvider.detect`.
+
 The steps are methods of :class:`GroundedSamProvider` (:meth:`~GroundedSamProvider.detect`: boxes,
 scores and ids; :meth:`~GroundedSamProvider.segment`: one mask per box), so GroundedSAM 2
 (:mod:`queryocc_pl.pseudolabels.grounded_sam2`) replaces only the segmenter.
@@ -37,7 +42,12 @@ from jaxtyping import Bool, Float, Int, Real, UInt8
 
 from queryocc_pl.classes import GROUNDED_SAM_PROMPTS, TRAIN_CLASS_NAMES
 from queryocc_pl.formats.pseudolabel_cache import UNKNOWN_SEMANTIC
-from queryocc_pl.pseudolabels.images import ImageRecord, PrepError, scaled_size
+from queryocc_pl.pseudolabels.images import (
+    ImageRecord,
+    PrepError,
+    refuse_distorted,
+    scaled_size,
+)
 
 GROUNDED_SAM_VERSION: Final[str] = "1"
 BOX_THRESHOLD: Final[float] = 0.20
@@ -238,6 +248,8 @@ class GroundedSamProvider:
         from groundingdino.util import box_ops
         from groundingdino.util.inference import load_image, predict
 
+        # GroundingDINO decodes the file itself: a distorted rig camera cannot be labelled here
+        refuse_distorted([record], "grounded_sam")
         image_rgb, image = load_image(str(self.dataroot / record.camera.filename))
         h, w = image_rgb.shape[:2]
         boxes, scores, ids = [], [], []

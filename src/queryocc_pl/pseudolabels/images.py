@@ -2,7 +2,13 @@
 
 :class:`ImageRecord` is one keyframe camera of any dataset; :func:`select_images` lists those of
 nuScenes through the devkit (:mod:`queryocc_pl.pseudolabels.dataset_images` lists any
-datamodule's, Argoverse 2 and nuPlan included).
+datamodule's, Argoverse 2, nuPlan and rig logs included).
+
+A rig-log camera may be recorded through a distorting lens; the datasets undistort its image to
+the pinhole image of the recorded ``K`` before anything else sees it, so a pseudo-label must be
+made on that image too: :func:`read_record_rgb` is the one image read of the providers that
+decode images themselves (DINOv3, Metric3D), and :func:`refuse_distorted` stops those that hand a
+file path to their library (GroundedSAM, GroundedSAM 2).
 
 The cache is keyed by each image's path relative to the dataset's image root
 (``CameraInfo.filename``), which is exactly what the datasets read back. Only keyframe images are
@@ -20,14 +26,18 @@ from pathlib import Path
 from typing import Any, Final
 
 import numpy as np
+from jaxtyping import UInt8
 
 from queryocc_pl.data.camera_info import CameraInfo
+from queryocc_pl.data.image_transform import read_rgb
 from queryocc_pl.data.nuscenes_index import (
     NUSCENES_CAMERAS,
     NuScenesIndex,
     build_nuscenes_index,
     load_nuscenes,
 )
+from queryocc_pl.errors import QueryOccInputError
+from queryocc_pl.geometry.undistortion import CameraLens
 
 
 class PrepError(RuntimeError):
@@ -35,20 +45,21 @@ class PrepError(RuntimeError):
 
 
 #: the dataset kinds ``queryocc-prep`` lists images of (and records in a cache's manifest)
-DATASET_KINDS: Final[tuple[str, ...]] = ("nuscenes", "av2", "nuplan")
+DATASET_KINDS: Final[tuple[str, ...]] = ("nuscenes", "av2", "nuplan", "rig")
 
 
 @dataclass(frozen=True)
 class KeyframeLidar:
-    """The keyframe's own lidar sweep, for providers that project it (AV2, nuPlan).
+    """The keyframe's own lidar sweep, for providers that project it (AV2, nuPlan, rig logs).
 
     Attributes:
         kind: how the file is read: ``av2`` (a sweep feather, both lidars merged in the ego
-            frame) or ``nuplan`` (a merged ``.pcd`` in the lidar frame).
+            frame), ``nuplan`` (a merged ``.pcd`` in the lidar frame) or ``rig`` (a rig log's
+            ``lidar/<timestamp_ns>.npy`` in the lidar frame).
         filename: the sweep, relative to the dataset's image root.
         world_SE3_lidar: ``(4, 4)`` float64 pose of the points' frame at the sweep time.
         origins_lidar: ``(k, 3)`` where the lidars sit in the points' frame (AV2: the up and the
-            down lidar; nuPlan: the merged lidar's origin), for the ego-body filter.
+            down lidar; nuPlan, rig: the lidar's origin), for the ego-body filter.
     """
 
     kind: str
@@ -64,24 +75,74 @@ class ImageRecord:
     Attributes:
         keyframe: the keyframe it belongs to (nuScenes
             :class:`~queryocc_pl.data.nuscenes_index.KeyframeInfo`, or the AV2 /
-            nuPlan keyframe record).
+            nuPlan / rig-log keyframe record).
         camera: the camera (``filename`` = cache key, intrinsics px, ``ego_SE3_cam``, and
             ``world_SE3_ego`` at the image timestamp).
         lidar_token: nuScenes: the keyframe's LIDAR_TOP ``sample_data`` token (start of the
             sweep chain); None for the other datasets.
-        lidar: AV2 / nuPlan: the keyframe's sweep; None for nuScenes (its sweeps come from the
-            devkit through ``lidar_token``).
+        lidar: AV2 / nuPlan / rig: the keyframe's sweep; None for nuScenes (its sweeps come
+            from the devkit through ``lidar_token``).
+        lens: rig logs: the camera's lens; the labelled image is the recorded one undistorted
+            by it (``camera.intrinsics`` is that image's ``K``). None: a pinhole image.
     """
 
     keyframe: Any
     camera: CameraInfo
     lidar_token: str | None = None
     lidar: KeyframeLidar | None = None
+    lens: CameraLens | None = None
 
     @property
     def rel(self) -> str:
         """The cache key: image path relative to the dataroot."""
         return self.camera.filename
+
+    @property
+    def is_distorted(self) -> bool:
+        """Whether the recorded image must be undistorted before it is labelled."""
+        return self.lens is not None and self.lens.is_distorted
+
+
+def read_record_rgb(dataroot: str | Path, record: ImageRecord) -> UInt8[np.ndarray, "h w 3"]:
+    """The ``(h, w, 3)`` uint8 RGB image a provider labels: the file below ``dataroot``,
+    undistorted by the record's lens when it distorts (the pinhole image of
+    ``record.camera.intrinsics``, as the rig-log dataset reads it).
+
+    Raises:
+        ImageReadError: a missing or corrupt file (named).
+        PrepError: the image is not the size its lens is calibrated for.
+    """
+    path = Path(dataroot) / record.camera.filename
+    image = read_rgb(path)
+    if not record.is_distorted:
+        return image
+    assert record.lens is not None
+    try:
+        return record.lens.undistort(image)
+    except QueryOccInputError as err:
+        raise PrepError(f"{path} (camera {record.camera.channel!r}): {err}") from err
+
+
+def refuse_distorted(images: Sequence[ImageRecord], provider: str) -> None:
+    """Stop before any work when a provider that reads image files by path (its library
+    decodes them) would label a distorted camera: its labels would not line up with the
+    undistorted image the datasets read.
+
+    Raises:
+        PrepError: naming the provider and the first distorted cameras.
+    """
+    distorted = sorted(
+        {(r.camera.channel, r.lens.model) for r in images if r.is_distorted and r.lens}
+    )
+    if distorted:
+        named = ", ".join(f"{channel} ({model})" for channel, model in distorted[:4])
+        raise PrepError(
+            f"--provider {provider} reads image files through its own library and cannot "
+            f"undistort them; the cameras {named} are recorded through distorting lenses. "
+            "Label them with a provider that reads the undistorted image (depth: lidar, "
+            "metric3d; vfm: dinov3), or undistort the rig log's images and record them as "
+            "model: pinhole"
+        )
 
 
 @dataclass

@@ -34,8 +34,7 @@ import torch.nn.functional as F
 from jaxtyping import Float, UInt8
 from torch import Tensor
 
-from queryocc_pl.data.image_transform import read_rgb
-from queryocc_pl.pseudolabels.images import ImageRecord, PrepError, scaled_size
+from queryocc_pl.pseudolabels.images import ImageRecord, PrepError, read_record_rgb, scaled_size
 
 METRIC3D_VERSION: Final[str] = "1"
 #: hub entry point -> model input size (h, w), from Metric3D's hubconf.
@@ -225,7 +224,7 @@ class Metric3DDepthProvider:
 
     def __call__(self, record: ImageRecord) -> Float[np.ndarray, "h w"]:
         cam = record.camera
-        image = read_rgb(self.dataroot / cam.filename)
+        image = read_record_rgb(self.dataroot, record)
         return self.predict(
             image, float(cam.intrinsics[0, 0]), scaled_size(*image.shape[:2], self.scale)
         )
