@@ -17,7 +17,7 @@ import yaml
 
 from queryocc_pl.data.rig_log_datamodule import RigLogDataModule
 from queryocc_pl.data.rig_log_index import KeyframeRules, build_rig_log_index
-from queryocc_pl.errors import InputFileError, InputFileMissingError
+from queryocc_pl.errors import ConfigError, InputFileError, InputFileMissingError
 from simtown.config import SimConfig
 from simtown.export_rig import export_rig
 
@@ -178,6 +178,16 @@ def test_splits_json_naming_an_unknown_log(root: Path) -> None:
         InputFileError, match=r"expected an object with keys \['train', 'val', 'test'\]"
     ):
         dm.setup("fit")
+
+
+def test_an_empty_log_list_says_so(root: Path) -> None:
+    """Not "no keyframe within the sync tolerance": nothing was listed to keyframe."""
+    (root / "splits.json").write_text(json.dumps({"train": [LOG], "val": []}))
+    dm = RigLogDataModule(str(root), image_size=(32, 64), num_workers=0)
+    with pytest.raises(ConfigError, match=r"\(val\): the stage's log list is empty") as info:
+        dm.setup("fit")
+    assert str(root / "splits.json") in str(info.value)
+    assert "sync tolerance" not in str(info.value)
 
 
 def test_queryocc_cli_exits_2_naming_the_file(

@@ -99,7 +99,14 @@ class RigLogDataModule(LogDataModule):
         return splits[name]
 
     def _index(self, stage: str) -> RigLogIndex:
-        index = build_rig_log_index(self.root, self._allowed_logs(stage), self.rules)
+        logs = self._allowed_logs(stage)
+        if logs is not None and not logs:
+            raise ConfigError(
+                f"rig logs {self.root} ({stage}): the stage's log list is empty (its "
+                f"data.init_args.*_logs or {self.root / SPLITS_FILE}); name at least one log "
+                f"of {self.root / 'logs'}"
+            )
+        index = build_rig_log_index(self.root, logs, self.rules)
         if not index.keyframes:
             raise ConfigError(
                 f"rig logs {self.root} ({stage}): no keyframe with every camera"
