@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 import pytest
 import yaml
+from vfm_cache_checks import assert_vfm_targets_from_cache
 
 from queryocc_pl.cli import prep_dataset
 from queryocc_pl.cli.prep import main
@@ -124,25 +125,10 @@ def test_vfm_from_a_config_is_what_the_datamodule_reads(
         cache.read_vfm(record.rel), basis.project(provider.features(record)), atol=2e-2, rtol=1e-2
     )
 
-    # the sample's VFM targets come from these entries: replaced by one constant vector per
-    # camera, every target is its camera's vector, at the very same points
-    assert sample.vfm is not None
-    assert sample.vfm_mask is not None
-    mask = sample.vfm_mask.numpy()
-    assert sample.vfm.shape[-1] == 4
-    assert mask.sum() > 100
-    first_cams = index.keyframes[0].cameras
-    for i, cam in enumerate(first_cams):
-        shape = cache.read_vfm(cam.filename).shape
-        cache.write_vfm(cam.filename, np.full(shape, float(i + 1), dtype=np.float32))
-    replaced = _train_set(kind, root)[1][0]
-    np.testing.assert_array_equal(replaced.vfm_mask.numpy(), mask)
-    targets = replaced.vfm.numpy()[mask]
-    np.testing.assert_allclose(targets, np.round(targets[:, :1]).repeat(4, axis=1), atol=1e-5)
-    used = set(np.round(targets[:, 0]).astype(int).tolist())
-    assert used <= set(range(1, len(first_cams) + 1)), used
-    assert len(used) >= 3, used
-    assert not np.allclose(replaced.vfm.numpy()[mask], sample.vfm.numpy()[mask])
+    # the sample's VFM targets come from these entries
+    assert_vfm_targets_from_cache(
+        sample, cache, index.keyframes[0].cameras, lambda: _train_set(kind, root)[1][0]
+    )
 
 
 @pytest.mark.parametrize("kind", ["av2", "nuplan"])

@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 import pytest
 import yaml
+from vfm_cache_checks import assert_vfm_targets_from_cache
 
 from queryocc_pl.cli import prep_dataset
 from queryocc_pl.cli.prep import main
@@ -116,24 +117,10 @@ def test_vfm_from_the_rig_config_is_what_the_datamodule_reads(
     of_recorded = basis.project(Dinov3FeatureProvider(model, root, (32, 64)).features(raw))
     assert np.abs(of_recorded - stored).max() > 10 * 2e-2
 
-    # the sample's VFM targets come from these entries: replaced by one constant vector per
-    # camera, every target is its camera's vector, at the very same points
-    assert sample.vfm is not None
-    assert sample.vfm_mask is not None
-    mask = sample.vfm_mask.numpy()
-    assert sample.vfm.shape[-1] == 4
-    assert mask.sum() > 100
-    first_cams = index.keyframes[0].cameras
-    for i, cam in enumerate(first_cams):
-        shape = cache.read_vfm(cam.filename).shape
-        cache.write_vfm(cam.filename, np.full(shape, float(i + 1), dtype=np.float32))
-    replaced = _train_set(root)[1][0]
-    np.testing.assert_array_equal(replaced.vfm_mask.numpy(), mask)
-    targets = replaced.vfm.numpy()[mask]
-    np.testing.assert_allclose(targets, np.round(targets[:, :1]).repeat(4, axis=1), atol=1e-5)
-    used = set(np.round(targets[:, 0]).astype(int).tolist())
-    assert used <= set(range(1, len(first_cams) + 1)), used
-    assert len(used) >= 3, used
+    # the sample's VFM targets come from these entries
+    assert_vfm_targets_from_cache(
+        sample, cache, index.keyframes[0].cameras, lambda: _train_set(root)[1][0]
+    )
 
 
 def test_explicit_lidar_depth_matches_the_rendered_pinhole_depth(
