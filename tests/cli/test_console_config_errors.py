@@ -14,23 +14,19 @@ from pathlib import Path
 import pytest
 import torch
 import yaml
-from shipped_runs import CONFIGS, assert_input_error, demo_csv_args, demo_overrides, run_cli, tail
+from shipped_runs import (
+    CONFIGS,
+    assert_input_error,
+    demo_csv_args,
+    demo_overrides,
+    demo_step_args,
+    run_cli,
+    tail,
+)
 
 pytestmark = pytest.mark.slow
 
 DEMO = CONFIGS / "demo.yaml"
-
-
-def _fit_args(root: Path, out: Path, *extra: str) -> list[str]:
-    return [
-        "fit",
-        *demo_csv_args(root, out),
-        "--trainer.max_steps=1",
-        "--trainer.limit_val_batches=0",
-        "--trainer.num_sanity_val_steps=0",
-        "--trainer.log_every_n_steps=1",
-        *extra,
-    ]
 
 
 def test_a_yaml_error_in_the_second_config_names_that_file(tmp_path: Path) -> None:
@@ -49,7 +45,9 @@ def test_an_overlay_alone_names_its_base(tmp_path: Path) -> None:
 
 
 def test_a_value_the_parser_refuses_names_the_key(simtown_root: Path, tmp_path: Path) -> None:
-    result = run_cli(_fit_args(simtown_root, tmp_path, "--model.init_args.lr=abc"), timeout_s=120)
+    result = run_cli(
+        demo_step_args("fit", simtown_root, tmp_path, "--model.init_args.lr=abc"), timeout_s=120
+    )
     assert_input_error(
         result, "queryocc-cli fit", "model.init_args.lr: expected float, got value: abc"
     )
@@ -60,7 +58,7 @@ def test_the_lidar_source_with_rendering_rays_names_the_files(
 ) -> None:
     """Before: ``render_rays=256: must be >= 0`` at the first batch, no file named."""
     overlay = CONFIGS / "ablations" / "pcd-source-lidar.yaml"
-    args = _fit_args(simtown_root, tmp_path)
+    args = demo_step_args("fit", simtown_root, tmp_path)
     result = run_cli([*args[:3], "--config", str(overlay), *args[3:]], timeout_s=120)
     assert_input_error(
         result,
@@ -75,7 +73,8 @@ def test_an_image_size_the_stride_does_not_divide_names_the_keys(
     simtown_root: Path, tmp_path: Path
 ) -> None:
     result = run_cli(
-        _fit_args(simtown_root, tmp_path, "--data.init_args.image_size=[90,250]"), timeout_s=120
+        demo_step_args("fit", simtown_root, tmp_path, "--data.init_args.image_size=[90,250]"),
+        timeout_s=120,
     )
     assert_input_error(
         result,

@@ -18,25 +18,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from shipped_runs import assert_input_error, demo_csv_args, run_cli
+from shipped_runs import assert_input_error, demo_step_args, run_cli
 
 pytestmark = pytest.mark.slow
 
 VERSION = "v1.0-simtown"
 #: a child whose file writes stop at this size: the run's logs fit, a demo checkpoint does not
 FILE_SIZE_LIMIT_BYTES = 200_000
-
-
-def _run_args(subcommand: str, root: Path, out: Path) -> list[str]:
-    """One step of the demo config on ``root`` (CSV logger under ``out``)."""
-    args = [subcommand, *demo_csv_args(root, out), "--trainer.log_every_n_steps=1"]
-    if subcommand == "fit":
-        args += [
-            "--trainer.max_steps=1",
-            "--trainer.limit_val_batches=0",
-            "--trainer.num_sanity_val_steps=0",
-        ]
-    return args
 
 
 def _edit_table(root: Path, name: str, edit: Callable[[list[dict]], None]) -> Path:
@@ -117,7 +105,7 @@ def test_bad_data_exits_2_naming_the_file(simtown_root: Path, tmp_path: Path, ca
     root = tmp_path / "simtown"
     shutil.copytree(simtown_root, root)
     expected = DATA_CASES[case](root)
-    result = run_cli(_run_args("fit", root, tmp_path / "out"), timeout_s=300)
+    result = run_cli(demo_step_args("fit", root, tmp_path / "out"), timeout_s=300)
     assert_input_error(result, "queryocc-cli fit", *expected)
 
 
@@ -130,7 +118,7 @@ def test_labels_without_semantics_exit_2_naming_the_file(
         with np.load(labels) as data:
             kept = {key: data[key] for key in data.files if key != "semantics"}
         np.savez(labels, **kept)
-    result = run_cli(_run_args("test", root, tmp_path / "out"), timeout_s=300)
+    result = run_cli(demo_step_args("test", root, tmp_path / "out"), timeout_s=300)
     assert_input_error(
         result, "queryocc-cli test", str(root / "gts"), "labels.npz: missing key 'semantics'"
     )
@@ -143,7 +131,7 @@ def test_a_file_size_limit_during_the_checkpoint_write_names_the_file(
     torch's ``[enforce fail at inline_container.cc] unexpected pos``."""
     out = tmp_path / "out"
     result = run_cli(
-        _run_args("fit", simtown_root, out),
+        demo_step_args("fit", simtown_root, out),
         timeout_s=300,
         file_size_limit_bytes=FILE_SIZE_LIMIT_BYTES,
     )
@@ -179,7 +167,7 @@ def test_a_full_disk_during_the_checkpoint_write_names_the_file_and_enospc(
     simtown_root: Path, small_disk: Path
 ) -> None:
     """A real full disk, instead of torch's ``basic_ios::clear: iostream error``."""
-    result = run_cli(_run_args("fit", simtown_root, small_disk / "out"), timeout_s=300)
+    result = run_cli(demo_step_args("fit", simtown_root, small_disk / "out"), timeout_s=300)
     line = assert_input_error(
         result, "queryocc-cli fit", "last.ckpt cannot be written: no space left on device (ENOSPC)"
     )

@@ -17,7 +17,7 @@ from unittest import mock
 
 import pytest
 import torch
-from shipped_runs import CONFIGS, demo_csv_args
+from shipped_runs import CONFIGS, demo_csv_args, demo_step_args
 
 from queryocc_pl.cli.main import QueryOccCLI, main
 from queryocc_pl.cli.user_errors import input_error_message
@@ -46,18 +46,6 @@ def _assert_input_error(code: int, err: str, *expected: str) -> None:
     (line,) = [line for line in err.splitlines() if ": error: " in line]
     for text in expected:
         assert text in line, line
-
-
-def _demo_fit(root: Path, out: Path, *extra: str) -> list[str]:
-    """One step of the demo config on ``root`` (CSV logger under ``out``)."""
-    return [
-        "fit",
-        *demo_csv_args(root, out),
-        "--trainer.max_steps=1",
-        "--trainer.limit_val_batches=0",
-        "--trainer.num_sanity_val_steps=0",
-        *extra,
-    ]
 
 
 class _StopRunError(Exception):
@@ -125,7 +113,7 @@ def test_stride_mismatch_is_refused_before_the_model_is_built(
     expected: str,
 ) -> None:
     with mock.patch.object(QueryOccCLI, "instantiate_classes", side_effect=_StopRunError) as built:
-        code, err = _main(_demo_fit(simtown_root, tmp_path, override), capsys)
+        code, err = _main(demo_step_args("fit", simtown_root, tmp_path, override), capsys)
     _assert_input_error(code, err, expected)
     assert not built.called
 
@@ -150,7 +138,7 @@ def test_a_value_the_parser_refuses_is_one_line_naming_the_key(
     expected: str,
 ) -> None:
     """Not jsonargparse's usage (60 lines) and tree of union subtypes."""
-    code, err = _main(_demo_fit(simtown_root, tmp_path, override), capsys)
+    code, err = _main(demo_step_args("fit", simtown_root, tmp_path, override), capsys)
     _assert_input_error(code, err, expected)
     assert "Union subtypes" not in err, err
     assert "usage:" not in err, err
@@ -164,7 +152,9 @@ def test_the_parser_error_in_full_with_the_debug_env(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     monkeypatch.setenv("QUERYOCC_DEBUG", "1")
-    code, err = _main(_demo_fit(simtown_root, tmp_path, "--model.init_args.lr=abc"), capsys)
+    code, err = _main(
+        demo_step_args("fit", simtown_root, tmp_path, "--model.init_args.lr=abc"), capsys
+    )
     assert code == 2
     assert "Union subtypes" in err, err  # jsonargparse's own message, with the usage
     assert "usage:" in err, err
@@ -174,7 +164,7 @@ def test_lidar_source_with_render_rays_names_both_settings(
     simtown_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     overlay = CONFIGS / "ablations" / "pcd-source-lidar.yaml"
-    args = _demo_fit(simtown_root, tmp_path)
+    args = demo_step_args("fit", simtown_root, tmp_path)
     code, err = _main([*args[:3], "--config", str(overlay), *args[3:]], capsys)
     _assert_input_error(
         code,
@@ -277,7 +267,7 @@ def test_corrupt_image_during_fit_exits_2_naming_the_file(
     simtown_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     root, _ = _corrupt_images(simtown_root, tmp_path)
-    code, err = _main(_demo_fit(root, tmp_path / "out"), capsys)
+    code, err = _main(demo_step_args("fit", root, tmp_path / "out"), capsys)
     _assert_input_error(
         code, err, "image file cannot be decoded (corrupt or not an image): ", str(root)
     )
@@ -288,7 +278,9 @@ def test_a_bug_keeps_its_traceback(
 ) -> None:
     with (
         mock.patch.object(QueryOccCLI, "instantiate_classes", side_effect=ValueError("a bug")),
-        mock.patch.object(sys, "argv", ["queryocc-cli", *_demo_fit(simtown_root, tmp_path)]),
+        mock.patch.object(
+            sys, "argv", ["queryocc-cli", *demo_step_args("fit", simtown_root, tmp_path)]
+        ),
         pytest.raises(ValueError, match="a bug"),
     ):
         main()

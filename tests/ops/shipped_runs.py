@@ -180,3 +180,17 @@ def assert_input_error(result: subprocess.CompletedProcess[str], prog: str, *exp
     for text in expected:
         assert text in errors[0], tail(result)
     return errors[0]
+
+
+def demo_step_args(subcommand: str, data_root: Path, out: Path, *extra: str) -> list[str]:
+    """``queryocc-cli SUBCOMMAND`` of the demo config on ``data_root`` (CSV logger under
+    ``out``); ``fit`` runs one step without validation. ``log_every_n_steps`` 1: a tiny world's
+    few batches would draw Lightning's logging-interval warning onto stderr."""
+    args = [subcommand, *demo_csv_args(data_root, out), "--trainer.log_every_n_steps=1"]
+    if subcommand == "fit":
+        args += [
+            "--trainer.max_steps=1",
+            "--trainer.limit_val_batches=0",
+            "--trainer.num_sanity_val_steps=0",
+        ]
+    return [*args, *extra]
